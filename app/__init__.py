@@ -1,0 +1,1 @@
+"""The PDP Sandbox server: viser scene, HTTP API, sessions."""

@@ -1,0 +1,87 @@
+"""Drawing the character in a viser scene: one trimesh mesh per body, built from its geoms."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+import trimesh
+import viser
+
+from pdp.character import BODY_NAMES, ModelIds
+
+_BODY_COLOR = (140, 158, 199)
+_FOOT_COLOR = (90, 100, 130)
+
+
+def _geom_mesh(model: mujoco.MjModel, g: int) -> trimesh.Trimesh | None:
+    """The geom as a mesh in its body's frame, or None for types we do not draw."""
+    kind, size = model.geom_type[g], model.geom_size[g]
+    if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
+        mesh = trimesh.creation.capsule(height=2 * size[1], radius=size[0], count=[12, 12])
+    elif kind == mujoco.mjtGeom.mjGEOM_SPHERE:
+        mesh = trimesh.creation.icosphere(subdivisions=2, radius=size[0])
+    elif kind == mujoco.mjtGeom.mjGEOM_BOX:
+        mesh = trimesh.creation.box(extents=2 * size)
+    else:
+        return None
+    tf = np.eye(4)
+    rot = np.zeros(9)
+    mujoco.mju_quat2Mat(rot, model.geom_quat[g])
+    tf[:3, :3] = rot.reshape(3, 3)
+    tf[:3, 3] = model.geom_pos[g]
+    mesh.apply_transform(tf)
+    return mesh
+
+
+def body_meshes(model: mujoco.MjModel) -> dict[str, trimesh.Trimesh]:
+    """One mesh per body of ours (BODY_NAMES), in the body frame, coloured per part."""
+    ids = ModelIds.of(model)
+    feet = set(ids.foot_geoms.values())
+    out = {}
+    for name, b in zip(BODY_NAMES, ids.bodies):
+        parts = []
+        for g in range(model.ngeom):
+            if model.geom_bodyid[g] != b:
+                continue
+            mesh = _geom_mesh(model, g)
+            if mesh is not None:
+                mesh.visual.vertex_colors = (*(_FOOT_COLOR if g in feet else _BODY_COLOR), 255)
+                parts.append(mesh)
+        out[name] = trimesh.util.concatenate(parts)
+    return out
+
+
+@dataclasses.dataclass
+class CharacterView:
+    """The character's body frames in the scene; ``update`` moves them."""
+
+    frames: list[viser.FrameHandle]
+
+    @classmethod
+    def add(cls, server: viser.ViserServer, model: mujoco.MjModel, *, prefix: str = "/character",
+            opacity: float | None = None) -> "CharacterView":
+        frames = []
+        for name, mesh in body_meshes(model).items():
+            frame = server.scene.add_frame(f"{prefix}/{name}", show_axes=False)
+            if opacity is not None:
+                mesh.visual.vertex_colors[:, 3] = int(255 * opacity)
+            server.scene.add_mesh_trimesh(f"{prefix}/{name}/mesh", mesh)
+            frames.append(frame)
+        return cls(frames)
+
+    def update(self, xpos: np.ndarray, xquat: np.ndarray) -> None:
+        """Move the bodies to world positions (15, 3) and orientations (15, 4) w x y z."""
+        for frame, p, q in zip(self.frames, xpos, xquat):
+            frame.position = p
+            frame.wxyz = q
+
+
+def add_ground(server: viser.ViserServer) -> None:
+    """Z-up world, a floor grid, and a camera that frames a standing character."""
+    server.scene.set_up_direction("+z")
+    server.initial_camera.position = (2.2, -3.2, 1.6)
+    server.initial_camera.look_at = (0.0, 0.0, 0.8)
+    server.scene.add_grid("/ground", width=20.0, height=20.0, cell_size=0.5, plane="xy",
+                          plane_color=(235, 235, 235), plane_opacity=1.0, shadow_opacity=0.3)

@@ -1,0 +1,1 @@
+"""Motion clips on our character: data structure, kinematics, importers and the library."""

@@ -1,0 +1,76 @@
+"""Rotation helpers on top of scipy. Quaternions in this project are (w, x, y, z)."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+# Mirror about the x-z plane (left <-> right): y -> -y.
+MIRROR = np.diag([1.0, -1.0, 1.0])
+
+
+def rot_from_wxyz(q: np.ndarray) -> Rotation:
+    q = np.asarray(q, dtype=np.float64)
+    return Rotation.from_quat(q[..., [1, 2, 3, 0]])
+
+
+def wxyz(r: Rotation) -> np.ndarray:
+    """(..., 4) quaternions (w, x, y, z) with w >= 0."""
+    q = r.as_quat()[..., [3, 0, 1, 2]]
+    return np.where(q[..., :1] < 0, -q, q)
+
+
+def continuous(q: np.ndarray) -> np.ndarray:
+    """Flip signs along the first axis so that consecutive quaternions stay close."""
+    q = np.array(q, dtype=np.float64)
+    for i in range(1, len(q)):
+        if np.dot(q[i], q[i - 1]) < 0:
+            q[i] = -q[i]
+    return q
+
+
+def yaw(q: np.ndarray) -> np.ndarray:
+    """Heading angle (rad) of the body x axis projected on the ground, for (..., 4) wxyz."""
+    fwd = rot_from_wxyz(q).apply(np.array([1.0, 0.0, 0.0]))
+    return np.arctan2(fwd[..., 1], fwd[..., 0])
+
+
+def yaw_rotation(angle: np.ndarray | float) -> Rotation:
+    angle = np.asarray(angle, dtype=np.float64)
+    return Rotation.from_euler("z", angle[..., None] if angle.ndim else angle)
+
+
+def mirror_quat(q: np.ndarray) -> np.ndarray:
+    """M R M for the left/right mirror M: (w, x, y, z) -> (w, -x, y, -z)."""
+    q = np.array(q, dtype=np.float64)
+    q[..., 1] *= -1
+    q[..., 3] *= -1
+    return q
+
+
+def twist_angle(r: Rotation, axis: np.ndarray) -> np.ndarray:
+    """Angle (rad) of the twist of ``r`` about the unit ``axis`` (swing-twist split)."""
+    q = r.as_quat()  # x y z w
+    return 2.0 * np.arctan2(q[..., :3] @ np.asarray(axis, dtype=np.float64), q[..., 3])
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def align(a: np.ndarray, b: np.ndarray) -> Rotation:
+    """The smallest rotation taking unit direction(s) ``a`` onto ``b`` ((3,) or (N, 3))."""
+    a = np.atleast_2d(np.asarray(a, dtype=np.float64))
+    b = np.atleast_2d(np.asarray(b, dtype=np.float64))
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    axis = np.cross(a, b)
+    s = np.linalg.norm(axis, axis=-1)
+    c = np.sum(a * b, axis=-1)
+    angle = np.arctan2(s, c)
+    # Opposite directions: any axis normal to a.
+    fallback = np.cross(a, np.where(np.abs(a[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
+    axis = np.where(s[:, None] > 1e-9, axis, fallback)
+    axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
+    r = Rotation.from_rotvec(axis * angle[:, None])
+    return r if len(r) > 1 else r[0]
