@@ -81,7 +81,9 @@ class CharacterView:
 def add_ground(server: viser.ViserServer) -> None:
     """Z-up world, a floor grid, and a camera that frames a standing character."""
     server.scene.set_up_direction("+z")
-    server.initial_camera.position = (2.2, -3.2, 1.6)
-    server.initial_camera.look_at = (0.0, 0.0, 0.8)
+    server.initial_camera.position = (1.6, -2.4, 1.3)
+    server.initial_camera.look_at = (0.3, 0.0, 0.8)
+    server.initial_camera.up = (0.0, 0.0, 1.0)
+    server.initial_camera.fov = np.radians(50.0)
     server.scene.add_grid("/ground", width=20.0, height=20.0, cell_size=0.5, plane="xy",
                           plane_color=(235, 235, 235), plane_opacity=1.0, shadow_opacity=0.3)

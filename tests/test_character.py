@@ -49,3 +49,16 @@ def test_box_feet_and_no_self_collision():
             assert not (m.geom_contype[i] & m.geom_conaffinity[j]), (i, j)
     # ... but every body geom collides with the floor.
     assert all(m.geom_contype[g] & m.geom_conaffinity[ids.floor_geom] for g in body)
+
+
+def test_every_pd_spring_is_stable_at_the_physics_rate():
+    # implicitfast integrates damping implicitly but the PD spring explicitly:
+    # sqrt(kp / inertia) * dt must stay well below 2 for every hinge.
+    m = load_model()
+    d = mujoco.MjData(m)
+    d.qpos[2], d.qpos[3] = 1.0, 1.0
+    mujoco.mj_forward(m, d)
+    full = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, full)
+    kp = m.actuator_gainprm[: m.nu, 0]
+    assert np.max(np.sqrt(kp / np.diag(full)[6:]) * m.opt.timestep) <= 0.75

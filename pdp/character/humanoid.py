@@ -34,11 +34,13 @@ class Geom:
 
 @dataclasses.dataclass(frozen=True)
 class Gains:
-    """PD gains of one joint's hinges: kp (N m / rad), kd (N m s / rad), torque limit (N m)."""
+    """PD gains of one joint's hinges: kp (N m / rad), kd (N m s / rad), torque limit (N m),
+    and the armature (reflected rotor inertia, kg m^2) that keeps the PD spring stable."""
 
     kp: float
     kd: float
     torque: float
+    armature: float = 0.01
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,15 +67,19 @@ KNEE_ELBOW_AXIS = (0.0, -1.0, 0.0)
 # clips: the largest |middle angle| over all 15 clips is 25 deg (chest, yzx), 39 (neck, zxy),
 # 56 (hips, yxz), 51 (ankles, yxz) and 80 (shoulders, xzy).
 
-# DeepMimic's gains scaled by 1.3 for our heavier (60 kg vs 45 kg) character.
+# DeepMimic's gains scaled by 1.3 for our heavier (60 kg vs 45 kg) character. implicitfast
+# integrates the damping implicitly but the PD spring explicitly, which is unstable once
+# sqrt(kp / inertia) * dt nears 2. The feet and the twists of the limbs about their own axis
+# have tiny inertia (sqrt(kp/I) dt = 1.2-1.75 at 120 Hz, and spinkick blew up), so those
+# joints get armature that brings every hinge to <= 0.7 in the rest pose (tests check it).
 _GAINS = {
     "chest": Gains(1300, 130, 260),
-    "neck": Gains(130, 13, 65),
-    "hip": Gains(650, 65, 260),
+    "neck": Gains(130, 13, 65, armature=0.02),
+    "hip": Gains(650, 65, 260, armature=0.08),
     "knee": Gains(650, 65, 200),
-    "ankle": Gains(520, 52, 120),
-    "shoulder": Gains(520, 52, 130),
-    "elbow": Gains(390, 39, 80),
+    "ankle": Gains(520, 52, 120, armature=0.08),
+    "shoulder": Gains(520, 52, 130, armature=0.08),
+    "elbow": Gains(390, 39, 80, armature=0.02),
 }
 
 
@@ -192,16 +198,17 @@ def _geom_xml(body: Body, i: int, g: Geom) -> str:
 def _joint_xml(body: Body) -> list[str]:
     if body.joint == "free":
         return ['<freejoint name="root"/>']
+    arm = f' armature="{body.gains.armature:g}"' if body.gains is not None else ""
     if body.joint == "ball":
         return [
             f'<joint name="{body.name}_{a}" axis="{" ".join(f"{v:g}" for v in AXES[a])}" '
-            f'range="{lo:g} {hi:g}"/>'
+            f'range="{lo:g} {hi:g}"{arm}/>'
             for a, (lo, hi) in body.ranges.items()
         ]
     if body.joint == "hinge":
         lo, hi = body.ranges["h"]
         axis = " ".join(f"{v:g}" for v in KNEE_ELBOW_AXIS)
-        return [f'<joint name="{body.name}" axis="{axis}" range="{lo:g} {hi:g}"/>']
+        return [f'<joint name="{body.name}" axis="{axis}" range="{lo:g} {hi:g}"{arm}/>']
     return []
 
 

@@ -1,0 +1,54 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+from pdp.cli import main
+from pdp.motion.bvh import load_bvh
+from pdp.motion.io import load_npz
+from pdp.motion.library import MotionLibrary
+
+
+def test_clips_lists_the_library(capsys):
+    assert main(["clips", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert len(rows) == 15
+    walk = next(r for r in rows if r["name"] == "walk")
+    assert walk["loop"] and walk["duration_s"] > 1.0 and len(walk["captions"]) >= 5
+    assert main(["clips"]) == 0
+    assert "a person walks forward" in capsys.readouterr().out
+
+
+def test_export_and_import_round_trip(tmp_path, capsys):
+    bvh = tmp_path / "kick.bvh"
+    assert main(["export", "kick", "--out", str(bvh)]) == 0
+    assert load_bvh(bvh).num_frames == MotionLibrary.default().get("kick").num_frames
+    out = tmp_path / "kick.npz"
+    assert main(["import", str(bvh), "--out", str(out), "--name", "kick2", "--fps", "30"]) == 0
+    clip = load_npz(out)
+    assert clip.name == "kick2" and clip.fps == 30.0
+    ref = MotionLibrary.default().get("kick")
+    assert np.abs(clip.sample_body_pos(0.5) - ref.sample_body_pos(0.5)).max() < 1e-3
+    assert main(["export", "walk", "--format", "npz", "--out", str(tmp_path / "walk.npz")]) == 0
+
+
+def test_bad_input_is_one_line_and_exit_2(tmp_path):
+    bad = tmp_path / "broken.bvh"
+    bad.write_text("HIERARCHY\nROOT Hips\n")
+    for args in (["import", str(bad), "--out", str(tmp_path / "x.npz")],
+                 ["export", "moonwalk", "--out", str(tmp_path / "x.bvh")],
+                 ["import", str(tmp_path / "missing.bvh"), "--out", str(tmp_path / "x.npz")]):
+        r = subprocess.run([sys.executable, "-m", "pdp.cli", *args], capture_output=True, text=True)
+        assert r.returncode == 2, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1 and "error:" in r.stderr
+        assert "Traceback" not in r.stderr
+    assert not (tmp_path / "x.npz").exists()
+
+
+def test_bench_env_writes_json(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    assert main(["bench", "env", "--seconds", "0.3", "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["control_steps_per_s"] > 0 and r["mj_steps_per_s"] > 0 and r["substeps"] == 4
+    assert "control steps / s" in capsys.readouterr().out
