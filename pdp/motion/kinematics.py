@@ -15,7 +15,6 @@ from scipy.spatial.transform import Rotation
 from pdp.character import (
     BALL_JOINTS,
     BODY_NAMES,
-    FOOT_GEOMS,
     HINGE_JOINTS,
     JOINT_NAMES,
     ModelIds,

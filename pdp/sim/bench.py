@@ -13,12 +13,13 @@ from pdp.sim.env import EnvConfig, HumanoidEnv
 
 
 def bench_env(*, seconds: float = 3.0, clip_name: str = "walk", seed: int = 0,
-              config: EnvConfig = EnvConfig()) -> dict:
+              config: EnvConfig | None = None) -> dict:
     """Step one env with the clip's next reference pose plus Gaussian noise (0.1 rad) as the
     action, resetting to a random clip time on a fall, as PPO rollouts do; then time bare
     ``mj_step`` calls on the same model and states."""
     from pdp.motion.library import MotionLibrary
 
+    config = config or EnvConfig()
     clip = MotionLibrary.default().get(clip_name)
     rng = np.random.default_rng(seed)
     env = HumanoidEnv(config)

@@ -54,8 +54,8 @@ class FootContact:
 class HumanoidEnv:
     """Our character in MuJoCo, stepped at the control rate."""
 
-    def __init__(self, config: EnvConfig = EnvConfig()) -> None:
-        self.config = config
+    def __init__(self, config: EnvConfig | None = None) -> None:
+        self.config = config = config or EnvConfig()
         self.model = load_model(timestep=config.physics_dt)
         self.data = mujoco.MjData(self.model)
         self.ids = ModelIds.of(self.model)
