@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from pdp.expert.checkpoint import CheckpointError
 from pdp.motion.clip import ClipError
 
 
@@ -79,6 +80,41 @@ def cmd_bench_env(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train_expert(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from pdp.expert.train import ExpertConfig, Trainer
+    from pdp.expert.vecenv import PushConfig, TaskConfig
+    from pdp.motion.library import MotionLibrary
+
+    lib = MotionLibrary.default()
+    for c in args.clips:
+        lib.get(c)  # a clear error for an unknown name
+    base = ExpertConfig()
+    cfg = ExpertConfig(
+        clips=tuple(args.clips), num_envs=args.envs, steps_per_iter=args.steps, total_samples=int(args.samples),
+        min_std=args.min_std, seed=args.seed, threads=args.threads, checkpoint_every_s=args.checkpoint_every,
+        ppo=dataclasses.replace(base.ppo, epochs=args.epochs, minibatch=args.minibatch),
+        task=TaskConfig(push=PushConfig(enabled=args.push)),
+    )
+    trainer = Trainer(cfg, args.out, resume=args.resume)
+    row = trainer.run(max_seconds=args.max_minutes * 60 if args.max_minutes else None, progress=not args.quiet)
+    print(f"{args.out}: {trainer.samples:,} samples in {trainer.wall / 60:.1f} min, "
+          f"episode length {row.get('episode_length', float('nan')):.0f} steps")
+    return 0
+
+
+def cmd_eval_expert(args: argparse.Namespace) -> int:
+    from pdp.expert.evaluate import evaluate_expert, format_result
+
+    result = evaluate_expert(args.checkpoint, episodes=args.episodes, action_noise=args.action_noise,
+                             push_fraction=args.push_fraction, seed=args.seed, clips=args.clips)
+    print(format_result(result))
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="pdp", description="PDP Sandbox offline pipeline.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -100,6 +136,34 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="output file")
     s.set_defaults(func=cmd_export)
 
+    s = sub.add_parser("train-expert", help="train a tracking expert with PPO (resumable)")
+    s.add_argument("--clips", nargs="+", required=True, help="library clips the expert tracks")
+    s.add_argument("--out", required=True, help="run folder (checkpoint.pt, expert.pt, log.csv)")
+    s.add_argument("--resume", action="store_true", help="continue the run in --out exactly where it stopped")
+    s.add_argument("--samples", type=float, default=20e6, help="total environment steps")
+    s.add_argument("--max-minutes", type=float, help="stop this sitting after this long (resume later)")
+    s.add_argument("--envs", type=int, default=64, help="environments stepped together")
+    s.add_argument("--steps", type=int, default=64, help="steps per env per PPO iteration")
+    s.add_argument("--epochs", type=int, default=5, help="PPO epochs per iteration")
+    s.add_argument("--minibatch", type=int, default=1024, help="PPO minibatch size")
+    s.add_argument("--min-std", type=float, default=0.2, help="floor of the exploration noise (action units)")
+    s.add_argument("--push", action="store_true", help="random pelvis pushes (the perturbation expert)")
+    s.add_argument("--threads", type=int, default=2, help="threads stepping the envs")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--checkpoint-every", type=float, default=180.0, help="seconds between checkpoints")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=cmd_train_expert)
+
+    s = sub.add_parser("eval-expert", help="success rate and tracking errors of an expert")
+    s.add_argument("checkpoint", help="expert.pt (or a run folder)")
+    s.add_argument("--episodes", type=int, default=100)
+    s.add_argument("--action-noise", type=float, default=0.0, help="Gaussian noise on the actions (action units)")
+    s.add_argument("--push-fraction", type=float, default=0.0, help="one random push of F x body weight per episode")
+    s.add_argument("--clips", nargs="+", help="evaluate on these clips (default: the expert's)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--json", metavar="OUT", help="also write the result as JSON")
+    s.set_defaults(func=cmd_eval_expert)
+
     s = sub.add_parser("bench", help="benchmarks")
     bench = s.add_subparsers(dest="what", required=True)
     b = bench.add_parser("env", help="control steps/s of one env and raw mj_step/s, one core")
@@ -113,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ClipError, OSError) as e:
+    except (ClipError, CheckpointError, OSError) as e:
         print(f"pdp {args.command}: error: {e}", file=sys.stderr)
         return 2
 

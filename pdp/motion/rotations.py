@@ -74,3 +74,23 @@ def align(a: np.ndarray, b: np.ndarray) -> Rotation:
     axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
     r = Rotation.from_rotvec(axis * angle[:, None])
     return r if len(r) > 1 else r[0]
+
+
+def quat_to_mat(q: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotation matrices of (..., 4) unit quaternions (w, x, y, z); plain numpy,
+    for batched observation code where scipy's object overhead matters."""
+    w, x, y, z = np.moveaxis(np.asarray(q, dtype=np.float64), -1, 0)
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)
+
+
+def heading_mat(q: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotation about z by the heading (yaw of the body x axis) of (..., 4) wxyz."""
+    r = quat_to_mat(q)
+    yaw_ = np.arctan2(r[..., 1, 0], r[..., 0, 0])
+    c, s = np.cos(yaw_), np.sin(yaw_)
+    zero, one = np.zeros_like(c), np.ones_like(c)
+    return np.stack([np.stack([c, -s, zero], -1), np.stack([s, c, zero], -1), np.stack([zero, zero, one], -1)], -2)

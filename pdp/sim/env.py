@@ -82,6 +82,10 @@ class HumanoidEnv:
         """(15, 3) world body positions, BODY_NAMES order."""
         return self.data.xpos[self.ids.bodies].copy()
 
+    def com(self) -> np.ndarray:
+        """(3,) world centre of mass of the character."""
+        return self.data.subtree_com[self.ids.root].copy()
+
     @property
     def pelvis_height(self) -> float:
         return float(self.data.xpos[self.ids.root, 2])
@@ -148,6 +152,10 @@ class HumanoidEnv:
             n -= k
         if n:
             mujoco.mj_step(self.model, self.data, nstep=n)
+        # mj_step leaves body poses at the start of its last step; refresh them (and the
+        # centre of mass) so that body_pos() and com() describe the state in qpos.
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_comPos(self.model, self.data)
 
     def contacts(self) -> list[FootContact]:
         """Feet touching the floor now (one entry per contact point)."""

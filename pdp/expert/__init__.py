@@ -1,0 +1,1 @@
+"""Expert tracking policies trained with PPO."""

@@ -1,0 +1,162 @@
+"""PPO pieces, each a small function: the actor-critic, GAE, the losses and the update.
+
+The observation normalizer is a module inside the actor-critic, so a saved policy carries
+its own statistics (no env wrapper to forget at evaluation time).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import torch
+from torch import nn
+
+
+class RunningNorm(nn.Module):
+    """Per-feature running mean and variance; ``forward`` standardizes and clips to +-5."""
+
+    def __init__(self, size: int, clip: float = 5.0) -> None:
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(size, dtype=torch.float64))
+        self.register_buffer("var", torch.ones(size, dtype=torch.float64))
+        self.register_buffer("count", torch.tensor(1e-4, dtype=torch.float64))
+        self.clip = clip
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        """Merge a batch (B, D) into the statistics (parallel Welford)."""
+        x = x.to(torch.float64)
+        b_mean, b_var, b_count = x.mean(0), x.var(0, unbiased=False), x.shape[0]
+        delta = b_mean - self.mean
+        total = self.count + b_count
+        self.mean += delta * b_count / total
+        m2 = self.var * self.count + b_var * b_count + delta**2 * self.count * b_count / total
+        self.var.copy_(m2 / total)
+        self.count.copy_(total)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        z = (x - self.mean.to(x.dtype)) / torch.sqrt(self.var.to(x.dtype) + 1e-8)
+        return z.clamp(-self.clip, self.clip)
+
+
+def mlp(sizes: list[int]) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 1):
+        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
+        if i < len(sizes) - 2:
+            layers.append(nn.ELU())
+    return nn.Sequential(*layers)
+
+
+class ActorCritic(nn.Module):
+    """Gaussian actor and value critic, separate MLPs over the normalized observation."""
+
+    def __init__(self, obs_size: int, act_size: int, hidden: tuple[int, ...] = (256, 256),
+                 log_std_init: float = -1.2, log_std_min: float = -2.0) -> None:
+        super().__init__()
+        self.obs_norm = RunningNorm(obs_size)
+        self.actor = mlp([obs_size, *hidden, act_size])
+        self.critic = mlp([obs_size, *hidden, 1])
+        self.log_std = nn.Parameter(torch.full((act_size,), float(log_std_init)))
+        self.log_std_min = log_std_min
+        with torch.no_grad():  # start near the reference: small initial actions
+            self.actor[-1].weight.mul_(0.01)
+            self.actor[-1].bias.zero_()
+
+    def std(self) -> torch.Tensor:
+        return self.log_std.clamp(min=self.log_std_min).exp()
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        z = self.obs_norm(obs)
+        return self.actor(z), self.critic(z).squeeze(-1)
+
+    def act(self, obs: torch.Tensor) -> torch.Tensor:
+        """The deterministic action (the Gaussian's mean)."""
+        return self.actor(self.obs_norm(obs))
+
+    def distribution(self, mean: torch.Tensor) -> torch.distributions.Normal:
+        return torch.distributions.Normal(mean, self.std().expand_as(mean))
+
+
+# ----------------------------------------------------------------------------- returns
+def gae(rewards: np.ndarray, values: np.ndarray, next_values: np.ndarray, terminated: np.ndarray,
+        done: np.ndarray, gamma: float, lam: float) -> tuple[np.ndarray, np.ndarray]:
+    """Generalized advantage estimation over a (T, N) rollout.
+
+    ``next_values[t]`` is V of the state after step t (the final observation's value where the
+    episode was truncated); ``terminated`` cuts the bootstrap, ``done`` (terminated or
+    truncated) cuts the recursion. Returns (advantages, returns), each (T, N).
+    """
+    t_len = len(rewards)
+    adv = np.zeros_like(rewards)
+    last = np.zeros_like(rewards[0])
+    for t in reversed(range(t_len)):
+        delta = rewards[t] + gamma * next_values[t] * (1.0 - terminated[t]) - values[t]
+        last = delta + gamma * lam * (1.0 - done[t]) * last
+        adv[t] = last
+    return adv, adv + values
+
+
+def normalize(adv: torch.Tensor) -> torch.Tensor:
+    return (adv - adv.mean()) / (adv.std() + 1e-8)
+
+
+def clipped_policy_loss(logp: torch.Tensor, old_logp: torch.Tensor, adv: torch.Tensor, clip: float) -> torch.Tensor:
+    """PPO's clipped surrogate, to minimize."""
+    ratio = torch.exp(logp - old_logp)
+    return -torch.min(ratio * adv, ratio.clamp(1 - clip, 1 + clip) * adv).mean()
+
+
+def value_loss(values: torch.Tensor, returns: torch.Tensor) -> torch.Tensor:
+    return 0.5 * ((values - returns) ** 2).mean()
+
+
+def entropy(dist: torch.distributions.Normal) -> torch.Tensor:
+    return dist.entropy().sum(-1).mean()
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    epochs: int = 5
+    minibatch: int = 1024
+    clip: float = 0.2
+    value_coef: float = 1.0
+    entropy_coef: float = 0.0
+    max_grad_norm: float = 1.0
+    gamma: float = 0.95
+    lam: float = 0.95
+    lr: float = 3e-4
+
+
+def update(model: ActorCritic, optimizer: torch.optim.Optimizer, batch: dict[str, torch.Tensor],
+           cfg: PPOConfig, generator: torch.Generator) -> dict[str, float]:
+    """PPO epochs over one rollout batch (flat tensors: obs, actions, logp, adv, returns)."""
+    n = len(batch["obs"])
+    stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clip_frac": 0.0}
+    steps = 0
+    for _ in range(cfg.epochs):
+        perm = torch.randperm(n, generator=generator)
+        for k in range(0, n, cfg.minibatch):
+            idx = perm[k : k + cfg.minibatch]
+            mean, values = model(batch["obs"][idx])
+            dist = model.distribution(mean)
+            logp = dist.log_prob(batch["actions"][idx]).sum(-1)
+            adv = normalize(batch["adv"][idx])
+            pl = clipped_policy_loss(logp, batch["logp"][idx], adv, cfg.clip)
+            vl = value_loss(values, batch["returns"][idx])
+            ent = entropy(dist)
+            loss = pl + cfg.value_coef * vl - cfg.entropy_coef * ent
+            optimizer.zero_grad()
+            loss.backward()
+            nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
+            optimizer.step()
+            with torch.no_grad():
+                log_ratio = logp - batch["logp"][idx]
+                stats["approx_kl"] += float(((log_ratio.exp() - 1) - log_ratio).mean())
+                stats["clip_frac"] += float(((log_ratio.exp() - 1).abs() > cfg.clip).float().mean())
+            stats["policy_loss"] += pl.item()
+            stats["value_loss"] += vl.item()
+            stats["entropy"] += ent.item()
+            steps += 1
+    return {k: v / max(1, steps) for k, v in stats.items()}

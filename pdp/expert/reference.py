@@ -1,0 +1,74 @@
+"""Reference motions precomputed on the control grid, so a rollout step only indexes arrays.
+
+Episodes start on the control grid (reference state initialization at frame ``j``), and step
+``k`` of an episode reads frame ``j + k``. A cyclic clip's table runs past its end (the loop
+carried on by the clip's cycle transform) for ``horizon_s`` seconds plus the look-ahead; a
+one-shot clip's episodes end with the clip.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+
+from pdp.character import END_EFFECTORS, BODY_NAMES
+from pdp.motion.clip import MotionClip
+from pdp.motion.kinematics import ForwardKinematics
+
+EE_INDEX = np.array([BODY_NAMES.index(n) for n in END_EFFECTORS])
+
+
+@dataclasses.dataclass
+class ReferenceTable:
+    """One clip sampled every ``dt`` seconds.
+
+    Attributes:
+        qpos: (F, 35) reference qpos.  qvel: (F, 34).  body_pos: (F, 15, 3) world.
+        com: (F, 3) centre of mass.  com_vel: (F, 3).  phase: (F,) in [0, 1).
+        num_starts: episodes start at frames [0, num_starts).
+        max_steps: (num_starts,) steps an episode from each start may run.
+    """
+
+    name: str
+    dt: float
+    loop: bool
+    qpos: np.ndarray
+    qvel: np.ndarray
+    body_pos: np.ndarray
+    com: np.ndarray
+    com_vel: np.ndarray
+    phase: np.ndarray
+    num_starts: int
+    max_steps: np.ndarray
+
+    @classmethod
+    def build(cls, clip: MotionClip, dt: float, *, horizon_s: float = 10.0, lookahead: int = 4) -> "ReferenceTable":
+        clip_steps = max(1, int(round(clip.duration / dt)))
+        if clip.loop:
+            horizon = int(round(horizon_s / dt))
+            num_starts = clip_steps
+            frames = num_starts + horizon + lookahead + 1
+            max_steps = np.full(num_starts, horizon)
+        else:
+            # Start anywhere but the last 0.5 s; the episode ends at the clip's end.
+            num_starts = max(1, clip_steps - int(round(0.5 / dt)))
+            frames = clip_steps + lookahead + 1
+            max_steps = clip_steps - np.arange(num_starts)
+        t = np.arange(frames) * dt
+        qpos = clip.sample_qpos(t)
+        qvel = clip.sample_qvel(t)
+        fk = ForwardKinematics()
+        body_pos, com = [], []
+        for q in qpos:
+            fk.data.qpos[:] = q
+            mujoco.mj_kinematics(fk.model, fk.data)
+            mujoco.mj_comPos(fk.model, fk.data)
+            body_pos.append(fk.data.xpos[fk.ids.bodies].copy())
+            com.append(fk.data.subtree_com[fk.ids.root].copy())
+        com = np.array(com)
+        phase = (t % clip.duration) / clip.duration if clip.loop else np.minimum(t / clip.duration, 1.0)
+        return cls(name=clip.name, dt=dt, loop=clip.loop, qpos=qpos, qvel=qvel, body_pos=np.array(body_pos),
+                   com=com, com_vel=np.gradient(com, dt, axis=0), phase=phase, num_starts=num_starts,
+                   max_steps=max_steps.astype(int))

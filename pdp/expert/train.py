@@ -1,0 +1,248 @@
+"""Training an expert: PPO on the tracking task, with logs, periodic checkpoints and resume.
+
+A run lives in one folder: ``checkpoint.pt`` (everything needed to continue exactly: model,
+optimizer, normalizer, RNG and env states, counters), ``expert.pt`` (the policy alone, what
+evaluation, collection and the sandbox load) and ``log.csv`` (one row per iteration).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from pdp.character import NUM_JOINTS
+from pdp.expert import ppo
+from pdp.expert.checkpoint import expert_payload, load_checkpoint, save_atomic
+from pdp.expert.reference import ReferenceTable
+from pdp.expert.task import RewardWeights
+from pdp.expert.vecenv import PushConfig, TaskConfig, VecTrackingEnv
+from pdp.motion.library import MotionLibrary
+
+
+@dataclasses.dataclass(frozen=True)
+class ExpertConfig:
+    """An expert's training run."""
+
+    clips: tuple[str, ...] = ("walk",)
+    """Library clips the expert tracks."""
+    num_envs: int = 64
+    """Environments stepped together."""
+    steps_per_iter: int = 64
+    """Control steps per env per PPO iteration."""
+    total_samples: int = 20_000_000
+    """Stop after this many environment steps."""
+    hidden: tuple[int, ...] = (256, 256)
+    log_std_init: float = -1.2
+    min_std: float = 0.2
+    """Floor of the exploration noise (policy action units; x action_scale = rad). The expert
+    trains under at least the noise that data collection adds, so it stays up under it."""
+    ppo: ppo.PPOConfig = ppo.PPOConfig()
+    task: TaskConfig = TaskConfig()
+    threads: int = 2
+    seed: int = 0
+    checkpoint_every_s: float = 180.0
+
+    def __post_init__(self) -> None:
+        if not self.clips:
+            raise ValueError("clips: name at least one clip")
+        for field in ("num_envs", "steps_per_iter", "total_samples", "threads"):
+            if getattr(self, field) < 1:
+                raise ValueError(f"{field} must be >= 1, got {getattr(self, field)}")
+        if not self.min_std > 0:
+            raise ValueError(f"min_std must be positive, got {self.min_std}")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ExpertConfig":
+        d = dict(d)
+        d["ppo"] = ppo.PPOConfig(**d["ppo"])
+        t = dict(d["task"])
+        t["rewards"] = RewardWeights(**t["rewards"])
+        p = dict(t["push"])
+        t["push"] = PushConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in p.items()})
+        d["task"] = TaskConfig(**t)
+        d["clips"], d["hidden"] = tuple(d["clips"]), tuple(d["hidden"])
+        return cls(**d)
+
+
+def build_tables(clips: tuple[str, ...], dt: float, horizon_s: float) -> list[ReferenceTable]:
+    lib = MotionLibrary.default()
+    return [ReferenceTable.build(lib.get(c), dt, horizon_s=horizon_s) for c in clips]
+
+
+def build_model(cfg: ExpertConfig, obs_size: int) -> ppo.ActorCritic:
+    return ppo.ActorCritic(obs_size, NUM_JOINTS, cfg.hidden, cfg.log_std_init, float(np.log(cfg.min_std)))
+
+
+class Trainer:
+    """One expert's PPO run; ``run`` trains until ``total_samples`` or ``max_seconds``."""
+
+    def __init__(self, cfg: ExpertConfig, out: str | Path, *, resume: bool = False) -> None:
+        self.cfg, self.out = cfg, Path(out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        torch.manual_seed(cfg.seed)
+        self.venv = VecTrackingEnv(build_tables(cfg.clips, 1.0 / 30.0, cfg.task.horizon_s), cfg.num_envs,
+                                   config=cfg.task, threads=cfg.threads, seed=cfg.seed)
+        self.model = build_model(cfg, self.venv.obs_size)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.ppo.lr)
+        self.generator = torch.Generator().manual_seed(cfg.seed)
+        self.iteration, self.samples, self.wall = 0, 0, 0.0
+        self.episode_return = np.zeros(cfg.num_envs)
+        self.episode_length = np.zeros(cfg.num_envs, dtype=int)
+        self.finished: list[tuple[float, int]] = []
+        self.obs = self.venv.observe()
+        if resume and (self.out / "checkpoint.pt").exists():
+            self._load(self.out / "checkpoint.pt")
+
+    # ----------------------------------------------------------------------------- state
+    def state(self) -> dict:
+        return {
+            "format": "pdp-expert-run", "version": 1, "config": self.cfg.to_dict(),
+            "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+            "generator": self.generator.get_state(), "torch_rng": torch.get_rng_state(),
+            "venv": _to_torch(self.venv.get_state()), "obs": torch.from_numpy(self.obs),
+            "iteration": self.iteration, "samples": self.samples, "wall": self.wall,
+            "episode_return": torch.from_numpy(self.episode_return),
+            "episode_length": torch.from_numpy(self.episode_length),
+        }
+
+    def _load(self, path: Path) -> None:
+        ck = load_checkpoint(path, expect="pdp-expert-run")
+        if ck["config"] != self.cfg.to_dict():
+            raise ValueError(f"{path}: the run was started with another configuration; use a new --out or the same flags")
+        self.model.load_state_dict(ck["model"])
+        self.optimizer.load_state_dict(ck["optimizer"])
+        self.generator.set_state(ck["generator"])
+        torch.set_rng_state(ck["torch_rng"])
+        self.venv.set_state(_to_numpy(ck["venv"]))
+        self.obs = ck["obs"].numpy()
+        self.iteration, self.samples, self.wall = ck["iteration"], ck["samples"], ck["wall"]
+        self.episode_return = ck["episode_return"].numpy().copy()
+        self.episode_length = ck["episode_length"].numpy().copy()
+
+    def save(self) -> None:
+        save_atomic(self.state(), self.out / "checkpoint.pt")
+        save_atomic(expert_payload(self.model, self.cfg, self.venv.obs_size,
+                                   {"samples": self.samples, "wall_s": self.wall, "iteration": self.iteration}),
+                    self.out / "expert.pt")
+
+    # ----------------------------------------------------------------------------- loop
+    def collect(self) -> dict[str, np.ndarray]:
+        """One rollout of steps_per_iter steps in every env."""
+        t_len, n = self.cfg.steps_per_iter, self.cfg.num_envs
+        buf = {k: [] for k in ("obs", "actions", "logp", "values", "rewards", "next_values", "terminated", "done")}
+        terms_sum: dict[str, float] = {}
+        self.model.obs_norm.update(torch.from_numpy(self.obs))
+        for _ in range(t_len):
+            obs_t = torch.from_numpy(self.obs)
+            with torch.no_grad():
+                mean, value = self.model(obs_t)
+                dist = self.model.distribution(mean)
+                action = mean + dist.stddev * torch.randn(mean.shape, generator=self.generator)
+                logp = dist.log_prob(action).sum(-1)
+            r = self.venv.step(action.numpy())
+            done = r.terminated | r.truncated
+            with torch.no_grad():
+                next_value = self.model(torch.from_numpy(r.final_obs))[1].numpy()
+            for k, v in zip(buf, (self.obs, action.numpy(), logp.numpy(), value.numpy(), r.reward,
+                                  next_value, r.terminated.astype(np.float64), done.astype(np.float64))):
+                buf[k].append(v)
+            for name, v in r.terms.items():
+                terms_sum[name] = terms_sum.get(name, 0.0) + float(v.mean())
+            self.episode_return += r.reward
+            self.episode_length += 1
+            for i in np.flatnonzero(done):
+                self.finished.append((float(self.episode_return[i]), int(self.episode_length[i])))
+            self.episode_return[done] = 0.0
+            self.episode_length[done] = 0
+            self.obs = r.obs
+        out = {k: np.stack(v) for k, v in buf.items()}
+        out["terms"] = {k: v / t_len for k, v in terms_sum.items()}
+        return out
+
+    def iterate(self) -> dict[str, float]:
+        start = time.perf_counter()
+        roll = self.collect()
+        adv, ret = ppo.gae(roll["rewards"], roll["values"], roll["next_values"], roll["terminated"], roll["done"],
+                           self.cfg.ppo.gamma, self.cfg.ppo.lam)
+        flat = lambda a: torch.as_tensor(a.reshape(-1, *a.shape[2:]), dtype=torch.float32)  # noqa: E731
+        batch = {"obs": flat(roll["obs"]), "actions": flat(roll["actions"]), "logp": flat(roll["logp"]),
+                 "adv": flat(adv), "returns": flat(ret)}
+        stats = ppo.update(self.model, self.optimizer, batch, self.cfg.ppo, self.generator)
+        self.iteration += 1
+        self.samples += self.cfg.num_envs * self.cfg.steps_per_iter
+        self.wall += time.perf_counter() - start
+        recent = self.finished[-200:]
+        row = {"iteration": self.iteration, "samples": self.samples, "wall_s": round(self.wall, 2),
+               "reward": float(roll["rewards"].mean()),
+               "episode_return": float(np.mean([r for r, _ in recent])) if recent else float("nan"),
+               "episode_length": float(np.mean([n for _, n in recent])) if recent else float("nan"),
+               "std": self.model.std().mean().item(), **stats,
+               **{f"reward_{k}": v for k, v in roll["terms"].items()}}
+        self.finished = recent
+        return row
+
+    def run(self, *, max_seconds: float | None = None, progress: bool = True) -> dict[str, float]:
+        torch.set_num_threads(1)  # MuJoCo's threads need the cores during rollouts
+        log = self.out / "log.csv"
+        pbar = None
+        if progress:
+            from tqdm import tqdm
+
+            pbar = tqdm(total=self.cfg.total_samples, initial=self.samples, unit="samples", unit_scale=True)
+        session_start = time.perf_counter()
+        last_save = time.perf_counter()
+        row: dict[str, float] = {}
+        try:
+            while self.samples < self.cfg.total_samples:
+                row = self.iterate()
+                _append_csv(log, row)
+                if pbar is not None:
+                    pbar.update(self.cfg.num_envs * self.cfg.steps_per_iter)
+                    pbar.set_postfix(reward=f"{row['reward']:.3f}", ep_len=f"{row['episode_length']:.0f}")
+                if time.perf_counter() - last_save > self.cfg.checkpoint_every_s:
+                    self.save()
+                    last_save = time.perf_counter()
+                if max_seconds is not None and time.perf_counter() - session_start > max_seconds:
+                    break
+        finally:
+            self.save()
+            if pbar is not None:
+                pbar.close()
+            self.venv.close()
+        return row
+
+
+def _append_csv(path: Path, row: dict) -> None:
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(row))
+        if new:
+            w.writeheader()
+        w.writerow(row)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _to_torch(tree):
+    if isinstance(tree, dict):
+        return {k: _to_torch(v) for k, v in tree.items()}
+    if isinstance(tree, np.ndarray):
+        return torch.from_numpy(tree.copy())
+    return tree
+
+
+def _to_numpy(tree):
+    if isinstance(tree, dict):
+        return {k: _to_numpy(v) for k, v in tree.items()}
+    if isinstance(tree, torch.Tensor):
+        return tree.numpy()
+    return tree

@@ -1,0 +1,211 @@
+"""Many tracking environments stepped together, across threads (mj_step releases the GIL).
+
+The action of each env is the policy's output ``a`` (28,); the PD targets are the next
+reference pose plus ``action_scale * a`` (a residual around the reference: the policy starts
+out tracking, so learning takes minutes, not hours).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+from pdp.character import TOTAL_MASS
+from pdp.expert.reference import ReferenceTable
+from pdp.expert import task
+from pdp.sim.env import GRAVITY, EnvConfig, HumanoidEnv
+
+
+@dataclasses.dataclass(frozen=True)
+class PushConfig:
+    """Random horizontal pelvis pushes during episodes (the perturbation expert)."""
+
+    enabled: bool = False
+    fraction: tuple[float, float] = (0.075, 0.15)
+    """Push magnitude range, fraction of body weight."""
+    duration: tuple[float, float] = (0.2, 0.4)
+    """Push duration range (s)."""
+    interval: tuple[float, float] = (1.5, 3.5)
+    """Seconds between pushes."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskConfig:
+    action_scale: float = 0.5
+    """PD target = reference + action_scale * action (rad)."""
+    horizon_s: float = 10.0
+    """Episode length for cyclic clips (s); one-shot clips end with the clip."""
+    terminate_distance: float = 0.5
+    """End an episode when any body is this far (m) from its reference."""
+    rewards: task.RewardWeights = task.RewardWeights()
+    push: PushConfig = PushConfig()
+
+
+@dataclasses.dataclass
+class StepResult:
+    obs: np.ndarray  # (N, D) observation after the step (after resets for envs that ended)
+    reward: np.ndarray  # (N,)
+    terminated: np.ndarray  # (N,) bool: failed (no bootstrap)
+    truncated: np.ndarray  # (N,) bool: time limit (bootstrap from final_obs)
+    final_obs: np.ndarray  # (N, D) observation before the reset (valid where done)
+    terms: dict[str, np.ndarray]
+    body_pos: np.ndarray  # (N, 15, 3) bodies after the step, before any reset
+    ref_body_pos: np.ndarray  # (N, 15, 3) their reference
+
+
+class VecTrackingEnv:
+    """N environments tracking reference clips, with reference state initialization."""
+
+    def __init__(self, tables: list[ReferenceTable], num_envs: int, *, config: TaskConfig = TaskConfig(),
+                 env_config: EnvConfig | None = None, threads: int = 2, seed: int = 0) -> None:
+        self.tables = tables
+        self.config = config
+        self.envs = [HumanoidEnv(env_config) for _ in range(num_envs)]
+        self.dt = self.envs[0].config.control_dt
+        for t in tables:
+            if abs(t.dt - self.dt) > 1e-9:
+                raise ValueError(f"reference {t.name} is sampled every {t.dt} s, the env steps {self.dt} s")
+        self.n = num_envs
+        self.rng = np.random.default_rng(seed)
+        self.clip = np.zeros(num_envs, dtype=int)
+        self.start = np.zeros(num_envs, dtype=int)
+        self.step_count = np.zeros(num_envs, dtype=int)
+        self.push_flag = np.zeros(num_envs)
+        self.next_push = np.full(num_envs, np.inf)
+        self.prev_com = np.zeros((num_envs, 3))
+        # All tables end to end, so a batch of reference frames is one fancy index.
+        self._offset = np.cumsum([0] + [len(t.qpos) for t in tables[:-1]])
+        self._cat = {f: np.concatenate([getattr(t, f) for t in tables])
+                     for f in ("qpos", "qvel", "body_pos", "com_vel", "phase")}
+        self._max_steps = [t.max_steps for t in tables]
+        self._weights = np.array([t.num_starts for t in tables], dtype=float)
+        self._weights /= self._weights.sum()
+        self._pool = ThreadPoolExecutor(threads) if threads > 1 else None
+        self._chunks = np.array_split(np.arange(num_envs), max(1, threads))
+        self.reset(np.ones(num_envs, dtype=bool))
+
+    @property
+    def obs_size(self) -> int:
+        return task.observation_size(len(task.LOOKAHEAD), self.config.push.enabled)
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
+
+    # ----------------------------------------------------------------------------- resets
+    def reset(self, mask: np.ndarray, *, clip: np.ndarray | None = None, start: np.ndarray | None = None) -> None:
+        """Restart the envs in ``mask`` at random (or given) clips and start frames."""
+        for i in np.flatnonzero(mask):
+            c = int(self.rng.choice(len(self.tables), p=self._weights)) if clip is None else int(clip[i])
+            table = self.tables[c]
+            j = int(self.rng.integers(table.num_starts)) if start is None else int(start[i])
+            self.clip[i], self.start[i], self.step_count[i] = c, j, 0
+            self.envs[i].reset_to(table.qpos[j], table.qvel[j])
+            self.prev_com[i] = self.envs[i].com()
+            self.push_flag[i] = 0.0
+            self.next_push[i] = self._draw_push_time() if self.config.push.enabled else np.inf
+
+    def _draw_push_time(self) -> float:
+        return float(self.rng.uniform(*self.config.push.interval))
+
+    # ----------------------------------------------------------------------------- state
+    def _ref(self, field: str, offset: int = 0) -> np.ndarray:
+        """The reference ``field`` of every env at ``offset`` steps from now."""
+        return self._cat[field][self._offset[self.clip] + self.start + self.step_count + offset]
+
+    def _sim(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        qpos = np.stack([e.data.qpos for e in self.envs])
+        qvel = np.stack([e.data.qvel for e in self.envs])
+        body = np.stack([e.data.xpos[e.ids.bodies] for e in self.envs])
+        return qpos, qvel, body
+
+    def observe(self) -> np.ndarray:
+        qpos, qvel, body = self._sim()
+        ref_q = np.stack([self._ref("qpos", k) for k in task.LOOKAHEAD], axis=1)
+        ref_b = np.stack([self._ref("body_pos", k) for k in task.LOOKAHEAD], axis=1)
+        phase = self._ref("phase")
+        flag = self.push_flag if self.config.push.enabled else None
+        return task.observation(qpos, qvel, body, ref_q, ref_b, phase, flag)
+
+    def reference_body_pos(self) -> np.ndarray:
+        return self._ref("body_pos")
+
+    # ----------------------------------------------------------------------------- step
+    def _step_chunk(self, idx: np.ndarray, targets: np.ndarray) -> None:
+        for i in idx:
+            self.envs[i].step(targets[i])
+
+    def _apply_pushes(self) -> None:
+        cfg = self.config.push
+        t = self.step_count * self.dt
+        for i in np.flatnonzero(t >= self.next_push):
+            env = self.envs[i]
+            angle = self.rng.uniform(-np.pi, np.pi)
+            frac = self.rng.uniform(*cfg.fraction)
+            dur = self.rng.uniform(*cfg.duration)
+            env.push(frac * TOTAL_MASS * GRAVITY * np.array([np.cos(angle), np.sin(angle)]), dur)
+            self.next_push[i] = t[i] + dur + self._draw_push_time()
+
+    def step(self, actions: np.ndarray) -> StepResult:
+        actions = np.asarray(actions, dtype=np.float64)
+        targets = self._ref("qpos", 1)[:, 7:] + self.config.action_scale * actions
+        if self.config.push.enabled:
+            self._apply_pushes()
+        if self._pool is None:
+            self._step_chunk(np.arange(self.n), targets)
+        else:
+            list(self._pool.map(lambda idx: self._step_chunk(idx, targets), self._chunks))
+        self.step_count += 1
+        pushing = np.array([e.pushing for e in self.envs])
+        self.push_flag = np.where(pushing, 1.0, self.push_flag * task.PUSH_DECAY)
+        qpos, qvel, body = self._sim()
+        com = np.stack([e.data.subtree_com[e.ids.root] for e in self.envs])
+        com_vel = (com - self.prev_com) / self.dt
+        self.prev_com = com
+        reward, terms = task.tracking_reward(self.config.rewards, qpos, qvel, body, com_vel, self._ref("qpos"),
+                                             self._ref("qvel"), self._ref("body_pos"), self._ref("com_vel"))
+        ref_body = self._ref("body_pos")
+        _, max_dist = task.body_distance(body, ref_body)
+        terminated = max_dist > self.config.terminate_distance
+        limit = np.array([self._max_steps[c][j] for c, j in zip(self.clip, self.start)])
+        truncated = ~terminated & (self.step_count >= limit)
+        done = terminated | truncated
+        final_obs = self.observe()
+        if done.any():
+            self.reset(done)
+            obs = self.observe()
+        else:
+            obs = final_obs
+        return StepResult(obs, reward, terminated, truncated, final_obs, terms, body, ref_body)
+
+    # ----------------------------------------------------------------------------- snapshot
+    def get_state(self) -> dict:
+        """Everything needed to continue these envs exactly (for --resume)."""
+        envs = [{"qpos": e.data.qpos.copy(), "qvel": e.data.qvel.copy(), "act": e.data.act.copy(),
+                 "ctrl": e.data.ctrl.copy(), "warm": e.data.qacc_warmstart.copy(), "time": float(e.data.time),
+                 "push_force": e._push_force.copy(), "push_left": int(e._push_left)} for e in self.envs]
+        return {
+            "envs": {k: np.stack([np.asarray(s[k]) for s in envs]) for k in envs[0]},
+            "clip": self.clip.copy(), "start": self.start.copy(), "step_count": self.step_count.copy(),
+            "push_flag": self.push_flag.copy(), "next_push": self.next_push.copy(), "prev_com": self.prev_com.copy(),
+            "rng": json.dumps(self.rng.bit_generator.state),
+        }
+
+    def set_state(self, state: dict) -> None:
+        import mujoco
+
+        for i, e in enumerate(self.envs):
+            s = {k: np.asarray(v[i]) for k, v in state["envs"].items()}
+            e.data.qpos[:], e.data.qvel[:], e.data.ctrl[:] = s["qpos"], s["qvel"], s["ctrl"]
+            if e.data.act.size:
+                e.data.act[:] = s["act"]
+            e.data.time = float(s["time"])
+            e._push_force, e._push_left = s["push_force"].astype(float), int(s["push_left"])
+            mujoco.mj_forward(e.model, e.data)
+            e.data.qacc_warmstart[:] = s["warm"]
+        for k in ("clip", "start", "step_count", "push_flag", "next_push", "prev_com"):
+            setattr(self, k, np.array(state[k]))
+        self.rng.bit_generator.state = json.loads(state["rng"])

@@ -1,0 +1,168 @@
+import numpy as np
+import pytest
+import torch
+
+from pdp.expert import ppo, task
+from pdp.expert.checkpoint import CheckpointError, load_checkpoint
+from pdp.expert.evaluate import evaluate_expert, load_expert
+from pdp.expert.train import ExpertConfig, Trainer
+from pdp.motion.rotations import quat_to_mat
+
+
+# ----------------------------------------------------------------------------- PPO pieces
+def test_gae_by_hand():
+    gamma, lam = 0.9, 0.8
+    r = np.array([[1.0], [2.0], [3.0]])
+    v = np.array([[0.5], [1.0], [1.5]])
+    nv = np.array([[1.0], [1.5], [4.0]])
+    # Step 2 truncated (bootstrap from V(final)=4), no termination.
+    term = np.zeros((3, 1))
+    done = np.array([[0.0], [0.0], [1.0]])
+    adv, ret = ppo.gae(r, v, nv, term, done, gamma, lam)
+    d2 = 3 + 0.9 * 4.0 - 1.5
+    d1 = 2 + 0.9 * 1.5 - 1.0
+    d0 = 1 + 0.9 * 1.0 - 0.5
+    assert adv[2, 0] == pytest.approx(d2)
+    assert adv[1, 0] == pytest.approx(d1 + gamma * lam * d2)
+    assert adv[0, 0] == pytest.approx(d0 + gamma * lam * (d1 + gamma * lam * d2))
+    assert np.allclose(ret, adv + v)
+    # A termination neither bootstraps nor carries the next episode's advantage back.
+    adv_t, _ = ppo.gae(r, v, nv, np.array([[0.0], [1.0], [0.0]]), np.array([[0.0], [1.0], [0.0]]), gamma, lam)
+    assert adv_t[1, 0] == pytest.approx(2 - 1.0)
+
+
+def test_clipped_loss_value_loss_entropy_and_normalization():
+    adv = torch.tensor([1.0, -1.0])
+    old = torch.zeros(2)
+    inside = torch.log(torch.tensor([1.1, 0.9]))
+    assert ppo.clipped_policy_loss(inside, old, adv, 0.2).item() == pytest.approx(-(1.1 - 0.9) / 2)
+    outside = torch.log(torch.tensor([2.0, 0.5]))  # clipped at 1.2 (adv > 0) and at 0.5 (adv < 0 keeps min)
+    assert ppo.clipped_policy_loss(outside, old, adv, 0.2).item() == pytest.approx(-(1.2 - 0.8) / 2)
+    assert ppo.value_loss(torch.tensor([1.0, 3.0]), torch.tensor([0.0, 0.0])).item() == pytest.approx(2.5)
+    dist = torch.distributions.Normal(torch.zeros(1, 3), torch.ones(1, 3))
+    assert ppo.entropy(dist).item() == pytest.approx(3 * 0.5 * np.log(2 * np.pi * np.e))
+    z = ppo.normalize(torch.tensor([1.0, 2.0, 3.0, 4.0]))
+    assert z.mean().item() == pytest.approx(0.0, abs=1e-6) and z.std().item() == pytest.approx(1.0, abs=1e-5)
+
+
+def test_running_norm_matches_the_data_and_lives_in_the_state_dict():
+    norm = ppo.RunningNorm(3)
+    data = torch.randn(1000, 3, generator=torch.Generator().manual_seed(0)) * 4 + 2
+    for chunk in data.split(100):
+        norm.update(chunk)
+    assert torch.allclose(norm.mean.float(), data.mean(0), atol=1e-3)
+    assert torch.allclose(norm.var.float(), data.var(0, unbiased=False), rtol=1e-3)
+    model = ppo.ActorCritic(3, 2)
+    assert {"obs_norm.mean", "obs_norm.var", "obs_norm.count"} <= set(model.state_dict())
+
+
+# ----------------------------------------------------------------------------- task terms
+def test_reward_terms_are_one_when_tracking_perfectly_and_drop_with_error():
+    j = np.zeros((2, 28))
+    assert np.allclose(task.pose_reward(j, j, 2.0), 1.0)
+    off = j.copy()
+    off[:, 0] = 0.5
+    assert np.allclose(task.pose_reward(off, j, 2.0), np.exp(-2.0 * 0.25))
+    assert np.allclose(task.velocity_reward(off, j, 0.1), np.exp(-0.1 * 0.25))
+    ee = np.zeros((2, 5, 3))
+    ee2 = ee.copy()
+    ee2[:, 0, 2] = 0.1
+    assert np.allclose(task.end_effector_reward(ee2, ee, 40.0), np.exp(-40 * 0.01))
+    q = np.tile([1.0, 0, 0, 0], (2, 1))
+    q90 = np.tile([np.cos(np.pi / 4), 0, 0, np.sin(np.pi / 4)], (2, 1))
+    p = np.zeros((2, 3))
+    assert np.allclose(task.root_reward(p, p, q, q, 20, 5), 1.0)
+    assert np.allclose(task.root_reward(p, p + [0.1, 0, 0], q, q90, 20, 5), np.exp(-20 * 0.01 - 5 * (np.pi / 2) ** 2))
+    assert np.allclose(task.com_reward(p, p + [0, 0.2, 0], 10), np.exp(-10 * 0.04))
+
+
+def _world_state(rng, n=3):
+    qpos = np.zeros((n, 35))
+    qpos[:, :3] = rng.normal(size=(n, 3))
+    quat = rng.normal(size=(n, 4))
+    qpos[:, 3:7] = quat / np.linalg.norm(quat, axis=1, keepdims=True)
+    qpos[:, 7:] = rng.normal(size=(n, 28))
+    return qpos, rng.normal(size=(n, 34)), rng.normal(size=(n, 15, 3))
+
+
+def test_observation_is_invariant_to_moving_the_whole_scene_about_z():
+    rng = np.random.default_rng(0)
+    qpos, qvel, body = _world_state(rng)
+    ref_q = np.stack([_world_state(rng)[0] for _ in task.LOOKAHEAD], 1)
+    ref_b = np.stack([_world_state(rng)[2] for _ in task.LOOKAHEAD], 1)
+    phase = np.array([0.1, 0.5, 0.9])
+    obs = task.observation(qpos, qvel, body, ref_q, ref_b, phase)
+    assert obs.shape == (3, task.observation_size())
+    yaw, shift = 1.1, np.array([3.0, -2.0, 0.0])
+    rz = quat_to_mat(np.array([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]))
+    qz = np.array([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)])
+
+    def move(qp, bp):
+        qp = qp.copy()
+        qp[..., :3] = qp[..., :3] @ rz.T + shift
+        w1, v1 = qz[0], qz[1:]
+        w2, v2 = qp[..., 3:4].copy(), qp[..., 4:7].copy()
+        qp[..., 3:4] = w1 * w2 - (v2 @ v1)[..., None]
+        qp[..., 4:7] = w1 * v2 + w2 * v1 + np.cross(v1, v2)
+        return qp, bp @ rz.T + shift
+
+    qpos2, body2 = move(qpos, body)
+    qvel2 = qvel.copy()
+    qvel2[:, :3] = qvel[:, :3] @ rz.T  # world linear velocity turns; local angular velocity does not
+    ref_q2, ref_b2 = move(ref_q, ref_b)
+    obs2 = task.observation(qpos2, qvel2, body2, ref_q2, ref_b2, phase)
+    assert np.allclose(obs, obs2, atol=1e-5)
+
+
+# ----------------------------------------------------------------------------- training
+SMALL = dict(clips=("kick",), num_envs=8, steps_per_iter=16, total_samples=8 * 16 * 3, hidden=(32, 32),
+             threads=2, checkpoint_every_s=1e9, seed=3)
+
+
+def _params(model):
+    return torch.cat([p.detach().flatten() for p in model.state_dict().values() if p.dtype.is_floating_point])
+
+
+def test_a_few_iterations_train_finite_and_the_expert_reloads(tmp_path):
+    cfg = ExpertConfig(**SMALL)
+    trainer = Trainer(cfg, tmp_path / "run")
+    row = trainer.run(progress=False)
+    for key in ("reward", "policy_loss", "value_loss", "reward_pose", "reward_com"):
+        assert np.isfinite(row[key]), key
+    assert (tmp_path / "run" / "log.csv").read_text().count("\n") == 4  # header + 3 iterations
+    model, cfg2 = load_expert(tmp_path / "run" / "expert.pt")
+    assert cfg2 == cfg
+    obs = torch.from_numpy(trainer.obs)
+    assert torch.allclose(model.act(obs), trainer.model.act(obs))
+    r = evaluate_expert(tmp_path / "run", episodes=4, seed=0)
+    assert 0.0 <= r["success_rate"] <= 1.0 and r["episodes"] == 4 and r["mpjpe_mm"] > 0
+
+
+def test_resume_continues_exactly(tmp_path):
+    cfg = ExpertConfig(**SMALL)
+    straight = Trainer(cfg, tmp_path / "a")
+    straight.run(progress=False)
+    interrupted = Trainer(cfg, tmp_path / "b")
+    for _ in range(2):
+        interrupted.iterate()
+    interrupted.save()  # what a periodic checkpoint leaves before a kill
+    interrupted.venv.close()
+    resumed = Trainer(cfg, tmp_path / "b", resume=True)
+    assert resumed.iteration == 2
+    resumed.run(progress=False)
+    assert resumed.samples == straight.samples
+    assert torch.equal(_params(resumed.model), _params(straight.model))
+    with pytest.raises(ValueError, match="another configuration"):
+        Trainer(ExpertConfig(**{**SMALL, "seed": 4}), tmp_path / "b", resume=True)
+
+
+def test_bad_checkpoints_give_clear_errors(tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"\x80\x04 truncated")
+    with pytest.raises(CheckpointError, match="bad.pt: not a readable checkpoint"):
+        load_checkpoint(bad, expect="pdp-expert")
+    torch.save({"format": "something-else"}, tmp_path / "other.pt")
+    with pytest.raises(CheckpointError, match="expected a 'pdp-expert'"):
+        load_expert(tmp_path / "other.pt")
+    with pytest.raises(CheckpointError, match="no such file"):
+        load_expert(tmp_path / "missing.pt")
