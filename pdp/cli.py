@@ -97,7 +97,7 @@ def cmd_train_expert(args: argparse.Namespace) -> int:
         ppo=dataclasses.replace(base.ppo, epochs=args.epochs, minibatch=args.minibatch),
         task=TaskConfig(push=PushConfig(enabled=args.push)),
     )
-    trainer = Trainer(cfg, args.out, resume=args.resume)
+    trainer = Trainer(cfg, args.out, resume=args.resume, init=args.init)
     row = trainer.run(max_seconds=args.max_minutes * 60 if args.max_minutes else None, progress=not args.quiet)
     print(f"{args.out}: {trainer.samples:,} samples in {trainer.wall / 60:.1f} min, "
           f"episode length {row.get('episode_length', float('nan')):.0f} steps")
@@ -140,6 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--clips", nargs="+", required=True, help="library clips the expert tracks")
     s.add_argument("--out", required=True, help="run folder (checkpoint.pt, expert.pt, log.csv)")
     s.add_argument("--resume", action="store_true", help="continue the run in --out exactly where it stopped")
+    s.add_argument("--init", help="start from this expert's weights (e.g. the walk expert for the push expert)")
     s.add_argument("--samples", type=float, default=20e6, help="total environment steps")
     s.add_argument("--max-minutes", type=float, help="stop this sitting after this long (resume later)")
     s.add_argument("--envs", type=int, default=64, help="environments stepped together")

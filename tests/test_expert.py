@@ -166,3 +166,29 @@ def test_bad_checkpoints_give_clear_errors(tmp_path):
         load_expert(tmp_path / "other.pt")
     with pytest.raises(CheckpointError, match="no such file"):
         load_expert(tmp_path / "missing.pt")
+
+
+def test_learning_rate_follows_the_kl():
+    model = ppo.ActorCritic(3, 2)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-4)
+    cfg = ppo.PPOConfig()
+    assert ppo.adapt_learning_rate(opt, 0.05, cfg) == pytest.approx(1e-4 / 1.5)
+    assert ppo.adapt_learning_rate(opt, 0.01, cfg) == pytest.approx(1e-4 / 1.5)  # inside the band: kept
+    assert ppo.adapt_learning_rate(opt, 0.001, cfg) == pytest.approx(1e-4)
+    assert opt.param_groups[0]["lr"] == pytest.approx(1e-4)
+
+
+def test_warm_start_adds_the_push_flag_without_changing_the_actions(tmp_path):
+    cfg = ExpertConfig(**SMALL)
+    Trainer(cfg, tmp_path / "walk").run(progress=False)
+    from pdp.expert.vecenv import PushConfig, TaskConfig
+
+    push_cfg = ExpertConfig(**{**SMALL, "task": TaskConfig(push=PushConfig(enabled=True))})
+    pushed = Trainer(push_cfg, tmp_path / "push", init=tmp_path / "walk")
+    src, _ = load_expert(tmp_path / "walk")
+    obs = torch.from_numpy(pushed.obs)
+    assert obs.shape[1] == src.obs_norm.mean.shape[0] + 1
+    assert torch.allclose(pushed.model.act(obs), src.act(obs[:, :-1]), atol=1e-5)
+    obs[:, -1] = 1.0  # the flag changes nothing until the expert learns to use it
+    assert torch.allclose(pushed.model.act(obs), src.act(obs[:, :-1]), atol=1e-5)
+    pushed.venv.close()

@@ -3,7 +3,8 @@
 An episode runs the clip's full length from its start time (cyclic clips: 10 s of looping)
 with the expert's deterministic action (plus optional Gaussian action noise, and optionally
 one random horizontal pelvis push). It fails when the mean distance between the bodies and
-their reference exceeds 0.5 m at any step (the PHC criterion). Errors are averaged over the
+their reference exceeds 0.5 m at any step (the PHC criterion); it survives when the pelvis
+never drops below the fall height (0.5 m), the criterion for pushes. Errors are averaged over the
 tracked frames of all episodes, up to a failure: root-relative MPJPE compares body positions
 relative to the pelvis, global MPJPE the world positions (mm).
 """
@@ -69,16 +70,19 @@ def evaluate_expert(path: str | Path, *, episodes: int = 100, action_noise: floa
     push_step = np.full(episodes, -1)
     if push_fraction > 0:
         # One push per episode at a random time, leaving 6 s to recover where the clip allows.
-        latest = np.maximum(1, limit - 180)
-        push_step = np.array([rng.integers(min(30, l), max(min(30, l) + 1, l)) for l in latest])
+        earliest = np.minimum(30, limit - 1)  # 1 s in
+        latest = np.maximum(earliest + 1, limit - 180)
+        push_step = rng.integers(earliest, latest)
         push_angle = rng.uniform(-np.pi, np.pi, episodes)
-    active = np.ones(episodes, dtype=bool)
+    active = np.ones(episodes, dtype=bool)  # still tracking
+    alive = np.ones(episodes, dtype=bool)  # not fallen (runs on after tracking fails)
     failed = np.zeros(episodes, dtype=bool)
+    fell = np.zeros(episodes, dtype=bool)
     err_local, err_global, frames = 0.0, 0.0, 0
     length = np.zeros(episodes, dtype=int)
     obs = venv.observe()
     for step in range(int(limit.max())):
-        for i in np.flatnonzero(active & (push_step == step)):
+        for i in np.flatnonzero(alive & (push_step == step)):
             f = push_fraction * TOTAL_MASS * GRAVITY
             venv.envs[i].push(f * np.array([np.cos(push_angle[i]), np.sin(push_angle[i])]), PUSH_DURATION)
         action = model.act(torch.from_numpy(obs)).numpy()
@@ -96,13 +100,17 @@ def evaluate_expert(path: str | Path, *, episodes: int = 100, action_noise: floa
         err_global += float(glob[tracked].sum())
         frames += int(tracked.sum())
         length += active
+        now_fell = alive & (body[:, 0, 2] < venv.envs[0].config.fall_height)
+        fell |= now_fell
         active &= ~now_failed & (step + 1 < limit)
+        alive &= ~now_fell & (step + 1 < limit)
         obs = result.obs
-        if not active.any():
+        if not alive.any():
             break
     venv.close()
     return {
         "success_rate": float(np.mean(~failed)),
+        "survival_rate": float(np.mean(~fell)),
         "mpjpe_mm": 1000.0 * err_local / max(1, frames),
         "g_mpjpe_mm": 1000.0 * err_global / max(1, frames),
         "episode_length_s": float(length.mean() / 30.0),
@@ -116,7 +124,8 @@ def evaluate_expert(path: str | Path, *, episodes: int = 100, action_noise: floa
 
 
 def format_result(r: dict) -> str:
-    return (f"{', '.join(r['clips'])}: success {100 * r['success_rate']:.1f} % of {r['episodes']} episodes, "
+    return (f"{', '.join(r['clips'])}: success {100 * r['success_rate']:.1f} % of {r['episodes']} episodes "
+            f"(survival {100 * r['survival_rate']:.1f} %), "
             f"MPJPE {r['mpjpe_mm']:.1f} mm (global {r['g_mpjpe_mm']:.1f} mm), "
             f"mean episode {r['episode_length_s']:.2f} s "
             f"(action noise {r['action_noise']}, push {r['push_fraction']})")

@@ -126,7 +126,11 @@ class PPOConfig:
     max_grad_norm: float = 1.0
     gamma: float = 0.95
     lam: float = 0.95
-    lr: float = 3e-4
+    lr: float = 1e-4
+    """Initial learning rate; adapted after each iteration to keep the KL near desired_kl."""
+    desired_kl: float = 0.01
+    """0 disables the adaptation."""
+    lr_range: tuple[float, float] = (1e-5, 1e-3)
 
 
 def update(model: ActorCritic, optimizer: torch.optim.Optimizer, batch: dict[str, torch.Tensor],
@@ -160,3 +164,17 @@ def update(model: ActorCritic, optimizer: torch.optim.Optimizer, batch: dict[str
             stats["entropy"] += ent.item()
             steps += 1
     return {k: v / max(1, steps) for k, v in stats.items()}
+
+
+def adapt_learning_rate(optimizer: torch.optim.Optimizer, kl: float, cfg: PPOConfig) -> float:
+    """Lower the learning rate when the last update moved the policy too far (KL above twice the
+    target), raise it when it barely moved (below half); returns the new rate."""
+    lr = optimizer.param_groups[0]["lr"]
+    if cfg.desired_kl > 0:
+        if kl > 2.0 * cfg.desired_kl:
+            lr = max(cfg.lr_range[0], lr / 1.5)
+        elif kl < 0.5 * cfg.desired_kl:
+            lr = min(cfg.lr_range[1], lr * 1.5)
+        for group in optimizer.param_groups:
+            group["lr"] = lr
+    return lr

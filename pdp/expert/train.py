@@ -63,7 +63,7 @@ class ExpertConfig:
     @classmethod
     def from_dict(cls, d: dict) -> "ExpertConfig":
         d = dict(d)
-        d["ppo"] = ppo.PPOConfig(**d["ppo"])
+        d["ppo"] = ppo.PPOConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d["ppo"].items()})
         t = dict(d["task"])
         t["rewards"] = RewardWeights(**t["rewards"])
         p = dict(t["push"])
@@ -85,7 +85,8 @@ def build_model(cfg: ExpertConfig, obs_size: int) -> ppo.ActorCritic:
 class Trainer:
     """One expert's PPO run; ``run`` trains until ``total_samples`` or ``max_seconds``."""
 
-    def __init__(self, cfg: ExpertConfig, out: str | Path, *, resume: bool = False) -> None:
+    def __init__(self, cfg: ExpertConfig, out: str | Path, *, resume: bool = False,
+                 init: str | Path | None = None) -> None:
         self.cfg, self.out = cfg, Path(out)
         self.out.mkdir(parents=True, exist_ok=True)
         torch.manual_seed(cfg.seed)
@@ -101,6 +102,8 @@ class Trainer:
         self.obs = self.venv.observe()
         if resume and (self.out / "checkpoint.pt").exists():
             self._load(self.out / "checkpoint.pt")
+        elif init is not None:
+            warm_start(self.model, init)
 
     # ----------------------------------------------------------------------------- state
     def state(self) -> dict:
@@ -137,7 +140,7 @@ class Trainer:
     # ----------------------------------------------------------------------------- loop
     def collect(self) -> dict[str, np.ndarray]:
         """One rollout of steps_per_iter steps in every env."""
-        t_len, n = self.cfg.steps_per_iter, self.cfg.num_envs
+        t_len = self.cfg.steps_per_iter
         buf = {k: [] for k in ("obs", "actions", "logp", "values", "rewards", "next_values", "terminated", "done")}
         terms_sum: dict[str, float] = {}
         self.model.obs_norm.update(torch.from_numpy(self.obs))
@@ -170,13 +173,17 @@ class Trainer:
 
     def iterate(self) -> dict[str, float]:
         start = time.perf_counter()
+        torch.set_num_threads(1)  # MuJoCo's threads need the cores during rollouts
         roll = self.collect()
+        rollout_s = time.perf_counter() - start
         adv, ret = ppo.gae(roll["rewards"], roll["values"], roll["next_values"], roll["terminated"], roll["done"],
                            self.cfg.ppo.gamma, self.cfg.ppo.lam)
         flat = lambda a: torch.as_tensor(a.reshape(-1, *a.shape[2:]), dtype=torch.float32)  # noqa: E731
         batch = {"obs": flat(roll["obs"]), "actions": flat(roll["actions"]), "logp": flat(roll["logp"]),
                  "adv": flat(adv), "returns": flat(ret)}
+        torch.set_num_threads(self.cfg.threads)  # the update has the cores to itself
         stats = ppo.update(self.model, self.optimizer, batch, self.cfg.ppo, self.generator)
+        stats["lr"] = ppo.adapt_learning_rate(self.optimizer, stats["approx_kl"], self.cfg.ppo)
         self.iteration += 1
         self.samples += self.cfg.num_envs * self.cfg.steps_per_iter
         self.wall += time.perf_counter() - start
@@ -185,13 +192,13 @@ class Trainer:
                "reward": float(roll["rewards"].mean()),
                "episode_return": float(np.mean([r for r, _ in recent])) if recent else float("nan"),
                "episode_length": float(np.mean([n for _, n in recent])) if recent else float("nan"),
-               "std": self.model.std().mean().item(), **stats,
+               "std": self.model.std().mean().item(), "rollout_s": round(rollout_s, 3),
+               "update_s": round(time.perf_counter() - start - rollout_s, 3), **stats,
                **{f"reward_{k}": v for k, v in roll["terms"].items()}}
         self.finished = recent
         return row
 
     def run(self, *, max_seconds: float | None = None, progress: bool = True) -> dict[str, float]:
-        torch.set_num_threads(1)  # MuJoCo's threads need the cores during rollouts
         log = self.out / "log.csv"
         pbar = None
         if progress:
@@ -219,6 +226,28 @@ class Trainer:
                 pbar.close()
             self.venv.close()
         return row
+
+
+def warm_start(model: ppo.ActorCritic, path: str | Path) -> None:
+    """Start from another expert's weights. Observation features the source lacks (appended at
+    the end, e.g. the push flag) get zero input weights and unit statistics, so the warm-started
+    policy acts exactly like the source until training changes it."""
+    src = load_checkpoint(Path(path) / "expert.pt" if Path(path).is_dir() else path, expect="pdp-expert")["model"]
+    own = model.state_dict()
+    for key, value in own.items():
+        if key not in src:
+            continue
+        s = src[key]
+        if s.shape == value.shape:
+            value.copy_(s)
+        elif s.ndim == value.ndim and s.shape[1:] == value.shape[1:] and s.shape[0] < value.shape[0]:
+            value[: s.shape[0]] = s  # normalizer statistics of the shared features
+        elif s.ndim == 2 and s.shape[0] == value.shape[0] and s.shape[1] < value.shape[1]:
+            value.zero_()
+            value[:, : s.shape[1]] = s  # first layers: shared input columns
+        else:
+            raise ValueError(f"{path}: cannot warm-start {key} of shape {tuple(value.shape)} from {tuple(s.shape)}")
+    model.load_state_dict(own)
 
 
 def _append_csv(path: Path, row: dict) -> None:

@@ -1,0 +1,63 @@
+"""Copy a trained expert into checkpoints/experts/ with a card of its measured numbers.
+
+    python scripts/ship_expert.py runs/walk walk [--episodes 100] [--noise 0.2] [--push 0.15]
+
+Runs `pdp eval-expert` clean and with the collection's action noise (and a push test for a
+push expert), then writes checkpoints/experts/NAME.pt and NAME.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import shutil
+from pathlib import Path
+
+from pdp.expert.checkpoint import EXPERT_FORMAT, load_checkpoint
+from pdp.expert.evaluate import evaluate_expert
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("run", type=Path)
+    p.add_argument("name")
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--noise", type=float, default=0.2, help="collection action noise (action units)")
+    p.add_argument("--push", type=float, default=0.0, help="also test one push of this body-weight fraction")
+    args = p.parse_args()
+    expert = args.run / "expert.pt"
+    ck = load_checkpoint(expert, expect=EXPERT_FORMAT)
+    runs = {"clean": evaluate_expert(expert, episodes=args.episodes, seed=0),
+            f"noise {args.noise}": evaluate_expert(expert, episodes=args.episodes, action_noise=args.noise, seed=1)}
+    if args.push:
+        runs[f"push {args.push:.0%}"] = evaluate_expert(expert, episodes=args.episodes, push_fraction=args.push, seed=2)
+    out = ROOT / "checkpoints" / "experts"
+    out.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(expert, out / f"{args.name}.pt")
+    stats, cfg = ck["stats"], ck["config"]
+    rows = "\n".join(
+        f"| {k} | {100 * r['success_rate']:.0f} % | {r['mpjpe_mm']:.1f} | {r['g_mpjpe_mm']:.1f} | {r['episode_length_s']:.2f} |"
+        for k, r in runs.items())
+    card = f"""# Expert: {args.name}
+
+- Clips: {', '.join(ck['clips'])}; pushes in training: {cfg['task']['push']['enabled']}
+- Training: {stats['samples']:,} samples, {stats['wall_s'] / 60:.1f} min of wall time on {os.cpu_count()} cores ({platform.machine()})
+- Network: actor and critic MLPs {cfg['hidden']}, observation {ck['obs_size']} values, action = reference + {cfg['task']['action_scale']} x output (rad); exploration noise floor {cfg['min_std']}
+- Evaluated {datetime.date.today()} with `pdp eval-expert checkpoints/experts/{args.name}.pt --episodes {args.episodes}` (random start times; success = mean body distance to the reference stays under 0.5 m for the whole clip, 10 s for cyclic clips)
+
+| condition | success | MPJPE (mm) | global MPJPE (mm) | mean episode (s) |
+|---|---|---|---|---|
+{rows}
+"""
+    (out / f"{args.name}.md").write_text(card)
+    (out / f"{args.name}.json").write_text(json.dumps(runs, indent=2))
+    print(card)
+
+
+if __name__ == "__main__":
+    main()
