@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from pdp.data.dataset import DatasetError
 from pdp.expert.checkpoint import CheckpointError
 from pdp.motion.clip import ClipError
 
@@ -115,6 +116,17 @@ def cmd_eval_expert(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_collect(args: argparse.Namespace) -> int:
+    from pdp.data.collect import CollectConfig, collect
+
+    cfg = CollectConfig(strategy=args.strategy, noise=args.noise, episodes=args.episodes,
+                        episode_seconds=args.episode_seconds, recovery_fraction=args.recovery_fraction,
+                        num_envs=args.envs, seed=args.seed)
+    r = collect(args.experts, args.out, cfg, progress=not args.quiet)
+    print(f"{args.out}: {r['episodes']} episodes, {r['rows']:,} steps ({r['rows_added']:,} new in {r['seconds']:.0f} s)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="pdp", description="PDP Sandbox offline pipeline.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -165,6 +177,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", metavar="OUT", help="also write the result as JSON")
     s.set_defaults(func=cmd_eval_expert)
 
+    s = sub.add_parser("collect", help="roll experts out with action noise into a dataset")
+    s.add_argument("--experts", nargs="+", required=True, help="expert files or run folders")
+    s.add_argument("--strategy", default="noisy-clean", choices=("noisy-clean", "clean-clean", "noisy-noisy"))
+    s.add_argument("--noise", type=float, default=0.2, help="action noise (expert action units)")
+    s.add_argument("--episodes", type=int, default=100, help="episodes in all")
+    s.add_argument("--episode-seconds", type=float, default=5.0)
+    s.add_argument("--recovery-fraction", type=float, default=0.2, help="share of episodes from an offset root")
+    s.add_argument("--envs", type=int, default=32)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--out", required=True, help="dataset folder (zarr); appends if it exists")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_collect)
+
     s = sub.add_parser("bench", help="benchmarks")
     bench = s.add_subparsers(dest="what", required=True)
     b = bench.add_parser("env", help="control steps/s of one env and raw mj_step/s, one core")
@@ -178,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ClipError, CheckpointError, OSError) as e:
+    except (ClipError, CheckpointError, DatasetError, OSError) as e:
         print(f"pdp {args.command}: error: {e}", file=sys.stderr)
         return 2
 

@@ -1,0 +1,1 @@
+"""Data collection from experts, the on-disk dataset and windowed sampling."""

@@ -1,0 +1,172 @@
+"""The behaviour-cloning dataset on disk: a zarr group of per-step arrays and episode bounds.
+
+Layout (one row per control step, all arrays the same length):
+    qpos (35), qvel (34), body_pos (15, 3), body_quat (15, 4), body_vel (15, 3): the state
+    ref_qpos (K, 35), ref_body_pos (K, 15, 3): the reference at the K look-ahead frames
+    action (28): the recorded PD targets (rad); executed (28): the targets actually applied
+    push_flag, phase, clip (index into meta["clips"])
+and per episode: episode_ends (exclusive end row), episode_clip, episode_kind (0 tracking,
+1 recovery from an offset root), episode_expert (index into meta["experts"]).
+
+An episode is committed by writing its rows first and its end last: a collection killed
+midway leaves a dataset whose committed episodes all read back, and the next append
+overwrites the partial rows. Metadata (format, version, strategy, noise, experts, clips and
+captions, control rate, observation layout) lives in the group's attributes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+FORMAT = "pdp-dataset"
+VERSION = 1
+LOOKAHEAD = 4
+STEP_FIELDS: dict[str, tuple[tuple[int, ...], str]] = {
+    "qpos": ((35,), "float32"),
+    "qvel": ((34,), "float32"),
+    "body_pos": ((15, 3), "float32"),
+    "body_quat": ((15, 4), "float32"),
+    "body_vel": ((15, 3), "float32"),
+    "ref_qpos": ((LOOKAHEAD, 35), "float32"),
+    "ref_body_pos": ((LOOKAHEAD, 15, 3), "float32"),
+    "action": ((28,), "float32"),
+    "executed": ((28,), "float32"),
+    "push_flag": ((), "float32"),
+    "phase": ((), "float32"),
+    "clip": ((), "int16"),
+}
+EPISODE_FIELDS = {"episode_ends": "int64", "episode_clip": "int16", "episode_kind": "int8", "episode_expert": "int16"}
+CHUNK_ROWS = 4096
+
+
+class DatasetError(ValueError):
+    """A dataset that cannot be used; the message names the path and what to do."""
+
+
+def _zarr():
+    try:
+        import zarr
+    except ImportError as e:  # pragma: no cover - a dependency of the package
+        raise DatasetError("datasets need the 'zarr' package: pip install zarr") from e
+    return zarr
+
+
+@dataclasses.dataclass
+class Episode:
+    """One episode's rows (each field (T, ...)) and its labels."""
+
+    steps: dict[str, np.ndarray]
+    clip: int
+    kind: int = 0
+    expert: int = 0
+
+    def __len__(self) -> int:
+        return len(self.steps["action"])
+
+
+class DatasetWriter:
+    """Creates or appends to a dataset; ``add`` commits one episode at a time."""
+
+    def __init__(self, path: str | Path, meta: dict | None = None) -> None:
+        zarr = _zarr()
+        self.path = Path(path)
+        if self.path.exists():
+            self.group = zarr.open_group(str(self.path), mode="a")
+            old = dict(self.group.attrs.get("meta", {}))
+            if old.get("format") != FORMAT:
+                raise DatasetError(f"{self.path}: exists and is not a pdp dataset; choose another --out")
+            if meta is not None:
+                for key in ("strategy", "noise", "control_dt", "clips"):
+                    if key in meta and old.get(key) != meta[key]:
+                        raise DatasetError(f"{self.path}: holds {key}={old.get(key)!r}, this collection has "
+                                           f"{meta[key]!r}; use a new --out")
+            self.meta = old
+        else:
+            if meta is None:
+                raise DatasetError(f"{self.path}: no such dataset")
+            self.group = zarr.open_group(str(self.path), mode="w")
+            for name, (shape, dtype) in STEP_FIELDS.items():
+                self.group.create_array(name, shape=(0, *shape), chunks=(CHUNK_ROWS, *shape), dtype=dtype)
+            for name, dtype in EPISODE_FIELDS.items():
+                self.group.create_array(name, shape=(0,), chunks=(1024,), dtype=dtype)
+            self.meta = {"format": FORMAT, "version": VERSION, "lookahead": LOOKAHEAD, **meta}
+            self.group.attrs["meta"] = self.meta
+        ends = self.group["episode_ends"]
+        self.rows = int(ends[-1]) if ends.shape[0] else 0
+        for name in EPISODE_FIELDS:  # labels of an episode killed before its commit
+            if self.group[name].shape[0] > ends.shape[0]:
+                self.group[name].resize((ends.shape[0],))
+
+    @property
+    def num_episodes(self) -> int:
+        return int(self.group["episode_ends"].shape[0])
+
+    def add(self, episode: Episode) -> None:
+        n = len(episode)
+        if n == 0:
+            return
+        missing = set(STEP_FIELDS) - set(episode.steps)
+        if missing:
+            raise DatasetError(f"episode misses fields {sorted(missing)}")
+        for name, (shape, _) in STEP_FIELDS.items():
+            arr = self.group[name]
+            value = np.asarray(episode.steps[name])
+            if value.shape != (n, *shape):
+                raise DatasetError(f"episode field {name} has shape {value.shape}, expected {(n, *shape)}")
+            arr.resize((self.rows + n, *shape))  # drops any partial rows of a killed run
+            arr[self.rows : self.rows + n] = value
+        self.rows += n
+        # The commit point: the episode exists once its end is written.
+        for name, value in (("episode_clip", episode.clip), ("episode_kind", episode.kind),
+                            ("episode_expert", episode.expert), ("episode_ends", self.rows)):
+            self.group[name].append(np.array([value], dtype=EPISODE_FIELDS[name]))
+
+
+class Dataset:
+    """Read access to a dataset: committed episodes only."""
+
+    def __init__(self, path: str | Path) -> None:
+        zarr = _zarr()
+        self.path = Path(path)
+        if not self.path.exists():
+            raise DatasetError(f"{self.path}: no such dataset")
+        try:
+            group = zarr.open_group(str(self.path), mode="r")
+            self.meta = dict(group.attrs["meta"])
+        except Exception as e:  # not zarr, or no metadata
+            raise DatasetError(f"{self.path}: not a pdp dataset ({type(e).__name__}: {e})") from None
+        if self.meta.get("format") != FORMAT:
+            raise DatasetError(f"{self.path}: not a pdp dataset (format {self.meta.get('format')!r})")
+        if self.meta.get("version", 0) > VERSION:
+            raise DatasetError(f"{self.path}: written by a newer pdp (dataset format {self.meta['version']})")
+        self.group = group
+        ends = group["episode_ends"][:]
+        # Episode labels are appended before the end, so they may run one ahead of it.
+        self.episode_ends = ends.astype(np.int64)
+        self.episode_starts = np.concatenate([[0], self.episode_ends[:-1]]).astype(np.int64)
+        self.episode_clip = group["episode_clip"][: len(ends)]
+        self.episode_kind = group["episode_kind"][: len(ends)]
+        self.episode_expert = group["episode_expert"][: len(ends)]
+
+    @property
+    def num_episodes(self) -> int:
+        return len(self.episode_ends)
+
+    @property
+    def num_steps(self) -> int:
+        return int(self.episode_ends[-1]) if len(self.episode_ends) else 0
+
+    def load(self, fields: list[str] | None = None) -> dict[str, np.ndarray]:
+        """Committed rows of the given fields (all step fields by default), in memory."""
+        fields = fields or list(STEP_FIELDS)
+        unknown = [f for f in fields if f not in STEP_FIELDS]
+        if unknown:
+            raise DatasetError(f"{self.path}: unknown fields {unknown}; it has {list(STEP_FIELDS)}")
+        return {f: self.group[f][: self.num_steps] for f in fields}
+
+    def episode(self, i: int, fields: list[str] | None = None) -> dict[str, np.ndarray]:
+        lo, hi = int(self.episode_starts[i]), int(self.episode_ends[i])
+        return {f: self.group[f][lo:hi] for f in (fields or list(STEP_FIELDS))}

@@ -1,0 +1,134 @@
+import numpy as np
+import pytest
+
+from pdp.data.dataset import STEP_FIELDS, Dataset, DatasetError, DatasetWriter, Episode
+from pdp.data.sampler import windows
+
+
+def _episode(n, value, clip=0, kind=0):
+    steps = {k: np.full((n, *shape), value, dtype=dtype) for k, (shape, dtype) in STEP_FIELDS.items()}
+    return Episode(steps, clip=clip, kind=kind)
+
+
+META = {"strategy": "noisy-clean", "noise": 0.2, "control_dt": 1 / 30, "clips": ["walk"]}
+
+
+def test_episodes_append_and_read_back(tmp_path):
+    path = tmp_path / "d.zarr"
+    w = DatasetWriter(path, META)
+    w.add(_episode(5, 1.0))
+    w.add(_episode(3, 2.0, kind=1))
+    ds = Dataset(path)
+    assert ds.num_episodes == 2 and ds.num_steps == 8
+    assert list(ds.episode_starts) == [0, 5] and list(ds.episode_ends) == [5, 8]
+    assert list(ds.episode_kind) == [0, 1]
+    assert np.all(ds.episode(1)["action"] == 2.0)
+    assert ds.meta["strategy"] == "noisy-clean" and ds.meta["format"] == "pdp-dataset"
+    # Appending later continues the same dataset; a different strategy is refused.
+    DatasetWriter(path, META).add(_episode(2, 3.0))
+    assert Dataset(path).num_steps == 10
+    with pytest.raises(DatasetError, match="strategy"):
+        DatasetWriter(path, {**META, "strategy": "clean-clean"})
+
+
+def test_a_killed_collection_keeps_every_committed_episode(tmp_path):
+    path = tmp_path / "d.zarr"
+    w = DatasetWriter(path, META)
+    w.add(_episode(4, 1.0))
+    # Simulate a kill after the rows of the next episode were written but before its commit.
+    for name, (shape, _) in STEP_FIELDS.items():
+        w.group[name].resize((10, *shape))
+        w.group[name][4:10] = 9
+    w.group["episode_clip"].append(np.array([0], dtype="int16"))
+    ds = Dataset(path)
+    assert ds.num_episodes == 1 and ds.num_steps == 4
+    assert np.all(ds.load(["action"])["action"] == 1.0)
+    # The next writer drops the partial rows and labels.
+    w2 = DatasetWriter(path, META)
+    w2.add(_episode(2, 5.0))
+    ds = Dataset(path)
+    assert ds.num_steps == 6 and np.all(ds.episode(1)["action"] == 5.0)
+    assert len(ds.episode_clip) == 2 and w2.group["episode_clip"].shape[0] == 2
+
+
+def test_bad_datasets(tmp_path):
+    with pytest.raises(DatasetError, match="no such dataset"):
+        Dataset(tmp_path / "missing.zarr")
+    (tmp_path / "junk.zarr").mkdir()
+    with pytest.raises(DatasetError, match="not a pdp dataset"):
+        Dataset(tmp_path / "junk.zarr")
+    w = DatasetWriter(tmp_path / "d.zarr", META)
+    bad = _episode(3, 0.0)
+    bad.steps["action"] = np.zeros((3, 5))
+    with pytest.raises(DatasetError, match="action has shape"):
+        w.add(bad)
+
+
+def test_windows_pad_at_episode_edges():
+    w = windows(np.array([0, 4]), np.array([4, 6]), obs_horizon=3, action_horizon=3)
+    assert w.obs_index.shape == (6, 3)
+    assert w.obs_index[0].tolist() == [0, 0, 0]  # history before the start repeats the first step
+    assert w.obs_index[2].tolist() == [0, 1, 2]
+    assert w.obs_index[4].tolist() == [4, 4, 4]  # the second episode does not see the first
+    assert w.action_index[2].tolist() == [2, 3, 3]  # actions past the end repeat the last one
+    assert w.action_valid[2].tolist() == [True, True, False]
+    assert w.action_index[5].tolist() == [5, 5, 5] and w.action_valid[5].tolist() == [True, False, False]
+    with pytest.raises(ValueError, match="horizons"):
+        windows(np.array([0]), np.array([3]), 0, 1)
+
+
+@pytest.fixture(scope="module")
+def tiny_expert(tmp_path_factory):
+    from pdp.expert.train import ExpertConfig, Trainer
+
+    out = tmp_path_factory.mktemp("expert")
+    cfg = ExpertConfig(clips=("walk",), num_envs=8, steps_per_iter=16, total_samples=8 * 16 * 2, hidden=(32, 32),
+                       checkpoint_every_s=1e9)
+    Trainer(cfg, out).run(progress=False)
+    return out / "expert.pt"
+
+
+@pytest.mark.parametrize("strategy", ["noisy-clean", "clean-clean", "noisy-noisy"])
+def test_collection_strategies_record_the_right_action(tmp_path, tiny_expert, strategy):
+    from pdp.data.collect import CollectConfig, collect
+
+    cfg = CollectConfig(strategy=strategy, noise=0.3, episodes=4, episode_seconds=0.5, recovery_fraction=0.0,
+                        num_envs=4, failure_margin_s=0.0)
+    r = collect([tiny_expert], tmp_path / "d.zarr", cfg, progress=False)
+    ds = Dataset(tmp_path / "d.zarr")
+    assert r["episodes"] == ds.num_episodes == 4
+    d = ds.load(["action", "executed", "qpos", "ref_qpos"])
+    diff = np.abs(d["action"] - d["executed"]).max()
+    if strategy == "noisy-clean":
+        assert diff > 0.05  # executed the noisy action, recorded the clean one
+    else:
+        assert diff < 1e-6
+    # The first row of each episode starts on the reference (no recovery episodes here).
+    first = d["qpos"][ds.episode_starts]
+    assert np.all(np.isfinite(first)) and ds.meta["clips"] == ["walk"] and ds.meta["strategy"] == strategy
+
+
+def test_recovery_episodes_start_off_the_reference(tmp_path, tiny_expert):
+    from pdp.data.collect import CollectConfig, collect
+
+    cfg = CollectConfig(episodes=4, episode_seconds=0.5, recovery_fraction=1.0, recovery_offset_m=0.2,
+                        recovery_seconds=0.3, num_envs=4, failure_margin_s=0.0)
+    collect([tiny_expert], tmp_path / "r.zarr", cfg, progress=False)
+    ds = Dataset(tmp_path / "r.zarr")
+    assert np.all(ds.episode_kind == 1)
+    assert np.all(ds.episode_ends - ds.episode_starts == 9)  # 0.3 s at 30 Hz
+    d = ds.load(["qpos", "ref_qpos"])
+    s = ds.episode_starts
+    # Root moved off the reference's next frame by up to 0.2 m (plus one frame of motion).
+    offset = np.linalg.norm(d["qpos"][s, :2] - d["ref_qpos"][s, 0, :2], axis=1)
+    assert offset.max() > 0.02 and offset.max() < 0.3
+
+
+def test_collect_cli(tmp_path, tiny_expert, capsys):
+    from pdp.cli import main
+
+    out = tmp_path / "c.zarr"
+    assert main(["collect", "--experts", str(tiny_expert), "--episodes", "2", "--episode-seconds", "0.3",
+                 "--envs", "2", "--out", str(out), "--quiet"]) == 0
+    assert Dataset(out).num_episodes == 2
+    assert main(["collect", "--experts", str(tmp_path / "nope.pt"), "--episodes", "1", "--out", str(out)]) == 2
