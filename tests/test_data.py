@@ -132,3 +132,58 @@ def test_collect_cli(tmp_path, tiny_expert, capsys):
                  "--envs", "2", "--out", str(out), "--quiet"]) == 0
     assert Dataset(out).num_episodes == 2
     assert main(["collect", "--experts", str(tmp_path / "nope.pt"), "--episodes", "1", "--out", str(out)]) == 2
+
+
+def _rows(rng, n=4):
+    from pdp.data.dataset import LOOKAHEAD
+
+    def quats(*shape):
+        q = rng.normal(size=(*shape, 4))
+        return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+    qpos = rng.normal(size=(n, 35))
+    qpos[:, 3:7] = quats(n)
+    return {"qpos": qpos, "body_pos": rng.normal(size=(n, 15, 3)), "body_quat": quats(n, 15),
+            "body_vel": rng.normal(size=(n, 15, 3)), "body_angvel": rng.normal(size=(n, 15, 3)),
+            "ref_body_pos": rng.normal(size=(n, LOOKAHEAD, 15, 3)), "ref_body_quat": quats(n, LOOKAHEAD, 15),
+            "push_flag": rng.uniform(size=n)}
+
+
+def _turned(rows, yaw, shift):
+    from pdp.motion.rotations import quat_to_mat
+
+    qz = np.array([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)])
+    rz = quat_to_mat(qz)
+
+    def qmul(q):
+        w2, v2 = q[..., :1], q[..., 1:]
+        return np.concatenate([qz[0] * w2 - v2 @ qz[1:, None], qz[0] * v2 + w2 * qz[1:] + np.cross(qz[1:], v2)], -1)
+
+    out = dict(rows)
+    out["qpos"] = rows["qpos"].copy()
+    out["qpos"][:, 3:7] = qmul(rows["qpos"][:, 3:7])
+    for k in ("body_pos", "ref_body_pos"):
+        out[k] = rows[k] @ rz.T + shift
+    for k in ("body_vel", "body_angvel"):
+        out[k] = rows[k] @ rz.T
+    for k in ("body_quat", "ref_body_quat"):
+        out[k] = qmul(rows[k])
+    return out
+
+
+def test_character_frame_observations_ignore_where_the_character_stands_and_faces():
+    from pdp.data import observations as O
+
+    rows = _rows(np.random.default_rng(0))
+    moved = _turned(rows, 0.9, np.array([2.0, -1.0, 0.0]))
+    for task in ("track", "text"):
+        a, b = O.observation(task, rows), O.observation(task, moved)
+        assert a.shape == (4, O.OBSERVATION_SIZE[task])
+        assert np.allclose(a, b, atol=1e-4), task
+    # The perturbation space is in world axes: turning changes it, moving on the ground does not.
+    p = O.observation("push", rows)
+    assert p.shape == (4, O.OBSERVATION_SIZE["push"]) and np.allclose(p[:, -1], rows["push_flag"])
+    assert np.allclose(O.observation("push", _turned(rows, 0.0, np.array([2.0, -1.0, 0.0]))), p, atol=1e-5)
+    assert not np.allclose(O.observation("push", moved), p, atol=1e-3)
+    with pytest.raises(ValueError, match="unknown task"):
+        O.observation("dance", rows)

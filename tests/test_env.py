@@ -97,3 +97,22 @@ def test_noisy_actions_on_a_fast_clip_stay_numerically_stable():
             assert np.abs(env.qvel).max() < 100.0
             if env.fallen:
                 break
+
+
+def test_body_velocities_match_finite_differences(walk):
+    env = HumanoidEnv()
+    env.reset(walk, 0.3)
+    env.step(walk.sample_qpos(env.time + CONTROL_DT)[7:])
+    lin, ang = env.body_velocity()
+    p0, q0 = env.body_pos(), env.data.xquat[env.ids.bodies].copy()
+    import mujoco
+
+    h = 1e-4  # integrate the current velocities for a tiny time, no forces
+    qpos = env.data.qpos.copy()
+    mujoco.mj_integratePos(env.model, qpos, env.data.qvel, h)
+    env.data.qpos[:] = qpos
+    mujoco.mj_kinematics(env.model, env.data)
+    assert np.allclose((env.body_pos() - p0) / h, lin, atol=1e-2)
+    from pdp.data.collect import angular_velocity
+
+    assert np.allclose(angular_velocity(env.data.xquat[env.ids.bodies], q0, h), ang, atol=1e-2)

@@ -93,16 +93,31 @@ class _Recorder:
         return {k: np.stack([r[k] for r in rows]) for k in rows[0]}
 
 
-def _state_rows(venv: VecTrackingEnv, prev_body: np.ndarray) -> dict[str, np.ndarray]:
+def angular_velocity(quat: np.ndarray, prev_quat: np.ndarray, dt: float) -> np.ndarray:
+    """(..., 3) world angular velocity (rad/s) taking ``prev_quat`` to ``quat`` in ``dt`` (wxyz)."""
+    w1, v1 = quat[..., :1], quat[..., 1:]
+    w0, v0 = prev_quat[..., :1], -prev_quat[..., 1:]  # conjugate
+    w = w1 * w0 - np.sum(v1 * v0, axis=-1, keepdims=True)
+    v = w1 * v0 + w0 * v1 + np.cross(v1, v0)
+    v = np.where(w < 0, -v, v)  # shortest rotation
+    s = np.linalg.norm(v, axis=-1, keepdims=True)
+    angle = 2.0 * np.arctan2(s, np.abs(w))
+    return np.where(s > 1e-12, v / np.maximum(s, 1e-12) * angle, 2.0 * v) / dt
+
+
+def _state_rows(venv: VecTrackingEnv) -> dict[str, np.ndarray]:
     """(N, ...) state fields of every env now (before its next action)."""
-    qpos = np.stack([e.data.qpos for e in venv.envs])
-    qvel = np.stack([e.data.qvel for e in venv.envs])
-    body = np.stack([e.data.xpos[e.ids.bodies] for e in venv.envs])
-    quat = np.stack([e.data.xquat[e.ids.bodies] for e in venv.envs])
+    envs = venv.envs
+    vel = [e.body_velocity() for e in envs]
+    ahead = range(1, LOOKAHEAD + 1)
     return {
-        "qpos": qpos, "qvel": qvel, "body_pos": body, "body_quat": quat, "body_vel": (body - prev_body) / venv.dt,
-        "ref_qpos": np.stack([venv._ref("qpos", k) for k in range(1, LOOKAHEAD + 1)], axis=1),
-        "ref_body_pos": np.stack([venv._ref("body_pos", k) for k in range(1, LOOKAHEAD + 1)], axis=1),
+        "qpos": np.stack([e.data.qpos for e in envs]), "qvel": np.stack([e.data.qvel for e in envs]),
+        "body_pos": np.stack([e.data.xpos[e.ids.bodies] for e in envs]),
+        "body_quat": np.stack([e.data.xquat[e.ids.bodies] for e in envs]),
+        "body_vel": np.stack([v[0] for v in vel]), "body_angvel": np.stack([v[1] for v in vel]),
+        "ref_qpos": np.stack([venv._ref("qpos", k) for k in ahead], axis=1),
+        "ref_body_pos": np.stack([venv._ref("body_pos", k) for k in ahead], axis=1),
+        "ref_body_quat": np.stack([venv._ref("body_quat", k) for k in ahead], axis=1),
         "push_flag": venv.push_flag.copy(), "phase": venv._ref("phase"),
     }
 
@@ -141,7 +156,6 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
     for i in range(n):
         begin(i)
     running = np.ones(n, dtype=bool)
-    prev_body = np.stack([e.data.xpos[e.ids.bodies] for e in venv.envs])
     steps = np.zeros(n, dtype=int)
     obs = venv.observe()
     while running.any():
@@ -150,7 +164,7 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
         execute = clean if cfg.strategy == "clean-clean" else noisy
         record = noisy if cfg.strategy == "noisy-noisy" else clean
         ref_next = venv._ref("qpos", 1)[:, 7:]
-        state = _state_rows(venv, prev_body)
+        state = _state_rows(venv)
         for i in np.flatnonzero(running):
             row = {k: v[i] for k, v in state.items()}
             row["action"] = np.clip(ref_next[i] + scale * record[i], lo, hi)
@@ -159,7 +173,6 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
             recorder.add(i, row)
         result = venv.step(execute)
         steps += 1
-        prev_body = result.body_pos.copy()
         mean_d = np.linalg.norm(result.body_pos - result.ref_body_pos, axis=-1).mean(-1)
         failed = running & (mean_d > 0.5)
         ended = running & (failed | (steps >= limit))
@@ -176,7 +189,6 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
             if started < episodes:
                 begin(i)
                 steps[i] = 0
-                prev_body[i] = venv.envs[i].data.xpos[venv.envs[i].ids.bodies]
             else:
                 running[i] = False
         obs = venv.observe()

@@ -1,8 +1,10 @@
 """The behaviour-cloning dataset on disk: a zarr group of per-step arrays and episode bounds.
 
 Layout (one row per control step, all arrays the same length):
-    qpos (35), qvel (34), body_pos (15, 3), body_quat (15, 4), body_vel (15, 3): the state
-    ref_qpos (K, 35), ref_body_pos (K, 15, 3): the reference at the K look-ahead frames
+    qpos (35), qvel (34), body_pos (15, 3), body_quat (15, 4), body_vel (15, 3) and
+    body_angvel (15, 3) (world, from MuJoCo's body velocities): the state
+    ref_qpos (K, 35), ref_body_pos (K, 15, 3), ref_body_quat (K, 15, 4): the reference at the
+    K look-ahead frames (1 .. K steps ahead)
     action (28): the recorded PD targets (rad); executed (28): the targets actually applied
     push_flag, phase, clip (index into meta["clips"])
 and per episode: episode_ends (exclusive end row), episode_clip, episode_kind (0 tracking,
@@ -30,8 +32,10 @@ STEP_FIELDS: dict[str, tuple[tuple[int, ...], str]] = {
     "body_pos": ((15, 3), "float32"),
     "body_quat": ((15, 4), "float32"),
     "body_vel": ((15, 3), "float32"),
+    "body_angvel": ((15, 3), "float32"),
     "ref_qpos": ((LOOKAHEAD, 35), "float32"),
     "ref_body_pos": ((LOOKAHEAD, 15, 3), "float32"),
+    "ref_body_quat": ((LOOKAHEAD, 15, 4), "float32"),
     "action": ((28,), "float32"),
     "executed": ((28,), "float32"),
     "push_flag": ((), "float32"),

@@ -26,6 +26,7 @@ class ReferenceTable:
 
     Attributes:
         qpos: (F, 35) reference qpos.  qvel: (F, 34).  body_pos: (F, 15, 3) world.
+        body_quat: (F, 15, 4) world orientations (w x y z).
         com: (F, 3) centre of mass.  com_vel: (F, 3).  phase: (F,) in [0, 1).
         num_starts: episodes start at frames [0, num_starts).
         max_steps: (num_starts,) steps an episode from each start may run.
@@ -37,6 +38,7 @@ class ReferenceTable:
     qpos: np.ndarray
     qvel: np.ndarray
     body_pos: np.ndarray
+    body_quat: np.ndarray
     com: np.ndarray
     com_vel: np.ndarray
     phase: np.ndarray
@@ -60,15 +62,17 @@ class ReferenceTable:
         qpos = clip.sample_qpos(t)
         qvel = clip.sample_qvel(t)
         fk = ForwardKinematics()
-        body_pos, com = [], []
+        body_pos, body_quat, com = [], [], []
         for q in qpos:
             fk.data.qpos[:] = q
             mujoco.mj_kinematics(fk.model, fk.data)
             mujoco.mj_comPos(fk.model, fk.data)
             body_pos.append(fk.data.xpos[fk.ids.bodies].copy())
+            body_quat.append(fk.data.xquat[fk.ids.bodies].copy())
             com.append(fk.data.subtree_com[fk.ids.root].copy())
         com = np.array(com)
         phase = (t % clip.duration) / clip.duration if clip.loop else np.minimum(t / clip.duration, 1.0)
         return cls(name=clip.name, dt=dt, loop=clip.loop, qpos=qpos, qvel=qvel, body_pos=np.array(body_pos),
+                   body_quat=np.array(body_quat),
                    com=com, com_vel=np.gradient(com, dt, axis=0), phase=phase, num_starts=num_starts,
                    max_steps=max_steps.astype(int))

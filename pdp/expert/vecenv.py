@@ -79,7 +79,7 @@ class VecTrackingEnv:
         # All tables end to end, so a batch of reference frames is one fancy index.
         self._offset = np.cumsum([0] + [len(t.qpos) for t in tables[:-1]])
         self._cat = {f: np.concatenate([getattr(t, f) for t in tables])
-                     for f in ("qpos", "qvel", "body_pos", "com_vel", "phase")}
+                     for f in ("qpos", "qvel", "body_pos", "body_quat", "com_vel", "phase")}
         self._max_steps = [t.max_steps for t in tables]
         self._weights = np.array([t.num_starts for t in tables], dtype=float)
         self._weights /= self._weights.sum()

@@ -82,6 +82,12 @@ class HumanoidEnv:
         """(15, 3) world body positions, BODY_NAMES order."""
         return self.data.xpos[self.ids.bodies].copy()
 
+    def body_velocity(self) -> tuple[np.ndarray, np.ndarray]:
+        """(15, 3) linear velocity of each body origin and (15, 3) angular velocity, world."""
+        cvel = self.data.cvel[self.ids.bodies]  # [angular, linear at the subtree centre of mass]
+        arm = self.data.xpos[self.ids.bodies] - self.data.subtree_com[self.ids.root]
+        return cvel[:, 3:] + np.cross(cvel[:, :3], arm), cvel[:, :3].copy()
+
     def com(self) -> np.ndarray:
         """(3,) world centre of mass of the character."""
         return self.data.subtree_com[self.ids.root].copy()
@@ -153,9 +159,11 @@ class HumanoidEnv:
         if n:
             mujoco.mj_step(self.model, self.data, nstep=n)
         # mj_step leaves body poses at the start of its last step; refresh them (and the
-        # centre of mass) so that body_pos() and com() describe the state in qpos.
+        # centre of mass and body velocities) so that body_pos(), com() and body_velocity()
+        # describe the state in qpos and qvel.
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_comPos(self.model, self.data)
+        mujoco.mj_comVel(self.model, self.data)
 
     def contacts(self) -> list[FootContact]:
         """Feet touching the floor now (one entry per contact point)."""

@@ -1,0 +1,99 @@
+"""The behaviour-cloned policy's observation spaces, one function per application of the paper.
+
+Each takes dataset-style rows (a dict of batched arrays, fields as in ``pdp.data.dataset``)
+and returns (N, D) float32. Rotations are the first two columns of the rotation matrix (6D).
+
+- perturbation: body positions (relative to the pelvis' ground point), rotations, linear and
+  angular velocities in world axes, plus the push flag. The paper uses the world frame on a
+  treadmill; our character walks on open ground, so positions are taken from the pelvis'
+  ground projection to keep the space bounded (orientation stays world).
+- tracking: in the character frame (origin at the pelvis, x along its heading, z up): the
+  differences to the reference's next frame (positions, rotations, velocities) and the
+  reference itself (positions, rotations).
+- text: character-frame body positions, rotations, linear and angular velocities.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pdp.motion.rotations import heading_mat, quat_to_mat
+
+TASKS = ("push", "track", "text")
+
+
+def _rot6d(mats: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) -> (..., 6)."""
+    return mats[..., :, :2].reshape(*mats.shape[:-2], 6)
+
+
+def _flat(x: np.ndarray) -> np.ndarray:
+    return x.reshape(len(x), -1)
+
+
+def perturbation_observation(rows: dict[str, np.ndarray]) -> np.ndarray:
+    pos = rows["body_pos"].astype(np.float64)
+    origin = pos[:, :1].copy()
+    origin[..., 2] = 0.0
+    parts = [pos - origin, _rot6d(quat_to_mat(rows["body_quat"])), rows["body_vel"], rows["body_angvel"]]
+    return np.concatenate([_flat(p) for p in parts] + [rows["push_flag"].reshape(-1, 1)], axis=1).astype(np.float32)
+
+
+def _character_frame(rows) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3, 3) heading rotation and (N, 1, 3) origin (the pelvis) of each row."""
+    heading = heading_mat(rows["qpos"][:, 3:7].astype(np.float64))
+    return heading, rows["body_pos"][:, :1].astype(np.float64)
+
+
+def _local_vec(v: np.ndarray, heading: np.ndarray) -> np.ndarray:
+    return np.einsum("nji,nbj->nbi", heading, v)
+
+
+def _local_rot(quat: np.ndarray, heading: np.ndarray) -> np.ndarray:
+    return np.einsum("nji,nbjk->nbik", heading, quat_to_mat(quat))
+
+
+def text_observation(rows: dict[str, np.ndarray]) -> np.ndarray:
+    heading, origin = _character_frame(rows)
+    parts = [
+        _local_vec(rows["body_pos"] - origin, heading),
+        _rot6d(_local_rot(rows["body_quat"], heading)),
+        _local_vec(rows["body_vel"], heading),
+        _local_vec(rows["body_angvel"], heading),
+    ]
+    return np.concatenate([_flat(p) for p in parts], axis=1).astype(np.float32)
+
+
+def tracking_observation(rows: dict[str, np.ndarray], dt: float = 1.0 / 30.0) -> np.ndarray:
+    heading, origin = _character_frame(rows)
+    ref_pos, ref_quat = rows["ref_body_pos"][:, 0], rows["ref_body_quat"][:, 0]
+    ref_vel = (rows["ref_body_pos"][:, 1] - ref_pos) / dt
+    from pdp.data.collect import angular_velocity
+
+    ref_angvel = angular_velocity(rows["ref_body_quat"][:, 1], ref_quat, dt)
+    rot = _local_rot(rows["body_quat"], heading)
+    ref_rot = _local_rot(ref_quat, heading)
+    d_rot = np.einsum("nbij,nbkj->nbik", ref_rot, rot)  # R_ref R^T, in the character frame
+    parts = [
+        _local_vec(ref_pos - rows["body_pos"], heading),
+        _rot6d(d_rot),
+        _local_vec(ref_vel - rows["body_vel"], heading),
+        _local_vec(ref_angvel - rows["body_angvel"], heading),
+        _local_vec(ref_pos - origin, heading),
+        _rot6d(ref_rot),
+    ]
+    return np.concatenate([_flat(p) for p in parts], axis=1).astype(np.float32)
+
+
+def observation(task: str, rows: dict[str, np.ndarray]) -> np.ndarray:
+    """The observation of ``task`` ("push", "track" or "text") for dataset rows."""
+    if task == "push":
+        return perturbation_observation(rows)
+    if task == "track":
+        return tracking_observation(rows)
+    if task == "text":
+        return text_observation(rows)
+    raise ValueError(f"unknown task {task!r}; use one of {', '.join(TASKS)}")
+
+
+OBSERVATION_SIZE = {"push": 15 * (3 + 6 + 3 + 3) + 1, "track": 15 * (3 + 6 + 3 + 3 + 3 + 6), "text": 15 * (3 + 6 + 3 + 3)}
