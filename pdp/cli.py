@@ -127,6 +127,21 @@ def cmd_collect(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train(args: argparse.Namespace) -> int:
+    from pdp.policy.train import BCTrainer, TrainConfig
+
+    cfg = TrainConfig(dataset=args.dataset, out=args.out, policy=args.policy, task=args.task,
+                      obs_horizon=args.obs_horizon, action_horizon=args.action_horizon, emb=args.emb,
+                      encoder_layers=args.encoder_layers, decoder_layers=args.decoder_layers, batch=args.batch,
+                      steps=args.steps, lr=args.lr, text_encoder=args.text_encoder, seed=args.seed,
+                      diffusion_steps=args.diffusion_steps, checkpoint_every_s=args.checkpoint_every)
+    trainer = BCTrainer(cfg, resume=args.resume)
+    r = trainer.run(progress=not args.quiet, max_seconds=args.max_minutes * 60 if args.max_minutes else None)
+    if trainer.rank == 0:
+        print(f"{args.out}: step {r['step']}, loss {r['loss']:.4f}, {r['samples_per_s']:.0f} samples/s")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="pdp", description="PDP Sandbox offline pipeline.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -189,6 +204,28 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="dataset folder (zarr); appends if it exists")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_collect)
+
+    s = sub.add_parser("train", help="behaviour cloning of a policy on a dataset (resumable; torchrun for DDP)")
+    s.add_argument("--dataset", required=True)
+    s.add_argument("--policy", default="diffusion", choices=("diffusion", "mlp"))
+    s.add_argument("--task", default="track", choices=("track", "push", "text"))
+    s.add_argument("--out", required=True, help="checkpoint file (.pt)")
+    s.add_argument("--resume", action="store_true")
+    s.add_argument("--obs-horizon", type=int, default=4)
+    s.add_argument("--action-horizon", type=int, help="default: 1 (track, push), 12 (text)")
+    s.add_argument("--emb", type=int, default=256)
+    s.add_argument("--encoder-layers", type=int, default=2)
+    s.add_argument("--decoder-layers", type=int, default=4)
+    s.add_argument("--batch", type=int, default=256)
+    s.add_argument("--steps", type=int, default=20000)
+    s.add_argument("--lr", type=float, default=1e-4)
+    s.add_argument("--diffusion-steps", type=int, default=10)
+    s.add_argument("--text-encoder", default="minilm", help="minilm, clip, or clip:/path/to/weights.pt")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--checkpoint-every", type=float, default=120.0, help="seconds")
+    s.add_argument("--max-minutes", type=float)
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_train)
 
     s = sub.add_parser("bench", help="benchmarks")
     bench = s.add_subparsers(dest="what", required=True)

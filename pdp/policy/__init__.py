@@ -1,0 +1,1 @@
+"""Behaviour-cloned policies: the diffusion transformer, baselines, normalizers, checkpoints."""

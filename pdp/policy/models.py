@@ -1,0 +1,131 @@
+"""Behaviour-cloning models over one backbone: the diffusion policy and the MLP regressor.
+
+Every model maps an observation history (B, To, Do) (and, for text, an embedding (B, Dt)) to
+an action sequence (B, Ta, Da), normalizes both inside itself, and exposes ``loss`` for
+training and ``predict`` for acting.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+from torch import nn
+
+from pdp.policy.normalizer import RangeNormalizer
+from pdp.policy.transformer import ConditionEncoder, DiffusionTransformer, TransformerConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class DiffusionConfig:
+    train_steps: int = 10
+    """DDPM steps in training (the authors' release uses 10, squared-cosine betas)."""
+    beta_schedule: str = "squaredcos_cap_v2"
+    prediction: str = "sample"
+    """What the network predicts: the clean "sample" (as released) or the noise "epsilon"."""
+    inference_steps: int = 10
+    sampler: str = "ddpm"
+    """"ddpm" or "ddim" (DDIM allows fewer inference steps than training steps)."""
+
+    def __post_init__(self) -> None:
+        if self.sampler not in ("ddpm", "ddim"):
+            raise ValueError(f"sampler must be ddpm or ddim, got {self.sampler!r}")
+        if self.prediction not in ("sample", "epsilon"):
+            raise ValueError(f"prediction must be sample or epsilon, got {self.prediction!r}")
+        if not 1 <= self.inference_steps <= self.train_steps:
+            raise ValueError(f"inference_steps must be in [1, train_steps={self.train_steps}], got {self.inference_steps}")
+
+
+def make_scheduler(cfg: DiffusionConfig, sampler: str | None = None):
+    """A diffusers scheduler (DDPM or DDIM) configured like the training one."""
+    from diffusers import DDIMScheduler, DDPMScheduler
+
+    kind = DDIMScheduler if (sampler or cfg.sampler) == "ddim" else DDPMScheduler
+    return kind(num_train_timesteps=cfg.train_steps, beta_schedule=cfg.beta_schedule, prediction_type=cfg.prediction,
+                clip_sample=True)
+
+
+class BCModel(nn.Module):
+    """Shared parts: normalizers and the transformer configuration."""
+
+    def __init__(self, net_cfg: TransformerConfig) -> None:
+        super().__init__()
+        self.net_cfg = net_cfg
+        self.obs_norm = RangeNormalizer(net_cfg.obs_dim)
+        self.action_norm = RangeNormalizer(net_cfg.action_dim)
+
+    def fit_normalizers(self, obs: torch.Tensor, actions: torch.Tensor) -> None:
+        self.obs_norm.fit(obs)
+        self.action_norm.fit(actions)
+
+    def forward(self, obs, actions, text=None, valid=None, generator=None) -> torch.Tensor:
+        """The training loss (so DistributedDataParallel can wrap the model)."""
+        return self.loss(obs, actions, text, valid, generator)
+
+
+class DiffusionModel(BCModel):
+    kind = "diffusion"
+
+    def __init__(self, net_cfg: TransformerConfig, diffusion: DiffusionConfig = DiffusionConfig()) -> None:
+        super().__init__(net_cfg)
+        self.diffusion = diffusion
+        self.net = DiffusionTransformer(net_cfg)
+        self.train_scheduler = make_scheduler(diffusion, "ddpm")
+
+    def loss(self, obs, actions, text=None, valid=None, generator: torch.Generator | None = None) -> torch.Tensor:
+        """DDPM loss on normalized actions; ``valid`` (B, Ta) masks padded actions."""
+        x0 = self.action_norm.normalize(actions)
+        o = self.obs_norm.normalize(obs)
+        noise = torch.randn(x0.shape, generator=generator)
+        k = torch.randint(0, self.diffusion.train_steps, (len(x0),), generator=generator)
+        noisy = self.train_scheduler.add_noise(x0, noise, k)
+        pred = self.net(noisy, k, o, text)
+        target = x0 if self.diffusion.prediction == "sample" else noise
+        err = ((pred - target) ** 2).mean(-1)
+        if valid is not None:
+            return (err * valid).sum() / valid.sum().clamp(min=1)
+        return err.mean()
+
+    @torch.no_grad()
+    def predict(self, obs, text=None, *, steps: int | None = None, sampler: str | None = None,
+                generator: torch.Generator | None = None) -> torch.Tensor:
+        """Sample an action sequence (B, Ta, Da) by denoising from Gaussian noise."""
+        scheduler = make_scheduler(self.diffusion, sampler)
+        scheduler.set_timesteps(steps or self.diffusion.inference_steps)
+        o = self.obs_norm.normalize(obs)
+        memory_text = text
+        x = torch.randn((len(obs), self.net_cfg.action_horizon, self.net_cfg.action_dim), generator=generator)
+        for k in scheduler.timesteps:
+            pred = self.net(x, k.expand(len(x)), o, memory_text)
+            x = scheduler.step(pred, k, x, generator=generator).prev_sample
+        return self.action_norm.unnormalize(x.clamp(-1, 1))
+
+
+class MLPModel(BCModel):
+    """Deterministic regressor on the same condition encoder (step token fixed at 0)."""
+
+    kind = "mlp"
+
+    def __init__(self, net_cfg: TransformerConfig) -> None:
+        super().__init__(net_cfg)
+        self.encoder = ConditionEncoder(net_cfg)
+        self.head = nn.Sequential(nn.LayerNorm(net_cfg.emb), nn.Linear(net_cfg.emb, 4 * net_cfg.emb), nn.Mish(),
+                                  nn.Linear(4 * net_cfg.emb, net_cfg.action_horizon * net_cfg.action_dim))
+
+    def _forward(self, obs, text):
+        o = self.obs_norm.normalize(obs)
+        memory = self.encoder(torch.zeros(len(o), dtype=torch.long), o, text)
+        return self.head(memory[:, 0]).view(len(o), self.net_cfg.action_horizon, self.net_cfg.action_dim)
+
+    def loss(self, obs, actions, text=None, valid=None, generator=None) -> torch.Tensor:
+        err = ((self._forward(obs, text) - self.action_norm.normalize(actions)) ** 2).mean(-1)
+        if valid is not None:
+            return (err * valid).sum() / valid.sum().clamp(min=1)
+        return err.mean()
+
+    @torch.no_grad()
+    def predict(self, obs, text=None, **_) -> torch.Tensor:
+        return self.action_norm.unnormalize(self._forward(obs, text))
+
+
+MODELS = {"diffusion": DiffusionModel, "mlp": MLPModel}

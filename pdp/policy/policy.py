@@ -1,0 +1,70 @@
+"""The one Policy contract the sandbox, the evaluator and the collector drive.
+
+    policy.reset()                      # new episode: clear history and queued actions
+    action = policy.act(observation)    # (Do,) -> (Da,), once per control step
+
+Timing, for observation horizon To, prediction horizon Ta and Te executed actions:
+
+    step:         t-3  t-2  t-1   t    t+1  t+2 ...
+    observations:  o    o    o    o                    <- the last To observations (padded by
+    predicted:                    a    a    a  ...        repeating the first one)
+    executed:                     a    a  (Te of the Ta, then predict again)
+
+An action sequence is predicted when the queue is empty; the next Te actions of it are
+executed one per step.
+"""
+
+from __future__ import annotations
+
+import collections
+from typing import Protocol
+
+import numpy as np
+import torch
+
+
+class Policy(Protocol):
+    obs_horizon: int
+    action_horizon: int
+
+    def reset(self) -> None: ...
+
+    def act(self, observation: np.ndarray) -> np.ndarray: ...
+
+
+class SequencePolicy:
+    """A BC model (``predict(obs (1, To, Do), text) -> (1, Ta, Da)``) behind the Policy contract."""
+
+    def __init__(self, model, *, execute: int | None = None, text_embedding: np.ndarray | None = None,
+                 seed: int = 0, **predict_kwargs) -> None:
+        self.model = model.eval()
+        cfg = model.net_cfg
+        self.obs_horizon, self.action_horizon = cfg.obs_horizon, cfg.action_horizon
+        self.execute = execute or cfg.action_horizon
+        if not 1 <= self.execute <= self.action_horizon:
+            raise ValueError(f"execute must be in [1, {self.action_horizon}], got {self.execute}")
+        self.predict_kwargs = predict_kwargs
+        self.generator = torch.Generator().manual_seed(seed)
+        self.set_text(text_embedding)
+        self.reset()
+
+    def set_text(self, embedding: np.ndarray | None) -> None:
+        """The task's text embedding (computed once per prompt, not every step)."""
+        self.text = None if embedding is None else torch.as_tensor(embedding, dtype=torch.float32).reshape(1, -1)
+        self.queue: collections.deque = collections.deque()
+
+    def reset(self) -> None:
+        self.history: collections.deque = collections.deque(maxlen=self.obs_horizon)
+        self.queue = collections.deque()
+
+    def act(self, observation: np.ndarray) -> np.ndarray:
+        obs = np.asarray(observation, dtype=np.float32)
+        if not self.history:
+            self.history.extend([obs] * self.obs_horizon)
+        else:
+            self.history.append(obs)
+        if not self.queue:
+            o = torch.from_numpy(np.stack(self.history))[None]
+            seq = self.model.predict(o, self.text, generator=self.generator, **self.predict_kwargs)[0].numpy()
+            self.queue.extend(seq[: self.execute])
+        return self.queue.popleft().astype(np.float64)

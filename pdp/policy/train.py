@@ -1,0 +1,218 @@
+"""`pdp train`: behaviour cloning of a policy on a collected dataset.
+
+Single process, or data-parallel with ``torchrun --nproc_per_node N -m pdp.cli train ...``
+(gloo on CPUs: each rank draws its own batches, gradients are averaged, rank 0 writes the
+checkpoint). Checkpoints are written atomically every ``checkpoint_every_s`` and at the end;
+``--resume`` continues from the last one (optimizer, schedule, EMA, RNG, step).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
+from pdp.data.dataset import Dataset
+from pdp.data.observations import observation
+from pdp.data.sampler import windows
+from pdp.expert.checkpoint import load_checkpoint
+from pdp.policy.checkpoint import FORMAT, build_model, policy_payload, save_atomic
+from pdp.policy.models import DiffusionConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Behaviour cloning of one policy."""
+
+    dataset: str
+    out: str
+    policy: str = "diffusion"
+    task: str = "track"
+    obs_horizon: int = 4
+    action_horizon: int | None = None
+    """Default by task: 1 for track and push, 12 for text (the paper's)."""
+    emb: int = 256
+    encoder_layers: int = 2
+    decoder_layers: int = 4
+    heads: int = 4
+    batch: int = 256
+    steps: int = 20_000
+    lr: float = 1e-4
+    weight_decay: float = 1e-3
+    warmup: int = 100
+    ema_decay: float = 0.999
+    diffusion_steps: int = 10
+    text_encoder: str = "minilm"
+    seed: int = 0
+    checkpoint_every_s: float = 120.0
+
+    def __post_init__(self) -> None:
+        if self.task not in ("track", "push", "text"):
+            raise ValueError(f"task must be track, push or text, got {self.task!r}")
+        if self.policy not in ("diffusion", "mlp"):
+            raise ValueError(f"policy must be diffusion or mlp, got {self.policy!r}")
+        for f in ("batch", "steps", "obs_horizon"):
+            if getattr(self, f) < 1:
+                raise ValueError(f"{f} must be >= 1, got {getattr(self, f)}")
+
+    @property
+    def horizon(self) -> int:
+        return self.action_horizon or (12 if self.task == "text" else 1)
+
+
+def _dist() -> tuple[int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not torch.distributed.is_initialized():
+        torch.distributed.init_process_group("gloo")
+    return (torch.distributed.get_rank() if world > 1 else 0), world
+
+
+class BCTrainer:
+    def __init__(self, cfg: TrainConfig, *, resume: bool = False) -> None:
+        self.cfg = cfg
+        self.rank, self.world = _dist()
+        ds = Dataset(cfg.dataset)
+        if ds.num_steps == 0:
+            raise ValueError(f"{cfg.dataset}: the dataset holds no episode")
+        rows = ds.load()
+        self.obs = torch.from_numpy(observation(cfg.task, rows))
+        self.actions = torch.from_numpy(rows["action"].astype(np.float32))
+        self.win = windows(ds.episode_starts, ds.episode_ends, cfg.obs_horizon, cfg.horizon)
+        self.dataset_meta = ds.meta
+        self.text_info, self.text_table, self.text_of_row = None, None, None
+        if cfg.task == "text":
+            self._prepare_text(ds, rows)
+        net = dict(obs_dim=self.obs.shape[1], action_dim=self.actions.shape[1], obs_horizon=cfg.obs_horizon,
+                   action_horizon=cfg.horizon, emb=cfg.emb, encoder_layers=cfg.encoder_layers,
+                   decoder_layers=cfg.decoder_layers, heads=cfg.heads,
+                   text_dim=self.text_info["dim"] if self.text_info else 0)
+        diffusion = dataclasses.asdict(DiffusionConfig(train_steps=cfg.diffusion_steps,
+                                                       inference_steps=cfg.diffusion_steps))
+        torch.manual_seed(cfg.seed)
+        self.model = build_model(cfg.policy, net, diffusion if cfg.policy == "diffusion" else None)
+        self.model.fit_normalizers(self.obs, self.actions)
+        self.ema = AveragedModel(self.model, multi_avg_fn=get_ema_multi_avg_fn(cfg.ema_decay))
+        self.net = self.model
+        if self.world > 1:
+            self.net = torch.nn.parallel.DistributedDataParallel(self.model)
+        self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, betas=(0.9, 0.95),
+                                     weight_decay=cfg.weight_decay)
+        warm, total = cfg.warmup, cfg.steps
+        self.sched = torch.optim.lr_scheduler.LambdaLR(self.opt, lambda s: min(1.0, (s + 1) / max(1, warm)) * 0.5 * (
+            1 + math.cos(math.pi * min(1.0, s / max(1, total)))))
+        self.gen = torch.Generator().manual_seed(cfg.seed * 1000 + self.rank)
+        self.step = 0
+        self.out = Path(cfg.out)
+        if resume and self.out.exists():
+            self._load()
+
+    def _prepare_text(self, ds: Dataset, rows) -> None:
+        from pdp.policy.text import text_encoder
+
+        enc = text_encoder(self.cfg.text_encoder)
+        clips = ds.meta["clips"]
+        captions = [(c, t) for c in clips for t in ds.meta.get("captions", {}).get(c, [c.replace("_", " ")])]
+        emb = enc.encode([t for _, t in captions])
+        self.text_info = {**enc.describe(), "spec": self.cfg.text_encoder}
+        self.text_table = torch.from_numpy(emb)
+        # For each clip, the rows of its captions in the table: a random one per sample.
+        self.caption_rows = [torch.tensor([i for i, (c, _) in enumerate(captions) if c == clip]) for clip in clips]
+        self.text_of_row = torch.from_numpy(rows["clip"].astype(np.int64))
+
+    # ----------------------------------------------------------------------------- batches
+    def batch(self) -> tuple[torch.Tensor, ...]:
+        idx = torch.randint(0, len(self.win.obs_index), (self.cfg.batch,), generator=self.gen).numpy()
+        obs = self.obs[self.win.obs_index[idx]]
+        act = self.actions[self.win.action_index[idx]]
+        valid = torch.from_numpy(self.win.action_valid[idx].astype(np.float32))
+        text = None
+        if self.text_table is not None:
+            clip = self.text_of_row[self.win.obs_index[idx, -1]]
+            pick = [self.caption_rows[int(c)][torch.randint(len(self.caption_rows[int(c)]), (1,), generator=self.gen)]
+                    for c in clip]
+            text = self.text_table[torch.cat(pick)]
+        return obs, act, text, valid
+
+    # ----------------------------------------------------------------------------- state
+    def save(self) -> None:
+        if self.rank != 0:
+            return
+        train_state = {"step": self.step, "config": dataclasses.asdict(self.cfg), "optimizer": self.opt.state_dict(),
+                       "scheduler": self.sched.state_dict(), "generator": self.gen.get_state(),
+                       "ema_full": self.ema.state_dict()}
+        payload = policy_payload(self.model, self.ema.module.state_dict(), task=self.cfg.task,
+                                 text_encoder=self.text_info, dataset_meta=self.dataset_meta, train_state=train_state)
+        self.out.parent.mkdir(parents=True, exist_ok=True)
+        save_atomic(payload, self.out)
+
+    def _load(self) -> None:
+        ck = load_checkpoint(self.out, expect=FORMAT)
+        t = ck["train"]
+        if t["config"] != dataclasses.asdict(self.cfg):
+            raise ValueError(f"{self.out}: trained with another configuration; use a new --out or the same flags")
+        self.model.load_state_dict(ck["model"])
+        self.ema.load_state_dict(t["ema_full"])
+        self.opt.load_state_dict(t["optimizer"])
+        self.sched.load_state_dict(t["scheduler"])
+        self.gen.set_state(t["generator"])
+        self.step = int(t["step"])
+
+    # ----------------------------------------------------------------------------- loop
+    def train_step(self) -> float:
+        self.model.train()
+        obs, act, text, valid = self.batch()
+        loss = self.net(obs, act, text, valid, self.gen)  # through DDP's forward when distributed
+        self.opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
+        self.opt.step()
+        self.sched.step()
+        self.ema.update_parameters(self.model)
+        self.step += 1
+        return loss.item()
+
+    def run(self, *, progress: bool = True, max_seconds: float | None = None) -> dict:
+        log = self.out.with_suffix(".csv")
+        bar = None
+        if progress and self.rank == 0:
+            from tqdm import tqdm
+
+            bar = tqdm(total=self.cfg.steps, initial=self.step, unit="steps")
+        start = last_save = time.perf_counter()
+        losses: list[float] = []
+        try:
+            while self.step < self.cfg.steps:
+                losses.append(self.train_step())
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(loss=f"{np.mean(losses[-50:]):.4f}")
+                if self.rank == 0 and self.step % 50 == 0:
+                    _append(log, {"step": self.step, "loss": float(np.mean(losses[-50:])),
+                                  "lr": self.sched.get_last_lr()[0], "wall_s": round(time.perf_counter() - start, 2)})
+                if time.perf_counter() - last_save > self.cfg.checkpoint_every_s:
+                    self.save()
+                    last_save = time.perf_counter()
+                if max_seconds is not None and time.perf_counter() - start > max_seconds:
+                    break
+        finally:
+            self.save()
+            if bar is not None:
+                bar.close()
+        return {"step": self.step, "loss": float(np.mean(losses[-50:])) if losses else float("nan"),
+                "samples_per_s": len(losses) * self.cfg.batch * self.world / max(1e-9, time.perf_counter() - start)}
+
+
+def _append(path: Path, row: dict) -> None:
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(row))
+        if new:
+            w.writeheader()
+        w.writerow(row)
