@@ -6,7 +6,6 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-import torch
 
 from pdp.expert.checkpoint import CheckpointError, load_checkpoint, save_atomic
 from pdp.policy.models import MODELS, DiffusionConfig

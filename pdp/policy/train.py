@@ -78,6 +78,8 @@ class BCTrainer:
     def __init__(self, cfg: TrainConfig, *, resume: bool = False) -> None:
         self.cfg = cfg
         self.rank, self.world = _dist()
+        # One intra-op pool per core in all: oversubscribed torch threads spin and crawl.
+        torch.set_num_threads(max(1, (os.cpu_count() or 1) // self.world))
         ds = Dataset(cfg.dataset)
         if ds.num_steps == 0:
             raise ValueError(f"{cfg.dataset}: the dataset holds no episode")
@@ -146,6 +148,7 @@ class BCTrainer:
             return
         train_state = {"step": self.step, "config": dataclasses.asdict(self.cfg), "optimizer": self.opt.state_dict(),
                        "scheduler": self.sched.state_dict(), "generator": self.gen.get_state(),
+                       "torch_rng": torch.get_rng_state(),  # dropout draws from the global generator
                        "ema_full": self.ema.state_dict()}
         payload = policy_payload(self.model, self.ema.module.state_dict(), task=self.cfg.task,
                                  text_encoder=self.text_info, dataset_meta=self.dataset_meta, train_state=train_state)
@@ -162,6 +165,7 @@ class BCTrainer:
         self.opt.load_state_dict(t["optimizer"])
         self.sched.load_state_dict(t["scheduler"])
         self.gen.set_state(t["generator"])
+        torch.set_rng_state(t["torch_rng"])
         self.step = int(t["step"])
 
     # ----------------------------------------------------------------------------- loop

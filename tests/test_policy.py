@@ -1,0 +1,201 @@
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from pdp.data.dataset import STEP_FIELDS, DatasetWriter, Episode
+from pdp.expert.checkpoint import CheckpointError
+from pdp.policy.checkpoint import load_policy
+from pdp.policy.models import DiffusionConfig, DiffusionModel, MLPModel
+from pdp.policy.normalizer import RangeNormalizer
+from pdp.policy.policy import SequencePolicy
+from pdp.policy.train import BCTrainer, TrainConfig
+from pdp.policy.transformer import DiffusionTransformer, TransformerConfig
+
+SMALL = dict(obs_dim=6, action_dim=3, obs_horizon=2, action_horizon=3, emb=32, encoder_layers=1, decoder_layers=2)
+
+
+def test_range_normalizer():
+    x = torch.tensor([[0.0, 5.0, 1.0], [2.0, 7.0, 1.0]])
+    n = RangeNormalizer(3).fit(x)
+    y = n.normalize(x)
+    assert torch.allclose(y[:, :2], torch.tensor([[-1.0, -1.0], [1.0, 1.0]]))
+    assert torch.allclose(y[:, 2], torch.zeros(2))  # a constant dimension is only shifted
+    assert torch.allclose(n.unnormalize(y), x)
+    assert {"lo", "hi"} <= set(n.state_dict())
+
+
+def test_decoder_is_causal_over_the_action_sequence():
+    torch.manual_seed(0)
+    net = DiffusionTransformer(TransformerConfig(**SMALL)).eval()
+    obs, k = torch.randn(2, 2, 6), torch.tensor([3, 7])
+    a = torch.randn(2, 3, 3)
+    b = a.clone()
+    b[:, 2] += 5.0  # change only the last action token
+    out_a, out_b = net(a, k, obs), net(b, k, obs)
+    assert torch.allclose(out_a[:, :2], out_b[:, :2], atol=1e-5)
+    assert not torch.allclose(out_a[:, 2], out_b[:, 2], atol=1e-3)
+
+
+def test_text_conditioning_block_b():
+    torch.manual_seed(0)
+    net = DiffusionTransformer(TransformerConfig(**SMALL, text_dim=8)).eval()
+    a, k, obs = torch.randn(1, 3, 3), torch.tensor([2]), torch.randn(1, 2, 6)
+    assert not torch.allclose(net(a, k, obs, torch.randn(1, 8)), net(a, k, obs, torch.randn(1, 8)))
+    with pytest.raises(ValueError, match="text embedding"):
+        net(a, k, obs)
+
+
+def test_seeded_regression_value():
+    torch.manual_seed(0)
+    model = DiffusionModel(TransformerConfig(**SMALL))
+    g = torch.Generator().manual_seed(0)
+    obs, act = torch.randn(4, 2, 6, generator=g), torch.randn(4, 3, 3, generator=g)
+    model.fit_normalizers(obs, act)
+    model.eval()
+    loss = model.loss(obs, act, generator=torch.Generator().manual_seed(1)).item()
+    assert loss == pytest.approx(REGRESSION_LOSS, rel=1e-4)
+
+
+REGRESSION_LOSS = 0.9360535144805908  # torch 2.14.1, CPU: a changed network changes this
+
+
+def _linear_task(n=512):
+    g = torch.Generator().manual_seed(0)
+    obs = torch.rand(n, 2, 6, generator=g) * 2 - 1
+    w = torch.randn(6, 3, generator=g)
+    act = (obs[:, -1] @ w)[:, None].repeat(1, 3, 1)
+    return obs, act
+
+
+@pytest.mark.parametrize("kind", ["diffusion", "mlp"])
+def test_models_learn_a_simple_mapping(kind):
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    cfg = TransformerConfig(**{**SMALL, "attn_dropout": 0.0})
+    model = DiffusionModel(cfg, DiffusionConfig(train_steps=10, inference_steps=10)) if kind == "diffusion" else MLPModel(cfg)
+    obs, act = _linear_task()
+    model.fit_normalizers(obs, act)
+    opt = torch.optim.AdamW(model.parameters(), lr=2e-3)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(300):
+        idx = torch.randint(0, len(obs), (64,), generator=g)
+        loss = model.loss(obs[idx], act[idx], generator=g)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    model.eval()
+    pred = model.predict(obs[:64], generator=torch.Generator().manual_seed(0))
+    err = (pred - act[:64]).abs().mean().item()
+    assert err < 0.25 * act.abs().mean().item(), err
+    if kind == "diffusion":  # DDIM in fewer steps still lands near the data
+        fast = model.predict(obs[:64], steps=3, sampler="ddim", generator=torch.Generator().manual_seed(0))
+        assert (fast - act[:64]).abs().mean().item() < 0.35 * act.abs().mean().item()
+
+
+def test_sequence_policy_timing():
+    calls = []
+
+    class Fake(MLPModel):
+        def predict(self, obs, text=None, **kw):
+            calls.append(obs.clone())
+            return torch.arange(3 * 3, dtype=torch.float32).view(1, 3, 3) + len(calls) * 100
+
+    model = Fake(TransformerConfig(**SMALL))
+    policy = SequencePolicy(model, execute=2)
+    first = policy.act(np.ones(6))
+    assert np.allclose(first, [100, 101, 102]) and len(calls) == 1
+    assert torch.allclose(calls[0][0, 0], calls[0][0, 1])  # history padded with the first observation
+    assert np.allclose(policy.act(np.zeros(6)), [103, 104, 105]) and len(calls) == 1
+    assert np.allclose(policy.act(np.zeros(6)), [200, 201, 202]) and len(calls) == 2  # executed 2, predicts again
+    policy.reset()
+    policy.act(np.zeros(6))
+    assert len(calls) == 3
+    with pytest.raises(ValueError, match="execute"):
+        SequencePolicy(model, execute=4)
+
+
+# ----------------------------------------------------------------------------- training on a dataset
+@pytest.fixture(scope="module")
+def tiny_dataset(tmp_path_factory):
+    path = tmp_path_factory.mktemp("ds") / "d.zarr"
+    rng = np.random.default_rng(0)
+    w = DatasetWriter(path, {"strategy": "noisy-clean", "noise": 0.1, "control_dt": 1 / 30, "clips": ["walk", "run"],
+                             "captions": {"walk": ["a person walks"], "run": ["a person runs"]}})
+    for e in range(6):
+        n = 20
+        steps = {k: rng.normal(size=(n, *shape)).astype(dtype) for k, (shape, dtype) in STEP_FIELDS.items()}
+        q = rng.normal(size=(n, 15, 4))
+        steps["body_quat"] = (q / np.linalg.norm(q, axis=-1, keepdims=True)).astype("float32")
+        rq = rng.normal(size=(n, 4, 15, 4))
+        steps["ref_body_quat"] = (rq / np.linalg.norm(rq, axis=-1, keepdims=True)).astype("float32")
+        steps["qpos"][:, 3:7] = steps["body_quat"][:, 0]
+        steps["clip"] = np.full(n, e % 2, dtype="int16")
+        w.add(Episode(steps, clip=e % 2))
+    return path
+
+
+def _cfg(ds, out, **kw):
+    return TrainConfig(dataset=str(ds), out=str(out), task="push", steps=8, batch=16, emb=32, encoder_layers=1,
+                       decoder_layers=1, checkpoint_every_s=1e9, **kw)
+
+
+def test_checkpoint_holds_everything_and_loads_safely(tiny_dataset, tmp_path):
+    out = tmp_path / "p.pt"
+    BCTrainer(_cfg(tiny_dataset, out)).run(progress=False)
+    ck = torch.load(out, weights_only=True)
+    assert ck["format"] == "pdp-policy" and ck["task"] == "push" and ck["policy"] == "diffusion"
+    assert {"model", "ema", "net", "diffusion", "dataset_meta", "train"} <= set(ck)
+    assert "obs_norm.lo" in ck["model"] and ck["dataset_meta"]["strategy"] == "noisy-clean"
+    model, _ = load_policy(out)
+    raw, _ = load_policy(out, ema=False)
+    assert not torch.equal(next(model.parameters()), next(raw.parameters()))  # EMA differs from raw weights
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(out.read_bytes()[:1000])
+    with pytest.raises(CheckpointError, match="bad.pt"):
+        load_policy(bad)
+    torch.save({"format": "pdp-expert"}, tmp_path / "expert.pt")
+    with pytest.raises(CheckpointError, match="expected a 'pdp-policy'"):
+        load_policy(tmp_path / "expert.pt")
+
+
+def test_text_policy_records_its_encoder(tiny_dataset, tmp_path):
+    out = tmp_path / "t.pt"
+    BCTrainer(dataclass_replace(_cfg(tiny_dataset, out), task="text", action_horizon=4)).run(progress=False)
+    _, ck = load_policy(out)
+    assert ck["text_encoder"]["name"] == "minilm" and ck["text_encoder"]["dim"] == 384
+    assert ck["net"]["text_dim"] == 384 and ck["net"]["action_horizon"] == 4
+
+
+def dataclass_replace(cfg, **kw):
+    import dataclasses
+
+    return dataclasses.replace(cfg, **kw)
+
+
+def test_resume_matches_an_uninterrupted_run(tiny_dataset, tmp_path):
+    straight = BCTrainer(_cfg(tiny_dataset, tmp_path / "a.pt"))
+    straight.run(progress=False)
+    first = BCTrainer(_cfg(tiny_dataset, tmp_path / "b.pt"))
+    for _ in range(3):
+        first.train_step()
+    first.save()
+    resumed = BCTrainer(_cfg(tiny_dataset, tmp_path / "b.pt"), resume=True)
+    assert resumed.step == 3
+    resumed.run(progress=False)
+    for p, q in zip(straight.model.parameters(), resumed.model.parameters()):
+        assert torch.equal(p, q)
+
+
+def test_torchrun_two_cpu_ranks_end_identical(tiny_dataset, tmp_path):
+    worker = Path(__file__).with_name("ddp_worker.py")
+    r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port",
+                        str(29500 + np.random.randint(1000)), str(worker), str(tiny_dataset), str(tmp_path / "ddp.pt"),
+                        str(tmp_path / "params")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    a, b = torch.load(tmp_path / "params.0"), torch.load(tmp_path / "params.1")
+    assert torch.equal(a, b)
+    assert (tmp_path / "ddp.pt").exists()
