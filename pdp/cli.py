@@ -134,7 +134,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                       obs_horizon=args.obs_horizon, action_horizon=args.action_horizon, emb=args.emb,
                       encoder_layers=args.encoder_layers, decoder_layers=args.decoder_layers, batch=args.batch,
                       steps=args.steps, lr=args.lr, text_encoder=args.text_encoder, seed=args.seed,
-                      diffusion_steps=args.diffusion_steps, checkpoint_every_s=args.checkpoint_every)
+                      diffusion_steps=args.diffusion_steps, checkpoint_every_s=args.checkpoint_every, beta=args.beta)
     trainer = BCTrainer(cfg, resume=args.resume)
     r = trainer.run(progress=not args.quiet, max_seconds=args.max_minutes * 60 if args.max_minutes else None)
     if trainer.rank == 0:
@@ -207,7 +207,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("train", help="behaviour cloning of a policy on a dataset (resumable; torchrun for DDP)")
     s.add_argument("--dataset", required=True)
-    s.add_argument("--policy", default="diffusion", choices=("diffusion", "mlp"))
+    s.add_argument("--policy", default="diffusion", choices=("diffusion", "mlp", "cvae"))
+    s.add_argument("--beta", type=float, default=1e-3, help="C-VAE KL weight")
     s.add_argument("--task", default="track", choices=("track", "push", "text"))
     s.add_argument("--out", required=True, help="checkpoint file (.pt)")
     s.add_argument("--resume", action="store_true")

@@ -9,7 +9,7 @@ import torch
 from pdp.data.dataset import STEP_FIELDS, DatasetWriter, Episode
 from pdp.expert.checkpoint import CheckpointError
 from pdp.policy.checkpoint import load_policy
-from pdp.policy.models import DiffusionConfig, DiffusionModel, MLPModel
+from pdp.policy.models import CVAEModel, DiffusionConfig, DiffusionModel, MLPModel
 from pdp.policy.normalizer import RangeNormalizer
 from pdp.policy.policy import SequencePolicy
 from pdp.policy.train import BCTrainer, TrainConfig
@@ -71,19 +71,20 @@ def _linear_task(n=512):
     return obs, act
 
 
-@pytest.mark.parametrize("kind", ["diffusion", "mlp"])
+@pytest.mark.parametrize("kind", ["diffusion", "mlp", "cvae"])
 def test_models_learn_a_simple_mapping(kind):
     torch.set_num_threads(1)
     torch.manual_seed(0)
     cfg = TransformerConfig(**{**SMALL, "attn_dropout": 0.0})
-    model = DiffusionModel(cfg, DiffusionConfig(train_steps=10, inference_steps=10)) if kind == "diffusion" else MLPModel(cfg)
+    model = {"diffusion": lambda: DiffusionModel(cfg, DiffusionConfig(train_steps=10, inference_steps=10)),
+             "mlp": lambda: MLPModel(cfg), "cvae": lambda: CVAEModel(cfg, latent=4, beta=1e-3)}[kind]()
     obs, act = _linear_task()
     model.fit_normalizers(obs, act)
     opt = torch.optim.AdamW(model.parameters(), lr=2e-3)
     g = torch.Generator().manual_seed(0)
     for _ in range(300):
         idx = torch.randint(0, len(obs), (64,), generator=g)
-        loss = model.loss(obs[idx], act[idx], generator=g)
+        loss = model.loss(obs[idx], act[idx], generator=g, next_obs=obs[idx, -1])
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -160,6 +161,14 @@ def test_checkpoint_holds_everything_and_loads_safely(tiny_dataset, tmp_path):
     torch.save({"format": "pdp-expert"}, tmp_path / "expert.pt")
     with pytest.raises(CheckpointError, match="expected a 'pdp-policy'"):
         load_policy(tmp_path / "expert.pt")
+
+
+def test_cvae_trains_on_a_dataset_with_its_beta(tiny_dataset, tmp_path):
+    out = tmp_path / "c.pt"
+    BCTrainer(dataclass_replace(_cfg(tiny_dataset, out), policy="cvae", beta=0.5)).run(progress=False)
+    model, ck = load_policy(out)
+    assert ck["policy"] == "cvae" and model.beta == 0.5
+    assert model.predict(torch.zeros(2, 4, model.net_cfg.obs_dim)).shape == (2, 1, 28)
 
 
 def test_text_policy_records_its_encoder(tiny_dataset, tmp_path):

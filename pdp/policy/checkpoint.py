@@ -21,17 +21,20 @@ def policy_payload(model, ema_state: dict, *, task: str, text_encoder: dict | No
         "format": FORMAT, "version": VERSION, "policy": model.kind, "task": task,
         "net": dataclasses.asdict(model.net_cfg),
         "diffusion": dataclasses.asdict(model.diffusion) if hasattr(model, "diffusion") else None,
+        "cvae": {"latent": model.latent, "beta": model.beta} if model.kind == "cvae" else None,
         "model": model.state_dict(), "ema": ema_state, "text_encoder": text_encoder,
         "dataset_meta": dataset_meta, "train": train_state,
     }
 
 
-def build_model(kind: str, net: dict, diffusion: dict | None):
+def build_model(kind: str, net: dict, diffusion: dict | None = None, cvae: dict | None = None):
     if kind not in MODELS:
         raise ValueError(f"unknown policy {kind!r}; use one of {', '.join(MODELS)}")
     net_cfg = TransformerConfig(**net)
     if kind == "diffusion":
         return MODELS[kind](net_cfg, DiffusionConfig(**(diffusion or {})))
+    if kind == "cvae":
+        return MODELS[kind](net_cfg, **(cvae or {}))
     return MODELS[kind](net_cfg)
 
 
@@ -41,7 +44,7 @@ def load_policy(path: str | Path, *, ema: bool = True):
     if ck.get("version", 0) > VERSION:
         raise CheckpointError(f"{path}: written by a newer pdp (policy format {ck['version']}); upgrade pdp")
     try:
-        model = build_model(ck["policy"], ck["net"], ck["diffusion"])
+        model = build_model(ck["policy"], ck["net"], ck["diffusion"], ck.get("cvae"))
         model.load_state_dict(ck["ema"] if ema and ck.get("ema") else ck["model"])
     except (KeyError, TypeError, RuntimeError, ValueError) as e:
         raise CheckpointError(f"{path}: a policy checkpoint this version cannot read ({e})") from None

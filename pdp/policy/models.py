@@ -58,9 +58,16 @@ class BCModel(nn.Module):
         self.obs_norm.fit(obs)
         self.action_norm.fit(actions)
 
-    def forward(self, obs, actions, text=None, valid=None, generator=None) -> torch.Tensor:
+    def forward(self, obs, actions, text=None, valid=None, generator=None, next_obs=None) -> torch.Tensor:
         """The training loss (so DistributedDataParallel can wrap the model)."""
-        return self.loss(obs, actions, text, valid, generator)
+        return self.loss(obs, actions, text, valid, generator, next_obs=next_obs)
+
+
+def _masked_mean(err: torch.Tensor, valid: torch.Tensor | None) -> torch.Tensor:
+    """Mean of (B, Ta) errors over the actions that are not padding."""
+    if valid is None:
+        return err.mean()
+    return (err * valid).sum() / valid.sum().clamp(min=1)
 
 
 class DiffusionModel(BCModel):
@@ -72,7 +79,8 @@ class DiffusionModel(BCModel):
         self.net = DiffusionTransformer(net_cfg)
         self.train_scheduler = make_scheduler(diffusion, "ddpm")
 
-    def loss(self, obs, actions, text=None, valid=None, generator: torch.Generator | None = None) -> torch.Tensor:
+    def loss(self, obs, actions, text=None, valid=None, generator: torch.Generator | None = None,
+             next_obs=None) -> torch.Tensor:
         """DDPM loss on normalized actions; ``valid`` (B, Ta) masks padded actions."""
         x0 = self.action_norm.normalize(actions)
         o = self.obs_norm.normalize(obs)
@@ -81,10 +89,7 @@ class DiffusionModel(BCModel):
         noisy = self.train_scheduler.add_noise(x0, noise, k)
         pred = self.net(noisy, k, o, text)
         target = x0 if self.diffusion.prediction == "sample" else noise
-        err = ((pred - target) ** 2).mean(-1)
-        if valid is not None:
-            return (err * valid).sum() / valid.sum().clamp(min=1)
-        return err.mean()
+        return _masked_mean(((pred - target) ** 2).mean(-1), valid)
 
     @torch.no_grad()
     def predict(self, obs, text=None, *, steps: int | None = None, sampler: str | None = None,
@@ -117,15 +122,51 @@ class MLPModel(BCModel):
         memory = self.encoder(torch.zeros(len(o), dtype=torch.long), o, text)
         return self.head(memory[:, 0]).view(len(o), self.net_cfg.action_horizon, self.net_cfg.action_dim)
 
-    def loss(self, obs, actions, text=None, valid=None, generator=None) -> torch.Tensor:
-        err = ((self._forward(obs, text) - self.action_norm.normalize(actions)) ** 2).mean(-1)
-        if valid is not None:
-            return (err * valid).sum() / valid.sum().clamp(min=1)
-        return err.mean()
+    def loss(self, obs, actions, text=None, valid=None, generator=None, next_obs=None) -> torch.Tensor:
+        return _masked_mean(((self._forward(obs, text) - self.action_norm.normalize(actions)) ** 2).mean(-1), valid)
 
     @torch.no_grad()
     def predict(self, obs, text=None, **_) -> torch.Tensor:
         return self.action_norm.unnormalize(self._forward(obs, text))
 
 
-MODELS = {"diffusion": DiffusionModel, "mlp": MLPModel}
+class CVAEModel(BCModel):
+    """Conditional VAE baseline. The posterior encodes the observation history and the next
+    observation into a latent; the decoder takes a latent (FiLM, as the text path of Block B)
+    and the history. Acting samples the latent from the prior N(0, I). Loss = reconstruction
+    + beta x KL (beta small keeps the latent informative; large collapses it to an MLP)."""
+
+    kind = "cvae"
+
+    def __init__(self, net_cfg: TransformerConfig, latent: int = 32, beta: float = 1e-3) -> None:
+        super().__init__(net_cfg)
+        self.latent, self.beta = latent, beta
+        self.posterior = ConditionEncoder(dataclasses.replace(net_cfg, obs_horizon=net_cfg.obs_horizon + 1, text_dim=0))
+        self.to_latent = nn.Linear(net_cfg.emb, 2 * latent)
+        self.decoder = ConditionEncoder(dataclasses.replace(net_cfg, text_dim=latent))
+        self.head = nn.Sequential(nn.LayerNorm(net_cfg.emb), nn.Linear(net_cfg.emb, 4 * net_cfg.emb), nn.Mish(),
+                                  nn.Linear(4 * net_cfg.emb, net_cfg.action_horizon * net_cfg.action_dim))
+
+    def _decode(self, o, z):
+        memory = self.decoder(torch.zeros(len(o), dtype=torch.long), o, z)
+        return self.head(memory[:, 0]).view(len(o), self.net_cfg.action_horizon, self.net_cfg.action_dim)
+
+    def loss(self, obs, actions, text=None, valid=None, generator=None, next_obs=None) -> torch.Tensor:
+        if next_obs is None:
+            raise ValueError("the C-VAE trains on the next observation too: pass next_obs (B, Do)")
+        o = self.obs_norm.normalize(obs)
+        both = torch.cat([o, self.obs_norm.normalize(next_obs)[:, None]], dim=1)
+        mu, logvar = self.to_latent(self.posterior(torch.zeros(len(o), dtype=torch.long), both)[:, 0]).chunk(2, -1)
+        z = mu + torch.exp(0.5 * logvar) * torch.randn(mu.shape, generator=generator)
+        recon = _masked_mean(((self._decode(o, z) - self.action_norm.normalize(actions)) ** 2).mean(-1), valid)
+        kl = -0.5 * torch.mean(torch.sum(1 + logvar - mu**2 - logvar.exp(), dim=-1))
+        return recon + self.beta * kl
+
+    @torch.no_grad()
+    def predict(self, obs, text=None, *, generator=None, **_) -> torch.Tensor:
+        o = self.obs_norm.normalize(obs)
+        z = torch.randn((len(o), self.latent), generator=generator)
+        return self.action_norm.unnormalize(self._decode(o, z))
+
+
+MODELS = {"diffusion": DiffusionModel, "mlp": MLPModel, "cvae": CVAEModel}

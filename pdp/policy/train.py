@@ -50,14 +50,18 @@ class TrainConfig:
     ema_decay: float = 0.999
     diffusion_steps: int = 10
     text_encoder: str = "minilm"
+    beta: float = 1e-3
+    """C-VAE: weight of the KL term."""
     seed: int = 0
     checkpoint_every_s: float = 120.0
 
     def __post_init__(self) -> None:
         if self.task not in ("track", "push", "text"):
             raise ValueError(f"task must be track, push or text, got {self.task!r}")
-        if self.policy not in ("diffusion", "mlp"):
-            raise ValueError(f"policy must be diffusion or mlp, got {self.policy!r}")
+        if self.policy not in ("diffusion", "mlp", "cvae"):
+            raise ValueError(f"policy must be diffusion, mlp or cvae, got {self.policy!r}")
+        if self.policy == "cvae" and self.task == "text":
+            raise ValueError("the C-VAE baseline is for the push and track tasks (its latent takes the text slot)")
         for f in ("batch", "steps", "obs_horizon"):
             if getattr(self, f) < 1:
                 raise ValueError(f"{f} must be >= 1, got {getattr(self, f)}")
@@ -87,6 +91,7 @@ class BCTrainer:
         self.obs = torch.from_numpy(observation(cfg.task, rows))
         self.actions = torch.from_numpy(rows["action"].astype(np.float32))
         self.win = windows(ds.episode_starts, ds.episode_ends, cfg.obs_horizon, cfg.horizon)
+        self.next_row = windows(ds.episode_starts, ds.episode_ends, 1, 2).action_index[:, 1]  # t+1, held at the end
         self.dataset_meta = ds.meta
         self.text_info, self.text_table, self.text_of_row = None, None, None
         if cfg.task == "text":
@@ -98,7 +103,8 @@ class BCTrainer:
         diffusion = dataclasses.asdict(DiffusionConfig(train_steps=cfg.diffusion_steps,
                                                        inference_steps=cfg.diffusion_steps))
         torch.manual_seed(cfg.seed)
-        self.model = build_model(cfg.policy, net, diffusion if cfg.policy == "diffusion" else None)
+        self.model = build_model(cfg.policy, net, diffusion if cfg.policy == "diffusion" else None,
+                                 {"beta": cfg.beta} if cfg.policy == "cvae" else None)
         self.model.fit_normalizers(self.obs, self.actions)
         self.ema = AveragedModel(self.model, multi_avg_fn=get_ema_multi_avg_fn(cfg.ema_decay))
         self.net = self.model
@@ -140,7 +146,7 @@ class BCTrainer:
             pick = [self.caption_rows[int(c)][torch.randint(len(self.caption_rows[int(c)]), (1,), generator=self.gen)]
                     for c in clip]
             text = self.text_table[torch.cat(pick)]
-        return obs, act, text, valid
+        return obs, act, text, valid, self.obs[self.next_row[self.win.obs_index[idx, -1]]]
 
     # ----------------------------------------------------------------------------- state
     def save(self) -> None:
@@ -171,8 +177,8 @@ class BCTrainer:
     # ----------------------------------------------------------------------------- loop
     def train_step(self) -> float:
         self.model.train()
-        obs, act, text, valid = self.batch()
-        loss = self.net(obs, act, text, valid, self.gen)  # through DDP's forward when distributed
+        obs, act, text, valid, next_obs = self.batch()
+        loss = self.net(obs, act, text, valid, self.gen, next_obs)  # through DDP's forward when distributed
         self.opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
