@@ -195,7 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("collect", help="roll experts out with action noise into a dataset")
     s.add_argument("--experts", nargs="+", required=True, help="expert files or run folders")
     s.add_argument("--strategy", default="noisy-clean", choices=("noisy-clean", "clean-clean", "noisy-noisy"))
-    s.add_argument("--noise", type=float, default=0.2, help="action noise (expert action units)")
+    s.add_argument("--noise", type=float, default=0.1, help="action noise (expert action units; 0.1 = 0.05 rad)")
     s.add_argument("--episodes", type=int, default=100, help="episodes in all")
     s.add_argument("--episode-seconds", type=float, default=5.0)
     s.add_argument("--recovery-fraction", type=float, default=0.2, help="share of episodes from an offset root")

@@ -1,6 +1,6 @@
 """Copy a trained expert into checkpoints/experts/ with a card of its measured numbers.
 
-    python scripts/ship_expert.py runs/walk walk [--episodes 100] [--noise 0.2] [--push 0.15]
+    python scripts/ship_expert.py runs/walk walk [--episodes 100] [--noise 0.1] [--push 0.15]
 
 Runs `pdp eval-expert` clean and with the collection's action noise (and a push test for a
 push expert), then writes checkpoints/experts/NAME.pt and NAME.md.
@@ -27,7 +27,7 @@ def main() -> None:
     p.add_argument("run", type=Path)
     p.add_argument("name")
     p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--noise", type=float, default=0.2, help="collection action noise (action units)")
+    p.add_argument("--noise", type=float, default=0.1, help="collection action noise (action units)")
     p.add_argument("--push", type=float, default=0.0, help="also test one push of this body-weight fraction")
     args = p.parse_args()
     expert = args.run / "expert.pt"

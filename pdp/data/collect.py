@@ -33,8 +33,9 @@ class CollectConfig:
     """A collection run."""
 
     strategy: str = "noisy-clean"
-    noise: float = 0.2
-    """Gaussian action noise (expert action units; x action_scale = rad on the PD targets)."""
+    noise: float = 0.1
+    """Gaussian action noise (expert action units; x action_scale 0.5 = 0.05 rad on the PD
+    targets, about the paper's 0.12 in normalized action units for our joints' ranges)."""
     episodes: int = 100
     """Episodes in all, split evenly over the experts."""
     episode_seconds: float = 5.0
@@ -105,7 +106,7 @@ def angular_velocity(quat: np.ndarray, prev_quat: np.ndarray, dt: float) -> np.n
     return np.where(s > 1e-12, v / np.maximum(s, 1e-12) * angle, 2.0 * v) / dt
 
 
-def _state_rows(venv: VecTrackingEnv) -> dict[str, np.ndarray]:
+def state_rows(venv: VecTrackingEnv) -> dict[str, np.ndarray]:
     """(N, ...) state fields of every env now (before its next action)."""
     envs = venv.envs
     vel = [e.body_velocity() for e in envs]
@@ -164,7 +165,7 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
         execute = clean if cfg.strategy == "clean-clean" else noisy
         record = noisy if cfg.strategy == "noisy-noisy" else clean
         ref_next = venv._ref("qpos", 1)[:, 7:]
-        state = _state_rows(venv)
+        state = state_rows(venv)
         for i in np.flatnonzero(running):
             row = {k: v[i] for k, v in state.items()}
             row["action"] = np.clip(ref_next[i] + scale * record[i], lo, hi)
