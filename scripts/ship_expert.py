@@ -41,22 +41,24 @@ def main() -> None:
     shutil.copyfile(expert, out / f"{args.name}.pt")
     stats, cfg = ck["stats"], ck["config"]
     rows = "\n".join(
-        f"| {k} | {100 * r['success_rate']:.0f} % | {r['mpjpe_mm']:.1f} | {r['g_mpjpe_mm']:.1f} | {r['episode_length_s']:.2f} |"
+        f"| {k} | {100 * r['success_rate']:.0f} % | {100 * r['survival_rate']:.0f} % | {r['mpjpe_mm']:.1f} | "
+        f"{r['g_mpjpe_mm']:.1f} | {r['episode_length_s']:.2f} |"
         for k, r in runs.items())
     card = f"""# Expert: {args.name}
 
 - Clips: {', '.join(ck['clips'])}; pushes in training: {cfg['task']['push']['enabled']}
 - Training: {stats['samples']:,} samples, {stats['wall_s'] / 60:.1f} min of wall time on {os.cpu_count()} cores ({platform.machine()})
 - Network: actor and critic MLPs {cfg['hidden']}, observation {ck['obs_size']} values, action = reference + {cfg['task']['action_scale']} x output (rad); exploration noise floor {cfg['min_std']}
-- Evaluated {datetime.date.today()} with `pdp eval-expert checkpoints/experts/{args.name}.pt --episodes {args.episodes}` (random start times; success = mean body distance to the reference stays under 0.5 m for the whole clip, 10 s for cyclic clips)
+- Evaluated {datetime.date.today()} with `pdp eval-expert checkpoints/experts/{args.name}.pt --episodes {args.episodes}` (random start times; success = mean body distance to the reference stays under 0.5 m for the whole clip, 10 s for cyclic clips; survival = the pelvis never drops below 0.5 m; noise in action units, x 0.5 = rad on the PD targets; a push lasts 0.3 s at a random time and direction, leaving >= 6 s to recover)
 
-| condition | success | MPJPE (mm) | global MPJPE (mm) | mean episode (s) |
-|---|---|---|---|---|
+| condition | success | survival (no fall) | MPJPE (mm) | global MPJPE (mm) | mean tracked (s) |
+|---|---|---|---|---|---|
 {rows}
 """
     (out / f"{args.name}.md").write_text(card)
     (out / f"{args.name}.json").write_text(json.dumps(runs, indent=2))
     print(card)
+    print(f"machine load during evaluation: {os.getloadavg()[0]:.2f}")
 
 
 if __name__ == "__main__":

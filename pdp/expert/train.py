@@ -208,8 +208,9 @@ class Trainer:
         session_start = time.perf_counter()
         last_save = time.perf_counter()
         row: dict[str, float] = {}
+        stop = _StopFlag()
         try:
-            while self.samples < self.cfg.total_samples:
+            while self.samples < self.cfg.total_samples and not stop.requested:
                 row = self.iterate()
                 _append_csv(log, row)
                 if pbar is not None:
@@ -221,11 +222,38 @@ class Trainer:
                 if max_seconds is not None and time.perf_counter() - session_start > max_seconds:
                     break
         finally:
+            stop.restore()
             self.save()
             if pbar is not None:
                 pbar.close()
             self.venv.close()
         return row
+
+
+class _StopFlag:
+    """SIGINT / SIGTERM ask the loop to stop after the current iteration (then it saves), instead
+    of interrupting it mid-step; a second signal interrupts at once."""
+
+    def __init__(self) -> None:
+        import signal
+        import threading
+
+        self.requested = False
+        self._old = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handle)
+
+    def _handle(self, signum, frame) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def restore(self) -> None:
+        import signal
+
+        for sig, handler in self._old.items():
+            signal.signal(sig, handler)
 
 
 def warm_start(model: ppo.ActorCritic, path: str | Path) -> None:
