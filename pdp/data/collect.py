@@ -23,7 +23,7 @@ from pdp.expert.evaluate import load_expert
 from pdp.expert.train import build_tables
 from pdp.expert.vecenv import VecTrackingEnv
 from pdp.motion.library import MotionLibrary
-from pdp.motion.rotations import quat_to_mat
+from pdp.motion.rotations import quat_mul, quat_to_mat
 
 STRATEGIES = ("noisy-clean", "clean-clean", "noisy-noisy")
 
@@ -67,10 +67,7 @@ def _offset_root(env, rng, offset_m: float, yaw_deg: float) -> None:
     a = rng.uniform(-np.pi, np.pi)
     yaw = np.radians(rng.uniform(-yaw_deg, yaw_deg))
     qz = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
-    w1, v1 = qz[0], qz[1:]
-    w2, v2 = d.qpos[3], d.qpos[4:7].copy()
-    d.qpos[3] = w1 * w2 - v1 @ v2
-    d.qpos[4:7] = w1 * v2 + w2 * v1 + np.cross(v1, v2)
+    d.qpos[3:7] = quat_mul(qz, d.qpos[3:7])
     d.qpos[:2] += r * np.array([np.cos(a), np.sin(a)])
     d.qvel[:3] = quat_to_mat(qz) @ d.qvel[:3]  # world linear velocity turns with the body
     import mujoco
@@ -96,10 +93,9 @@ class _Recorder:
 
 def angular_velocity(quat: np.ndarray, prev_quat: np.ndarray, dt: float) -> np.ndarray:
     """(..., 3) world angular velocity (rad/s) taking ``prev_quat`` to ``quat`` in ``dt`` (wxyz)."""
-    w1, v1 = quat[..., :1], quat[..., 1:]
-    w0, v0 = prev_quat[..., :1], -prev_quat[..., 1:]  # conjugate
-    w = w1 * w0 - np.sum(v1 * v0, axis=-1, keepdims=True)
-    v = w1 * v0 + w0 * v1 + np.cross(v1, v0)
+    conj = prev_quat * np.array([1.0, -1.0, -1.0, -1.0])
+    d = quat_mul(quat, conj)
+    w, v = d[..., :1], d[..., 1:]
     v = np.where(w < 0, -v, v)  # shortest rotation
     s = np.linalg.norm(v, axis=-1, keepdims=True)
     angle = 2.0 * np.arctan2(s, np.abs(w))

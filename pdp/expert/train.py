@@ -7,9 +7,7 @@ evaluation, collection and the sandbox load) and ``log.csv`` (one row per iterat
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import os
 import time
 from pathlib import Path
 
@@ -17,6 +15,7 @@ import numpy as np
 import torch
 
 from pdp.character import NUM_JOINTS
+from pdp.csvlog import append_row
 from pdp.expert import ppo
 from pdp.expert.checkpoint import expert_payload, load_checkpoint, save_atomic
 from pdp.expert.reference import ReferenceTable
@@ -212,7 +211,7 @@ class Trainer:
         try:
             while self.samples < self.cfg.total_samples and not stop.requested:
                 row = self.iterate()
-                _append_csv(log, row)
+                append_row(log, row)
                 if pbar is not None:
                     pbar.update(self.cfg.num_envs * self.cfg.steps_per_iter)
                     pbar.set_postfix(reward=f"{row['reward']:.3f}", ep_len=f"{row['episode_length']:.0f}")
@@ -276,17 +275,6 @@ def warm_start(model: ppo.ActorCritic, path: str | Path) -> None:
         else:
             raise ValueError(f"{path}: cannot warm-start {key} of shape {tuple(value.shape)} from {tuple(s.shape)}")
     model.load_state_dict(own)
-
-
-def _append_csv(path: Path, row: dict) -> None:
-    new = not path.exists()
-    with path.open("a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(row))
-        if new:
-            w.writeheader()
-        w.writerow(row)
-        f.flush()
-        os.fsync(f.fileno())
 
 
 def _to_torch(tree):

@@ -8,7 +8,6 @@ checkpoint). Checkpoints are written atomically every ``checkpoint_every_s`` and
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import math
 import os
@@ -19,6 +18,7 @@ import numpy as np
 import torch
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
+from pdp.csvlog import append_row
 from pdp.data.dataset import Dataset
 from pdp.data.observations import observation
 from pdp.data.sampler import windows
@@ -204,7 +204,7 @@ class BCTrainer:
                     bar.update(1)
                     bar.set_postfix(loss=f"{np.mean(losses[-50:]):.4f}")
                 if self.rank == 0 and self.step % 50 == 0:
-                    _append(log, {"step": self.step, "loss": float(np.mean(losses[-50:])),
+                    append_row(log, {"step": self.step, "loss": float(np.mean(losses[-50:])),
                                   "lr": self.sched.get_last_lr()[0], "wall_s": round(time.perf_counter() - start, 2)})
                 if time.perf_counter() - last_save > self.cfg.checkpoint_every_s:
                     self.save()
@@ -218,11 +218,3 @@ class BCTrainer:
         return {"step": self.step, "loss": float(np.mean(losses[-50:])) if losses else float("nan"),
                 "samples_per_s": len(losses) * self.cfg.batch * self.world / max(1e-9, time.perf_counter() - start)}
 
-
-def _append(path: Path, row: dict) -> None:
-    new = not path.exists()
-    with path.open("a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(row))
-        if new:
-            w.writeheader()
-        w.writerow(row)
