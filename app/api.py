@@ -2,14 +2,29 @@
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from pathlib import Path
 
 import uvicorn
-from fastapi import FastAPI
+from fastapi import FastAPI, HTTPException
 from fastapi.responses import HTMLResponse
+from pydantic import BaseModel
 
 WEB_DIR = Path(__file__).resolve().parents[1] / "web"
+
+
+class PushRequest(BaseModel):
+    direction_deg: float = 0.0
+    fraction: float = 0.15
+    duration: float = 0.3
+
+
+def _commands(player):
+    if not hasattr(player, "controller"):
+        raise HTTPException(status_code=409, detail="the kinematic viewer has no physics: start pdp-sandbox "
+                                                    "with --checkpoint EXPERT_OR_POLICY.pt")
+    return player.commands
 
 
 def create_api(player, *, viewer_url: str) -> FastAPI:
@@ -30,6 +45,27 @@ def create_api(player, *, viewer_url: str) -> FastAPI:
         lib = player.library
         return [{"name": n, "duration": lib.get(n).duration, "loop": lib.get(n).loop,
                  "captions": lib.captions(n)} for n in lib.names()]
+
+    @api.post("/api/push")
+    def push(request: PushRequest) -> dict:
+        """Push the pelvis horizontally: direction (deg, world yaw), fraction of body weight, duration (s)."""
+        commands = _commands(player)
+        from app.physics import validate_push
+
+        try:
+            cmd = validate_push(request.direction_deg, request.fraction, request.duration)
+        except ValueError as e:
+            raise HTTPException(status_code=422, detail=str(e)) from None
+        commands.put(cmd)
+        return {"queued": dataclasses.asdict(cmd)}
+
+    @api.post("/api/reset")
+    def reset() -> dict:
+        """Restart the simulation at the start of the current clip."""
+        from app.physics import Reset
+
+        _commands(player).put(Reset())
+        return {"queued": "reset"}
 
     @api.get("/", response_class=HTMLResponse)
     def index() -> str:

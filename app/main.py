@@ -15,7 +15,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1, this machine only)")
     p.add_argument("--port", type=int, default=8080, help="port of the 3D view (viser)")
     p.add_argument("--api-port", type=int, default=None, help="port of the HTTP API (default: --port + 1)")
-    p.add_argument("--clip", default="walk", help="clip shown first (see `pdp clips`)")
+    p.add_argument("--clip", default=None, help="clip shown first (see `pdp clips`; default walk, or the checkpoint's first)")
+    p.add_argument("--checkpoint", help="an expert (checkpoints/experts/walk.pt) or a track/push policy: physics "
+                                        "in real time instead of the kinematic viewer")
     return p
 
 
@@ -27,10 +29,17 @@ def main(argv: list[str] | None = None) -> int:
     from app.kinematic import KinematicPlayer
     from pdp.motion.library import MotionLibrary
 
+    from pdp.expert.checkpoint import CheckpointError
+
     try:
         library = MotionLibrary.default()
-        library.get(args.clip)
-    except ClipError as e:
+        if args.clip is not None:
+            library.get(args.clip)
+        if args.checkpoint:
+            from app.physics import load_controller
+
+            load_controller(args.checkpoint)  # fail here, before any server starts
+    except (ClipError, CheckpointError, ValueError) as e:
         print(f"pdp-sandbox: error: {e}", file=sys.stderr)
         return 2
     api_port = args.api_port or args.port + 1
@@ -39,7 +48,12 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as e:
         print(f"pdp-sandbox: error: cannot serve on {args.host}:{args.port} ({e}); pick another --port", file=sys.stderr)
         return 2
-    player = KinematicPlayer(server, library, clip=args.clip)
+    if args.checkpoint:
+        from app.physics import PhysicsPlayer
+
+        player = PhysicsPlayer(server, library, args.checkpoint, clip=args.clip)
+    else:
+        player = KinematicPlayer(server, library, clip=args.clip or "walk")
     viewer_url = f"http://{args.host}:{server.get_port()}"
     api = ApiServer(create_api(player, viewer_url=viewer_url), args.host, api_port)
     player.start()

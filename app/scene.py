@@ -61,13 +61,16 @@ class CharacterView:
 
     @classmethod
     def add(cls, server: viser.ViserServer, model: mujoco.MjModel, *, prefix: str = "/character",
-            opacity: float | None = None) -> "CharacterView":
+            ghost: bool = False) -> "CharacterView":
+        """The character's meshes; ``ghost`` draws a translucent one (the reference pose)."""
         frames = []
         for name, mesh in body_meshes(model).items():
             frame = server.scene.add_frame(f"{prefix}/{name}", show_axes=False)
-            if opacity is not None:
-                mesh.visual.vertex_colors[:, 3] = int(255 * opacity)
-            server.scene.add_mesh_trimesh(f"{prefix}/{name}/mesh", mesh)
+            if ghost:
+                server.scene.add_mesh_simple(f"{prefix}/{name}/mesh", mesh.vertices, mesh.faces, color=(120, 200, 140),
+                                             opacity=0.35, cast_shadow=False, receive_shadow=False)
+            else:
+                server.scene.add_mesh_trimesh(f"{prefix}/{name}/mesh", mesh)
             frames.append(frame)
         return cls(frames)
 

@@ -62,6 +62,10 @@ def test_http_api_reports_the_pose(sandbox):
     assert len(clips) == 15
     with urllib.request.urlopen(f"{api}/", timeout=2) as r:
         assert b"3D view" in r.read()
+    req = urllib.request.Request(f"{api}/api/push", data=b"{}", headers={"content-type": "application/json"})
+    with pytest.raises(urllib.error.HTTPError) as e:
+        urllib.request.urlopen(req, timeout=2)
+    assert e.value.code == 409 and b"--checkpoint" in e.value.read()
 
 
 def test_page_shows_scene_picker_and_slider_scrubs_the_pose(sandbox, chromium_path):

@@ -13,7 +13,7 @@ import functools
 
 import mujoco
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 from pdp.character import JOINT_NAMES, NUM_JOINTS
 from pdp.motion.kinematics import ForwardKinematics
@@ -21,6 +21,7 @@ from pdp.motion.rotations import (
     MIRROR,
     continuous,
     mirror_quat,
+    quat_slerp,
     rot_from_wxyz,
     wrap_angle,
     wxyz,
@@ -194,10 +195,7 @@ class MotionClip:
         cycle, i, w = (a.reshape(-1) for a in self._locate(t))
         pos = self.root_pos[i] * (1 - w[:, None]) + self.root_pos[i + 1] * w[:, None]
         joints = self.joints[i] * (1 - w[:, None]) + self.joints[i + 1] * w[:, None]
-        quat = np.empty((len(i), 4))
-        for k in range(len(i)):
-            r = Slerp([0.0, 1.0], rot_from_wxyz(self.root_quat[i[k] : i[k] + 2]))([w[k]])
-            quat[k] = wxyz(r)[0]
+        quat = quat_slerp(self.root_quat[i], self.root_quat[i + 1], w)
         out = np.concatenate([pos, quat, joints], axis=1)
         for c in np.unique(cycle):
             if c != 0:

@@ -102,3 +102,18 @@ def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     bw, bv = b[..., :1], b[..., 1:]
     return np.concatenate([aw * bw - np.sum(av * bv, axis=-1, keepdims=True),
                            aw * bv + bw * av + np.cross(av, bv)], axis=-1)
+
+
+def quat_slerp(q0: np.ndarray, q1: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """(N, 4) spherical interpolation from q0 to q1 (N, 4, w x y z) at fractions w (N,)."""
+    q0, q1, w = np.asarray(q0, np.float64), np.asarray(q1, np.float64), np.asarray(w, np.float64)[:, None]
+    dot = np.sum(q0 * q1, axis=-1, keepdims=True)
+    q1 = np.where(dot < 0, -q1, q1)
+    dot = np.abs(dot).clip(-1.0, 1.0)
+    theta = np.arccos(dot)
+    sin = np.sin(theta)
+    near = sin < 1e-6
+    a = np.where(near, 1.0 - w, np.sin((1.0 - w) * theta) / np.where(near, 1.0, sin))
+    b = np.where(near, w, np.sin(w * theta) / np.where(near, 1.0, sin))
+    out = a * q0 + b * q1
+    return out / np.linalg.norm(out, axis=-1, keepdims=True)

@@ -1,0 +1,258 @@
+"""The physics sandbox: the character simulated in real time, driven by a loaded expert.
+
+The simulation thread owns the environment. It steps physics and the policy at the control
+rate, paced to the wall clock; when the machine is too slow it runs as fast as it can and
+reports the real-time factor, never building a backlog. GUI callbacks and HTTP requests only
+enqueue commands (push, reset, pause, clip), which the thread applies between steps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import queue
+import threading
+import time
+
+import numpy as np
+import torch
+import viser
+
+from pdp.character import BODY_NAMES, TOTAL_MASS
+from pdp.expert.evaluate import load_expert
+from pdp.expert.reference import ReferenceTable
+from pdp.expert.vecenv import PushConfig, TaskConfig, VecTrackingEnv
+from pdp.motion.library import MotionLibrary
+from pdp.sim.env import GRAVITY
+
+from app.scene import CharacterView, add_ground
+
+SESSION_SECONDS = 600.0  # the reference runs this long, then the character starts the clip again
+MAX_PUSH_FRACTION = 1.0  # of body weight
+MAX_PUSH_SECONDS = 2.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Push:
+    direction_deg: float  # world yaw the push points to
+    fraction: float  # of body weight
+    duration: float  # s
+
+
+@dataclasses.dataclass(frozen=True)
+class Reset:
+    clip: str | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Pause:
+    paused: bool
+
+
+def validate_push(direction_deg: float, fraction: float, duration: float) -> Push:
+    """A push from user input, or ValueError naming the bad value."""
+    for name, v in (("direction_deg", direction_deg), ("fraction", fraction), ("duration", duration)):
+        if not np.isfinite(v):
+            raise ValueError(f"{name} must be a finite number, got {v}")
+    if not 0.0 < fraction <= MAX_PUSH_FRACTION:
+        raise ValueError(f"fraction must be in (0, {MAX_PUSH_FRACTION}] of body weight, got {fraction}")
+    if not 0.0 < duration <= MAX_PUSH_SECONDS:
+        raise ValueError(f"duration must be in (0, {MAX_PUSH_SECONDS}] s, got {duration}")
+    return Push(float(direction_deg), float(fraction), float(duration))
+
+
+class ExpertController:
+    """A PPO expert: its own observation, residual actions."""
+
+    def __init__(self, path: str) -> None:
+        self.model, cfg = load_expert(path)
+        self.clips, self.task = list(cfg.clips), cfg.task
+
+    def reset(self) -> None:
+        pass
+
+    @torch.no_grad()
+    def act(self, venv: VecTrackingEnv) -> np.ndarray:
+        return self.model.act(torch.from_numpy(venv.observe())).numpy()
+
+
+class PolicyController:
+    """A behaviour-cloned policy (track or push task) behind the Policy contract; its absolute
+    PD targets are turned into the env's residuals around the reference."""
+
+    def __init__(self, path: str, **predict_kwargs) -> None:
+        from pdp.policy.checkpoint import load_policy
+        from pdp.policy.policy import SequencePolicy
+
+        model, ck = load_policy(path)
+        if ck["task"] == "text":
+            raise ValueError(f"{path}: text policies need the prompt box, which this sandbox does not have yet")
+        self.task_name = ck["task"]
+        self.policy = SequencePolicy(model, **predict_kwargs)
+        self.clips = list(ck["dataset_meta"]["clips"])
+        self.task = TaskConfig(push=PushConfig(enabled=True))  # the push flag is tracked either way
+
+    def reset(self) -> None:
+        self.policy.reset()
+
+    def act(self, venv: VecTrackingEnv) -> np.ndarray:
+        from pdp.data.collect import state_rows
+        from pdp.data.observations import observation
+
+        obs = observation(self.task_name, state_rows(venv))[0]
+        target = self.policy.act(obs)
+        return ((target - venv._ref("qpos", 1)[0, 7:]) / venv.config.action_scale)[None]
+
+
+def load_controller(path: str):
+    """The controller for an expert file or a policy checkpoint."""
+    from pdp.expert.checkpoint import CheckpointError, load_checkpoint
+
+    try:
+        kind = load_checkpoint(path, expect="pdp-expert") and "expert"
+    except CheckpointError as e:
+        if "expected a 'pdp-expert'" not in str(e):
+            raise
+        kind = "policy"
+    return ExpertController(path) if kind == "expert" else PolicyController(path, steps=3, sampler="ddim")
+
+
+class PhysicsPlayer:
+    """One simulated character tracking a library clip with an expert, in its own thread."""
+
+    def __init__(self, server: viser.ViserServer, library: MotionLibrary, checkpoint: str, *,
+                 clip: str | None = None, fall_reset_s: float = 1.5) -> None:
+        self.server, self.library = server, library
+        self.controller = load_controller(checkpoint)
+        torch.set_num_threads(1)
+        self.clips = self.controller.clips
+        self.clip = clip or self.clips[0]
+        if self.clip not in self.clips:
+            raise ValueError(f"{checkpoint} tracks {', '.join(self.clips)}, not {self.clip!r}")
+        task = dataclasses.replace(self.controller.task, terminate_distance=np.inf, horizon_s=SESSION_SECONDS)
+        tables = [ReferenceTable.build(library.get(c), 1.0 / 30.0, horizon_s=SESSION_SECONDS) for c in self.clips]
+        self.venv = VecTrackingEnv(tables, 1, config=task, threads=1)
+        self.env = self.venv.envs[0]
+        self.dt = self.venv.dt
+        self.fall_reset_s = fall_reset_s
+        self.commands: queue.Queue[object] = queue.Queue()
+        add_ground(server)
+        self.character = CharacterView.add(server, self.env.model)
+        self.ghost = CharacterView.add(server, self.env.model, prefix="/reference", ghost=True)
+        self.gui = self._build_gui()
+        self.paused, self.fallen_since = False, None
+        self.rtf, self.policy_ms, self.steps = 0.0, 0.0, 0
+        self.pushes = 0
+        self._lock = threading.Lock()
+        self._snapshot: dict = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="physics", daemon=True)
+        self._reset(self.clip)
+
+    # ----------------------------------------------------------------------------- GUI
+    def _build_gui(self) -> dict:
+        gui = self.server.gui
+        with gui.add_folder("Simulation"):
+            clip = gui.add_dropdown("Clip", tuple(self.clips), initial_value=self.clip)
+            paused = gui.add_checkbox("Pause", initial_value=False)
+            reset = gui.add_button("Reset")
+            info = gui.add_markdown("")
+        with gui.add_folder("Push"):
+            direction = gui.add_slider("Direction (deg)", min=-180, max=180, step=15, initial_value=90)
+            fraction = gui.add_slider("Force (% body weight)", min=5, max=40, step=1, initial_value=15)
+            duration = gui.add_slider("Duration (s)", min=0.1, max=1.0, step=0.05, initial_value=0.3)
+            push = gui.add_button("Push the pelvis")
+        clip.on_update(lambda e: None if e.client is None else self.commands.put(Reset(e.target.value)))
+        paused.on_update(lambda e: None if e.client is None else self.commands.put(Pause(bool(e.target.value))))
+        reset.on_click(lambda _: self.commands.put(Reset()))
+        push.on_click(lambda _: self.commands.put(
+            Push(float(direction.value), fraction.value / 100.0, float(duration.value))))
+        return {"info": info, "clip": clip}
+
+    # ----------------------------------------------------------------------------- lifecycle
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+        self.venv.close()
+
+    def snapshot(self) -> dict:
+        with self._lock:
+            return dict(self._snapshot)
+
+    # ----------------------------------------------------------------------------- loop
+    def _reset(self, clip: str | None) -> None:
+        if clip is not None and clip in self.clips:
+            self.clip = clip
+        c = self.clips.index(self.clip)
+        self.venv.reset(np.ones(1, dtype=bool), clip=np.array([c]), start=np.array([0]))
+        self.venv.next_push[:] = np.inf
+        self.controller.reset()
+        self.fallen_since = None
+
+    def _apply(self, cmd) -> None:
+        if isinstance(cmd, Push):
+            f = cmd.fraction * TOTAL_MASS * GRAVITY
+            a = np.radians(cmd.direction_deg)
+            self.env.push(f * np.array([np.cos(a), np.sin(a)]), cmd.duration)
+            self.pushes += 1
+        elif isinstance(cmd, Reset):
+            self._reset(cmd.clip)
+        elif isinstance(cmd, Pause):
+            self.paused = cmd.paused
+
+    def _step(self) -> None:
+        t0 = time.perf_counter()
+        action = self.controller.act(self.venv)
+        self.policy_ms = 1000.0 * (time.perf_counter() - t0)
+        self.venv.step(action)
+        self.steps += 1
+        if self.env.fallen:
+            self.fallen_since = self.fallen_since or time.perf_counter()
+            if time.perf_counter() - self.fallen_since > self.fall_reset_s:
+                self._reset(None)
+        else:
+            self.fallen_since = None
+
+    def _run(self) -> None:
+        next_tick = time.perf_counter()
+        window_start, window_steps = time.perf_counter(), 0
+        while not self._stop.is_set():
+            while True:
+                try:
+                    self._apply(self.commands.get_nowait())
+                except queue.Empty:
+                    break
+            if not self.paused:
+                self._step()
+                window_steps += 1
+            self._draw()
+            now = time.perf_counter()
+            if now - window_start > 1.0:
+                self.rtf = window_steps * self.dt / (now - window_start)
+                window_start, window_steps = now, 0
+            next_tick += self.dt
+            delay = next_tick - time.perf_counter()
+            if delay < -self.dt:  # too slow for real time: carry on without a backlog
+                next_tick = time.perf_counter()
+            self._stop.wait(max(0.0, delay))
+
+    def _draw(self) -> None:
+        d = self.env.data
+        body = d.xpos[self.env.ids.bodies]
+        self.character.update(body, d.xquat[self.env.ids.bodies])
+        ref_q = self.venv._ref("qpos")[0]
+        self.ghost.update(self.venv._ref("body_pos")[0], self.venv._ref("body_quat")[0])
+        self.gui["info"].content = (f"real-time factor {self.rtf:.2f} · policy {self.policy_ms:.1f} ms · "
+                                    f"{1 / self.dt:.0f} Hz control{' · fallen' if self.env.fallen else ''}")
+        with self._lock:
+            self._snapshot = {
+                "mode": "physics", "clip": self.clip, "time": float(self.venv.step_count[0] * self.dt),
+                "paused": self.paused, "real_time_factor": self.rtf, "policy_ms": self.policy_ms,
+                "control_hz": 1.0 / self.dt, "pushing": self.env.pushing, "pushes": self.pushes,
+                "fallen": self.env.fallen, "qpos": d.qpos.tolist(), "reference_qpos": ref_q.tolist(),
+                "body_names": list(BODY_NAMES), "body_pos": body.tolist(),
+                "contacts": [{"foot": c.foot, "pos": c.pos.tolist()} for c in self.env.contacts()],
+            }
