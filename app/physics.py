@@ -24,7 +24,7 @@ from pdp.expert.vecenv import PushConfig, TaskConfig, VecTrackingEnv
 from pdp.motion.library import MotionLibrary
 from pdp.sim.env import GRAVITY
 
-from app.scene import CharacterView, add_ground
+from app.scene import CharacterView, add_ground, add_world, follow
 
 SESSION_SECONDS = 600.0  # the reference runs this long, then the character starts the clip again
 MAX_PUSH_FRACTION = 1.0  # of body weight
@@ -135,9 +135,10 @@ class PhysicsPlayer:
         self.dt = self.venv.dt
         self.fall_reset_s = fall_reset_s
         self.commands: queue.Queue[object] = queue.Queue()
-        add_ground(server)
-        self.character = CharacterView.add(server, self.env.model)
-        self.ghost = CharacterView.add(server, self.env.model, prefix="/reference", ghost=True)
+        self.world = add_world(server)
+        add_ground(server, prefix="/world")
+        self.character = CharacterView.add(server, self.env.model, prefix="/world/character")
+        self.ghost = CharacterView.add(server, self.env.model, prefix="/world/reference", ghost=True)
         self.gui = self._build_gui()
         self.paused, self.fallen_since = False, None
         self.rtf, self.policy_ms, self.steps = 0.0, 0.0, 0
@@ -154,6 +155,7 @@ class PhysicsPlayer:
         with gui.add_folder("Simulation"):
             clip = gui.add_dropdown("Clip", tuple(self.clips), initial_value=self.clip)
             paused = gui.add_checkbox("Pause", initial_value=False)
+            follow_box = gui.add_checkbox("Follow the character", initial_value=True)
             reset = gui.add_button("Reset")
             info = gui.add_markdown("")
         with gui.add_folder("Push"):
@@ -166,7 +168,7 @@ class PhysicsPlayer:
         reset.on_click(lambda _: self.commands.put(Reset()))
         push.on_click(lambda _: self.commands.put(
             Push(float(direction.value), fraction.value / 100.0, float(duration.value))))
-        return {"info": info, "clip": clip}
+        return {"info": info, "clip": clip, "follow": follow_box}
 
     # ----------------------------------------------------------------------------- lifecycle
     def start(self) -> None:
@@ -242,6 +244,10 @@ class PhysicsPlayer:
     def _draw(self) -> None:
         d = self.env.data
         body = d.xpos[self.env.ids.bodies]
+        if self.gui["follow"].value:
+            follow(self.world, body[0])
+        else:
+            follow(self.world, np.zeros(3))
         self.character.update(body, d.xquat[self.env.ids.bodies])
         ref_q = self.venv._ref("qpos")[0]
         self.ghost.update(self.venv._ref("body_pos")[0], self.venv._ref("body_quat")[0])

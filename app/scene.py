@@ -81,12 +81,22 @@ class CharacterView:
             frame.wxyz = q
 
 
-def add_ground(server: viser.ViserServer) -> None:
+def add_world(server: viser.ViserServer) -> viser.FrameHandle:
+    """The frame everything is drawn in; moving it (``follow``) keeps the character in view
+    while the floor slides underneath, without touching anyone's camera."""
+    return server.scene.add_frame("/world", show_axes=False)
+
+
+def follow(world: viser.FrameHandle, pelvis: np.ndarray) -> None:
+    world.position = (-float(pelvis[0]), -float(pelvis[1]), 0.0)
+
+
+def add_ground(server: viser.ViserServer, prefix: str = "") -> None:
     """Z-up world, a floor grid, and a camera that frames a standing character."""
     server.scene.set_up_direction("+z")
     server.initial_camera.position = (1.6, -2.4, 1.3)
     server.initial_camera.look_at = (0.3, 0.0, 0.8)
     server.initial_camera.up = (0.0, 0.0, 1.0)
     server.initial_camera.fov = np.radians(50.0)
-    server.scene.add_grid("/ground", width=20.0, height=20.0, cell_size=0.5, plane="xy",
+    server.scene.add_grid(f"{prefix}/ground", width=400.0, height=400.0, cell_size=0.5, plane="xy",
                           plane_color=(235, 235, 235), plane_opacity=1.0, shadow_opacity=0.3)
