@@ -18,9 +18,8 @@ import torch
 import viser
 
 from pdp.character import BODY_NAMES, TOTAL_MASS
-from pdp.expert.evaluate import load_expert
 from pdp.expert.reference import ReferenceTable
-from pdp.expert.vecenv import PushConfig, TaskConfig, VecTrackingEnv
+from pdp.expert.vecenv import VecTrackingEnv
 from pdp.motion.library import MotionLibrary
 from pdp.sim.env import GRAVITY
 
@@ -60,60 +59,14 @@ def validate_push(direction_deg: float, fraction: float, duration: float) -> Pus
     return Push(float(direction_deg), float(fraction), float(duration))
 
 
-class ExpertController:
-    """A PPO expert: its own observation, residual actions."""
-
-    def __init__(self, path: str) -> None:
-        self.model, cfg = load_expert(path)
-        self.clips, self.task = list(cfg.clips), cfg.task
-
-    def reset(self) -> None:
-        pass
-
-    @torch.no_grad()
-    def act(self, venv: VecTrackingEnv) -> np.ndarray:
-        return self.model.act(torch.from_numpy(venv.observe())).numpy()
-
-
-class PolicyController:
-    """A behaviour-cloned policy (track or push task) behind the Policy contract; its absolute
-    PD targets are turned into the env's residuals around the reference."""
-
-    def __init__(self, path: str, **predict_kwargs) -> None:
-        from pdp.policy.checkpoint import load_policy
-        from pdp.policy.policy import SequencePolicy
-
-        model, ck = load_policy(path)
-        if ck["task"] == "text":
-            raise ValueError(f"{path}: text policies need the prompt box, which this sandbox does not have yet")
-        self.task_name = ck["task"]
-        self.policy = SequencePolicy(model, **predict_kwargs)
-        self.clips = list(ck["dataset_meta"]["clips"])
-        self.task = TaskConfig(push=PushConfig(enabled=True))  # the push flag is tracked either way
-
-    def reset(self) -> None:
-        self.policy.reset()
-
-    def act(self, venv: VecTrackingEnv) -> np.ndarray:
-        from pdp.data.collect import state_rows
-        from pdp.data.observations import observation
-
-        obs = observation(self.task_name, state_rows(venv))[0]
-        target = self.policy.act(obs)
-        return ((target - venv._ref("qpos", 1)[0, 7:]) / venv.config.action_scale)[None]
-
-
 def load_controller(path: str):
-    """The controller for an expert file or a policy checkpoint."""
-    from pdp.expert.checkpoint import CheckpointError, load_checkpoint
+    """The controller of an expert file or a track/push policy checkpoint (the evaluator's actors,
+    with a fast sampler for policies: DDIM in 3 steps)."""
+    from pdp.eval.runner import load_actor
 
-    try:
-        kind = load_checkpoint(path, expect="pdp-expert") and "expert"
-    except CheckpointError as e:
-        if "expected a 'pdp-expert'" not in str(e):
-            raise
-        kind = "policy"
-    return ExpertController(path) if kind == "expert" else PolicyController(path, steps=3, sampler="ddim")
+    actor = load_actor(path, steps=3, sampler="ddim")
+    actor.reset(1, 0)
+    return actor
 
 
 class PhysicsPlayer:
@@ -191,7 +144,7 @@ class PhysicsPlayer:
         c = self.clips.index(self.clip)
         self.venv.reset(np.ones(1, dtype=bool), clip=np.array([c]), start=np.array([0]))
         self.venv.next_push[:] = np.inf
-        self.controller.reset()
+        self.controller.reset(1, 0)
         self.fallen_since = None
 
     def _apply(self, cmd) -> None:

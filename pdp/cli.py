@@ -142,6 +142,20 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_eval(args: argparse.Namespace) -> int:
+    from pdp.eval.runner import evaluate
+
+    pushes = args.pushes if args.task == "push" else None
+    r = evaluate(args.checkpoint, episodes=args.episodes, seed=args.seed, pushes=pushes, seconds=args.seconds,
+                 steps=args.sampling_steps, sampler=args.sampler)
+    print(f"{args.checkpoint}: success {100 * r['success_rate']:.1f} %, survival {100 * r['survival_rate']:.1f} % "
+          f"of {r['episodes']} episodes; E_g-mpjpe {r['g_mpjpe_mm']:.1f} mm, E_mpjpe {r['mpjpe_mm']:.1f} mm, "
+          f"E_vel {r['vel_mm']:.2f} mm/frame, E_acc {r['acc_mm']:.2f} mm/frame^2")
+    if args.json:
+        Path(args.json).write_text(json.dumps(r, indent=2))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="pdp", description="PDP Sandbox offline pipeline.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -227,6 +241,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--max-minutes", type=float)
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_train)
+
+    s = sub.add_parser("eval", help="evaluate a policy (or an expert) with the paper's metrics")
+    s.add_argument("--checkpoint", required=True)
+    s.add_argument("--task", default="track", choices=("track", "push"))
+    s.add_argument("--episodes", type=int, default=100)
+    s.add_argument("--seconds", type=float, default=10.0, help="episode length for cyclic clips")
+    s.add_argument("--pushes", default="ood", choices=("id", "ood"), help="push set of the push task")
+    s.add_argument("--sampler", default="ddim", choices=("ddim", "ddpm"))
+    s.add_argument("--sampling-steps", type=int, default=3, help="denoising steps per action")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--json", metavar="OUT")
+    s.set_defaults(func=cmd_eval)
 
     s = sub.add_parser("bench", help="benchmarks")
     bench = s.add_subparsers(dest="what", required=True)

@@ -4,7 +4,7 @@ import numpy as np
 
 from pdp.data.collect import CollectConfig, collect
 from pdp.expert.train import ExpertConfig, Trainer
-from pdp.policy.rollout import evaluate_policy
+from pdp.eval.runner import evaluate
 from pdp.policy.train import BCTrainer, TrainConfig
 
 
@@ -18,5 +18,32 @@ def test_expert_to_dataset_to_policy_to_simulation(tmp_path):
         cfg = TrainConfig(dataset=str(tmp_path / "d.zarr"), out=str(tmp_path / f"{task}.pt"), task=task, steps=10,
                           batch=32, emb=32, encoder_layers=1, decoder_layers=1, checkpoint_every_s=1e9)
         BCTrainer(cfg).run(progress=False)
-        r = evaluate_policy(tmp_path / f"{task}.pt", episodes=2, seconds=1.0, steps=2, sampler="ddim")
-        assert 0.0 <= r["success_rate"] <= 1.0 and np.isfinite(r["mpjpe_mm"]) and r["task"] == task
+        r = evaluate(tmp_path / f"{task}.pt", episodes=2, seconds=1.0, steps=2, sampler="ddim")
+        assert 0.0 <= r["success_rate"] <= 1.0 and r["episodes"] == 2 and r["clips"] == ["walk"]
+
+
+def test_push_plans():
+    from pdp.eval.runner import ID_DIRECTIONS_DEG, push_plan
+
+    rng = np.random.default_rng(0)
+    limit = np.full(16, 300)
+    idp = push_plan("id", 16, limit, rng)
+    pairs = set(zip(idp.relative_deg.tolist(), idp.fraction.tolist()))
+    assert len(pairs) == 8 and set(idp.relative_deg) == set(ID_DIRECTIONS_DEG) and np.all(idp.step == 30)
+    ood = push_plan("ood", 200, np.full(200, 300), rng)
+    assert ood.step.min() >= 0 and ood.step.max() <= 60
+    assert 0.075 <= ood.fraction.min() and ood.fraction.max() <= 0.15
+    assert push_plan(None, 3, limit[:3], rng).step.tolist() == [-1, -1, -1]
+
+
+def test_eval_cli_on_the_shipped_walk_expert(tmp_path):
+    import json
+
+    from pdp.cli import main
+
+    out = tmp_path / "r.json"
+    assert main(["eval", "--checkpoint", "checkpoints/experts/walk.pt", "--task", "push", "--pushes", "id",
+                 "--episodes", "8", "--seconds", "3", "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["episodes"] == 8 and r["pushes"] == "id" and 0 <= r["success_rate"] <= 1
+    assert {"g_mpjpe_mm", "mpjpe_mm", "vel_mm", "acc_mm", "survival_rate"} <= set(r)

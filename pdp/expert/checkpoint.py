@@ -43,6 +43,22 @@ def load_checkpoint(path: str | Path, *, expect: str) -> dict:
     return obj
 
 
+def checkpoint_format(path: str | Path) -> str:
+    """The format tag of a checkpoint file ("pdp-expert", "pdp-policy", ...), loaded safely."""
+    import torch
+
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"{path}: no such file")
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(e).__name__}: {str(e)[:200]})") from None
+    if not isinstance(obj, dict) or not isinstance(obj.get("format"), str):
+        raise CheckpointError(f"{path}: not a pdp checkpoint (no format tag)")
+    return obj["format"]
+
+
 def expert_payload(model, cfg, obs_size: int, stats: dict) -> dict:
     """What a trained expert ships as: weights (with the normalizer), config, layout, stats."""
     return {"format": EXPERT_FORMAT, "version": EXPERT_VERSION, "config": cfg.to_dict(),
