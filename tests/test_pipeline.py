@@ -3,8 +3,8 @@
 import numpy as np
 
 from pdp.data.collect import CollectConfig, collect
-from pdp.expert.train import ExpertConfig, Trainer
 from pdp.eval.runner import evaluate
+from pdp.expert.train import ExpertConfig, Trainer
 from pdp.policy.train import BCTrainer, TrainConfig
 
 
