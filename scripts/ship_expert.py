@@ -29,6 +29,7 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--noise", type=float, default=0.1, help="collection action noise (action units)")
     p.add_argument("--push", type=float, default=0.0, help="also test one push of this body-weight fraction")
+    p.add_argument("--note", default="", help="a line for the card (e.g. what the run was warm-started from)")
     args = p.parse_args()
     expert = args.run / "expert.pt"
     ck = load_checkpoint(expert, expect=EXPERT_FORMAT)
@@ -48,8 +49,9 @@ def main() -> None:
 
 - Clips: {', '.join(ck['clips'])}; pushes in training: {cfg['task']['push']['enabled']}
 - Training: {stats['samples']:,} samples, {stats['wall_s'] / 60:.1f} min of wall time on {os.cpu_count()} cores ({platform.machine()})
+{('- ' + args.note) if args.note else ''}
 - Network: actor and critic MLPs {cfg['hidden']}, observation {ck['obs_size']} values, action = reference + {cfg['task']['action_scale']} x output (rad); exploration noise floor {cfg['min_std']}
-- Evaluated {datetime.date.today()} with `pdp eval-expert checkpoints/experts/{args.name}.pt --episodes {args.episodes}` (random start times; success = mean body distance to the reference stays under 0.5 m for the whole clip, 10 s for cyclic clips; survival = the pelvis never drops below 0.5 m; noise in action units, x 0.5 = rad on the PD targets; a push lasts 0.3 s at a random time and direction, leaving >= 6 s to recover)
+- Evaluated {datetime.date.today()} with `pdp eval-expert checkpoints/experts/{args.name}.pt --episodes {args.episodes}` (random start times; success = mean body distance to the reference stays under 0.5 m for the whole clip, 10 s for cyclic clips; survival = no fall (pelvis below 0.5 m) in the episode, or within 6 s after the push; errors over the successful episodes, as PHC; noise in action units, x 0.5 = rad on the PD targets; a push lasts 0.3 s at a random time and direction, leaving >= 6 s to recover)
 
 | condition | success | survival (no fall) | MPJPE (mm) | global MPJPE (mm) | mean tracked (s) |
 |---|---|---|---|---|---|
@@ -57,6 +59,7 @@ def main() -> None:
 """
     (out / f"{args.name}.md").write_text(card)
     (out / f"{args.name}.json").write_text(json.dumps(runs, indent=2))
+    card = card.replace("\n\n- Network", "\n- Network")
     print(card)
     print(f"machine load during evaluation: {os.getloadavg()[0]:.2f}")
 
