@@ -79,10 +79,19 @@ class ClipEncoder(TextEncoder):
 
 @functools.lru_cache(maxsize=4)
 def text_encoder(spec: str) -> TextEncoder:
-    """"minilm", "clip" (random weights), "clip:/path/weights.pt" or "clip:<hub tag>"."""
+    """"minilm"; "clip" (ViT-B-32, random weights); "clip:/path/weights.pt" or "clip:<hub tag>";
+    "clip/<open_clip model>[:weights]" for another (e.g. a registered tiny) model."""
     if spec == "minilm":
         return MiniLMEncoder()
-    if spec == "clip" or spec.startswith("clip:"):
-        weights = spec.split(":", 1)[1] if ":" in spec else None
-        return ClipEncoder(pretrained=weights)
+    if spec == "clip" or spec.startswith(("clip:", "clip/")):
+        head, _, weights = spec.partition(":")
+        model = head.split("/", 1)[1] if "/" in head else "ViT-B-32"
+        return ClipEncoder(model=model, pretrained=weights or None)
     raise ValueError(f"unknown text encoder {spec!r}; use minilm, clip or clip:/path/to/weights.pt")
+
+
+def check_encoder(expected: dict, encoder: TextEncoder, where: str) -> None:
+    """A checkpoint trained with one text encoder cannot take another's embeddings."""
+    if expected.get("name") != encoder.name or int(expected.get("dim", -1)) != encoder.dim:
+        raise ValueError(f"{where}: trained with text encoder {expected.get('name')} ({expected.get('dim')}-d), "
+                         f"got {encoder.name} ({encoder.dim}-d); use --text-encoder {expected.get('spec', expected.get('name'))}")
