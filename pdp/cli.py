@@ -134,7 +134,8 @@ def cmd_train(args: argparse.Namespace) -> int:
                       obs_horizon=args.obs_horizon, action_horizon=args.action_horizon, emb=args.emb,
                       encoder_layers=args.encoder_layers, decoder_layers=args.decoder_layers, batch=args.batch,
                       steps=args.steps, lr=args.lr, text_encoder=args.text_encoder, seed=args.seed,
-                      diffusion_steps=args.diffusion_steps, checkpoint_every_s=args.checkpoint_every, beta=args.beta)
+                      diffusion_steps=args.diffusion_steps, checkpoint_every_s=args.checkpoint_every, beta=args.beta,
+                      threads=args.threads)
     trainer = BCTrainer(cfg, resume=args.resume)
     r = trainer.run(progress=not args.quiet, max_seconds=args.max_minutes * 60 if args.max_minutes else None)
     if trainer.rank == 0:
@@ -153,6 +154,16 @@ def cmd_eval(args: argparse.Namespace) -> int:
           f"E_vel {r['vel_mm']:.2f} mm/frame, E_acc {r['acc_mm']:.2f} mm/frame^2")
     if args.json:
         Path(args.json).write_text(json.dumps(r, indent=2))
+    return 0
+
+
+def cmd_bench_policy(args: argparse.Namespace) -> int:
+    from pdp.policy.bench import bench_policy, format_table
+
+    result = bench_policy(args.checkpoint, repeat=args.repeat)
+    print(format_table(result))
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2))
     return 0
 
 
@@ -239,6 +250,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--checkpoint-every", type=float, default=120.0, help="seconds")
     s.add_argument("--max-minutes", type=float)
+    s.add_argument("--threads", type=int, default=0, help="torch threads (0: cores / processes)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_train)
 
@@ -260,6 +272,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--seconds", type=float, default=3.0, help="time per measurement")
     b.add_argument("--json", metavar="OUT", help="also write the figures as JSON")
     b.set_defaults(func=cmd_bench_env)
+    b = bench.add_parser("policy", help="ms per action (1 core) at 1-100 denoising steps, training samples/s")
+    b.add_argument("checkpoint")
+    b.add_argument("--repeat", type=int, default=20)
+    b.add_argument("--json", metavar="OUT")
+    b.set_defaults(func=cmd_bench_policy)
     return p
 
 

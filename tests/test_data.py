@@ -187,3 +187,29 @@ def test_character_frame_observations_ignore_where_the_character_stands_and_face
     assert not np.allclose(O.observation("push", moved), p, atol=1e-3)
     with pytest.raises(ValueError, match="unknown task"):
         O.observation("dance", rows)
+
+
+def test_noisy_clean_rows_hold_the_experts_clean_action(tmp_path, tiny_expert):
+    """Recompute the expert's action at each recorded (noisy) state: it is the recorded action."""
+    import torch
+
+    from pdp.data.collect import CollectConfig, collect
+    from pdp.expert import task
+    from pdp.expert.evaluate import load_expert
+
+    collect([tiny_expert], tmp_path / "nc.zarr", CollectConfig(strategy="noisy-clean", noise=0.3, episodes=3,
+            episode_seconds=0.5, recovery_fraction=0.0, num_envs=3, failure_margin_s=0.0), progress=False)
+    rows = Dataset(tmp_path / "nc.zarr").load()
+    model, cfg = load_expert(tiny_expert)
+    ahead = [k - 1 for k in task.LOOKAHEAD]  # the stored look-ahead starts 1 step ahead
+    obs = task.observation(rows["qpos"].astype(np.float64), rows["qvel"].astype(np.float64),
+                           rows["body_pos"].astype(np.float64), rows["ref_qpos"][:, ahead].astype(np.float64),
+                           rows["ref_body_pos"][:, ahead].astype(np.float64), rows["phase"].astype(np.float64))
+    with torch.no_grad():
+        a = model.act(torch.from_numpy(obs)).numpy()
+    from pdp.character import load_model
+
+    lo, hi = load_model().actuator_ctrlrange.T
+    clean = np.clip(rows["ref_qpos"][:, 0, 7:] + cfg.task.action_scale * a, lo, hi)
+    assert np.abs(clean - rows["action"]).max() < 2e-3  # float32 storage
+    assert np.abs(rows["executed"] - rows["action"]).max() > 0.05  # and it executed something else

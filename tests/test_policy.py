@@ -208,3 +208,43 @@ def test_torchrun_two_cpu_ranks_end_identical(tiny_dataset, tmp_path):
     a, b = torch.load(tmp_path / "params.0"), torch.load(tmp_path / "params.1")
     assert torch.equal(a, b)
     assert (tmp_path / "ddp.pt").exists()
+
+
+def test_scheduler_identities():
+    """Noise a sample, then denoise it with the true target: DDPM's and DDIM's steps return it."""
+    from pdp.policy.models import make_scheduler
+
+    g = torch.Generator().manual_seed(0)
+    x0 = torch.rand(4, 3, 5, generator=g) * 2 - 1
+    noise = torch.randn(x0.shape, generator=g)
+    for sampler in ("ddpm", "ddim"):
+        for prediction in ("sample", "epsilon"):
+            cfg = DiffusionConfig(prediction=prediction, sampler=sampler)
+            sched = make_scheduler(cfg, sampler)
+            sched.set_timesteps(cfg.train_steps)
+            k = sched.timesteps[0]
+            x = sched.add_noise(x0, noise, k.expand(4))
+            a_bar = sched.alphas_cumprod[k]
+            assert torch.allclose(x, a_bar.sqrt() * x0 + (1 - a_bar).sqrt() * noise, atol=1e-6)
+            for t in sched.timesteps:
+                # The exact target at every step: the clean sample, or the noise that x holds.
+                a_bar = sched.alphas_cumprod[t]
+                eps = (x - a_bar.sqrt() * x0) / (1 - a_bar).sqrt()
+                pred = x0 if prediction == "sample" else eps
+                x = sched.step(pred, t, x, generator=g).prev_sample
+            assert torch.allclose(x, x0, atol=1e-4), (sampler, prediction)
+
+
+def test_bench_policy_cli(tiny_dataset, tmp_path, capsys):
+    import json
+
+    from pdp.cli import main
+
+    out = tmp_path / "p.pt"
+    BCTrainer(_cfg(tiny_dataset, out)).run(progress=False)
+    assert main(["bench", "policy", str(out), "--repeat", "2", "--json", str(tmp_path / "b.json")]) == 0
+    r = json.loads((tmp_path / "b.json").read_text())
+    rows = {(row["sampler"], row["steps"]): row for row in r["rows"]}
+    assert rows[("ddim", 2)]["ms_per_action"] > 0 and rows[("ddpm", 10)]["ms_per_action"] > 0
+    assert rows[("ddpm", 100)]["ms_per_action"] is None  # beyond the 10 training steps
+    assert r["train_samples_per_s"] > 0 and "ms/action" in capsys.readouterr().out

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from pdp.character import NUM_JOINTS
-from pdp.csvlog import append_row
+from pdp.runs import StopFlag, append_row
 from pdp.expert import ppo
 from pdp.expert.checkpoint import expert_payload, load_checkpoint, save_atomic
 from pdp.expert.reference import ReferenceTable
@@ -207,7 +207,7 @@ class Trainer:
         session_start = time.perf_counter()
         last_save = time.perf_counter()
         row: dict[str, float] = {}
-        stop = _StopFlag()
+        stop = StopFlag()
         try:
             while self.samples < self.cfg.total_samples and not stop.requested:
                 row = self.iterate()
@@ -227,32 +227,6 @@ class Trainer:
                 pbar.close()
             self.venv.close()
         return row
-
-
-class _StopFlag:
-    """SIGINT / SIGTERM ask the loop to stop after the current iteration (then it saves), instead
-    of interrupting it mid-step; a second signal interrupts at once."""
-
-    def __init__(self) -> None:
-        import signal
-        import threading
-
-        self.requested = False
-        self._old = {}
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self._old[sig] = signal.signal(sig, self._handle)
-
-    def _handle(self, signum, frame) -> None:
-        if self.requested:
-            raise KeyboardInterrupt
-        self.requested = True
-
-    def restore(self) -> None:
-        import signal
-
-        for sig, handler in self._old.items():
-            signal.signal(sig, handler)
 
 
 def warm_start(model: ppo.ActorCritic, path: str | Path) -> None:

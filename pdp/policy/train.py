@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
-from pdp.csvlog import append_row
+from pdp.runs import StopFlag, append_row
 from pdp.data.dataset import Dataset
 from pdp.data.observations import observation
 from pdp.data.sampler import windows
@@ -54,6 +54,8 @@ class TrainConfig:
     """C-VAE: weight of the KL term."""
     seed: int = 0
     checkpoint_every_s: float = 120.0
+    threads: int = 0
+    """Torch threads per process (0: the cores divided by the processes)."""
 
     def __post_init__(self) -> None:
         if self.task not in ("track", "push", "text"):
@@ -83,7 +85,7 @@ class BCTrainer:
         self.cfg = cfg
         self.rank, self.world = _dist()
         # One intra-op pool per core in all: oversubscribed torch threads spin and crawl.
-        torch.set_num_threads(max(1, (os.cpu_count() or 1) // self.world))
+        torch.set_num_threads(cfg.threads or max(1, (os.cpu_count() or 1) // self.world))
         ds = Dataset(cfg.dataset)
         if ds.num_steps == 0:
             raise ValueError(f"{cfg.dataset}: the dataset holds no episode")
@@ -197,8 +199,9 @@ class BCTrainer:
             bar = tqdm(total=self.cfg.steps, initial=self.step, unit="steps")
         start = last_save = time.perf_counter()
         losses: list[float] = []
+        stop = StopFlag()
         try:
-            while self.step < self.cfg.steps:
+            while self.step < self.cfg.steps and not stop.requested:
                 losses.append(self.train_step())
                 if bar is not None:
                     bar.update(1)
@@ -212,6 +215,7 @@ class BCTrainer:
                 if max_seconds is not None and time.perf_counter() - start > max_seconds:
                     break
         finally:
+            stop.restore()
             self.save()
             if bar is not None:
                 bar.close()

@@ -1,0 +1,73 @@
+"""`pdp bench policy CKPT`: milliseconds per action on one core and training samples per second."""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+
+import torch
+
+from pdp.policy.checkpoint import load_policy
+
+STEPS = (1, 2, 5, 10, 100)
+
+
+def _time(fn, repeat: int) -> float:
+    fn()  # warm-up
+    start = time.perf_counter()
+    for _ in range(repeat):
+        fn()
+    return (time.perf_counter() - start) / repeat
+
+
+@torch.no_grad()
+def bench_policy(path: str, *, repeat: int = 20, train_steps: int = 10, batch: int = 256) -> dict:
+    model, ck = load_policy(path)
+    cfg = model.net_cfg
+    torch.set_num_threads(1)
+    obs = torch.zeros(1, cfg.obs_horizon, cfg.obs_dim)
+    text = torch.zeros(1, cfg.text_dim) if cfg.text_dim else None
+    rows = []
+    samplers = ("ddpm", "ddim") if model.kind == "diffusion" else ("direct",)
+    for sampler in samplers:
+        for steps in STEPS if model.kind == "diffusion" else (1,):
+            if model.kind == "diffusion" and steps > model.diffusion.train_steps:
+                rows.append({"sampler": sampler, "steps": steps, "ms_per_action": None,
+                             "note": f"more than the {model.diffusion.train_steps} training steps"})
+                continue
+            kw = {"steps": steps, "sampler": sampler} if model.kind == "diffusion" else {}
+            sec = _time(lambda: model.predict(obs, text, **kw), repeat)
+            rows.append({"sampler": sampler, "steps": steps, "ms_per_prediction": 1000 * sec,
+                         "ms_per_action": 1000 * sec / cfg.action_horizon})
+    torch.set_num_threads(min(2, os.cpu_count() or 1))
+    with torch.enable_grad():
+        model.train()
+        opt = torch.optim.AdamW(model.parameters(), lr=1e-5)
+        o = torch.randn(batch, cfg.obs_horizon, cfg.obs_dim)
+        a = torch.randn(batch, cfg.action_horizon, cfg.action_dim)
+        t = torch.randn(batch, cfg.text_dim) if cfg.text_dim else None
+        nxt = torch.randn(batch, cfg.obs_dim)
+
+        def step():
+            loss = model.loss(o, a, t, next_obs=nxt)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+
+        sec = _time(step, max(3, train_steps))
+    return {"checkpoint": str(path), "policy": model.kind, "task": ck["task"],
+            "parameters": sum(p.numel() for p in model.parameters()), "net": ck["net"], "rows": rows,
+            "train_samples_per_s": batch / sec, "train_threads": torch.get_num_threads(),
+            "machine": f"{platform.machine()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}"}
+
+
+def format_table(r: dict) -> str:
+    lines = [f"{r['checkpoint']}: {r['policy']} ({r['parameters'] / 1e6:.2f} M parameters, emb {r['net']['emb']}, "
+             f"{r['net']['encoder_layers']}+{r['net']['decoder_layers']} layers, To={r['net']['obs_horizon']}, "
+             f"Ta={r['net']['action_horizon']})", f"{'sampler':<8} {'steps':>5} {'ms/action (1 core)':>20}"]
+    for row in r["rows"]:
+        ms = "n/a (" + row["note"] + ")" if row["ms_per_action"] is None else f"{row['ms_per_action']:.2f}"
+        lines.append(f"{row['sampler']:<8} {row['steps']:>5} {ms:>20}")
+    lines.append(f"training: {r['train_samples_per_s']:,.0f} samples/s on {r['train_threads']} threads ({r['machine']})")
+    return "\n".join(lines)
