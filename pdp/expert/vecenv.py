@@ -130,9 +130,6 @@ class VecTrackingEnv:
         flag = self.push_flag if self.config.push.enabled else None
         return task.observation(qpos, qvel, body, ref_q, ref_b, phase, flag)
 
-    def reference_body_pos(self) -> np.ndarray:
-        return self._ref("body_pos")
-
     # ----------------------------------------------------------------------------- step
     def _step_chunk(self, idx: np.ndarray, targets: np.ndarray) -> None:
         for i in idx:
