@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import queue
-import threading
-import time
 
 import mujoco
 import numpy as np
@@ -18,6 +16,7 @@ import viser
 from pdp.character import BODY_NAMES, ModelIds, load_model
 from pdp.motion.library import MotionLibrary
 
+from app.loop import PacedPlayer
 from app.scene import CharacterView, add_ground
 
 FRAME_RATE = 30.0  # scene updates per second
@@ -83,71 +82,41 @@ def build_gui(server: viser.ViserServer, library: MotionLibrary, state: Playback
     return GuiHandles(picker, playing, timeline, speed, info)
 
 
-class KinematicPlayer:
+class KinematicPlayer(PacedPlayer):
     """Plays library clips on the character in a viser scene, in its own thread."""
+
+    period = 1.0 / FRAME_RATE
 
     def __init__(self, server: viser.ViserServer, library: MotionLibrary, *, clip: str = "walk") -> None:
         library.get(clip)  # a clear error for an unknown name
+        super().__init__("kinematic-player")
         self.server = server
         self.library = library
         self.state = PlaybackState(clip=clip)
-        self.commands: queue.Queue[object] = queue.Queue()
         self.model = load_model()
         self.data = mujoco.MjData(self.model)
         self.ids = ModelIds.of(self.model)
         add_ground(server)
         self.character = CharacterView.add(server, self.model)
         self.gui = build_gui(server, library, self.state, self.commands)
-        self._lock = threading.Lock()
-        self._snapshot: dict = {}
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="kinematic-player", daemon=True)
         self._apply_pose()
 
-    # ----------------------------------------------------------------------------- lifecycle
-    def start(self) -> None:
-        self._thread.start()
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=2.0)
-
-    def snapshot(self) -> dict:
-        """The latest frame as plain data (for the HTTP API)."""
-        with self._lock:
-            return dict(self._snapshot)
-
     # ----------------------------------------------------------------------------- loop
-    def _run(self) -> None:
-        period = 1.0 / FRAME_RATE
-        next_tick = time.perf_counter()
-        while not self._stop.is_set():
-            self._drain_commands()
-            if self.state.playing:
-                self._advance(period * self.state.speed)
-            self._apply_pose()
-            next_tick += period
-            delay = next_tick - time.perf_counter()
-            if delay < -period:  # fell behind (slow machine): skip ahead, no backlog
-                next_tick = time.perf_counter()
-            self._stop.wait(max(0.0, delay))
+    def apply(self, cmd) -> None:
+        if isinstance(cmd, Select) and cmd.clip in self.library:
+            self.state.clip, self.state.time = cmd.clip, 0.0
+            self.gui.timeline.max = round(self.library.get(cmd.clip).duration, 3)
+        elif isinstance(cmd, Seek):
+            self.state.time = float(np.clip(cmd.time, 0.0, self.library.get(self.state.clip).duration))
+        elif isinstance(cmd, Play):
+            self.state.playing = cmd.playing
+        elif isinstance(cmd, Speed):
+            self.state.speed = float(np.clip(cmd.factor, 0.05, 4.0))
 
-    def _drain_commands(self) -> None:
-        while True:
-            try:
-                cmd = self.commands.get_nowait()
-            except queue.Empty:
-                return
-            if isinstance(cmd, Select) and cmd.clip in self.library:
-                self.state.clip, self.state.time = cmd.clip, 0.0
-                self.gui.timeline.max = round(self.library.get(cmd.clip).duration, 3)
-            elif isinstance(cmd, Seek):
-                self.state.time = float(np.clip(cmd.time, 0.0, self.library.get(self.state.clip).duration))
-            elif isinstance(cmd, Play):
-                self.state.playing = cmd.playing
-            elif isinstance(cmd, Speed):
-                self.state.speed = float(np.clip(cmd.factor, 0.05, 4.0))
+    def tick(self) -> None:
+        if self.state.playing:
+            self._advance(self.period * self.state.speed)
+        self._apply_pose()
 
     def _advance(self, dt: float) -> None:
         clip = self.library.get(self.state.clip)
@@ -163,8 +132,7 @@ class KinematicPlayer:
         self.character.update(xpos, xquat)
         self.gui.timeline.value = round(self.state.time, 2)
         self.gui.info.content = f"**{clip.name}** — {clip.duration:.2f} s, {'loops' if clip.loop else 'plays once'}"
-        with self._lock:
-            self._snapshot = {
+        self.publish({
                 "mode": "kinematic",
                 "clip": clip.name,
                 "time": self.state.time,
@@ -174,4 +142,4 @@ class KinematicPlayer:
                 "qpos": self.data.qpos.tolist(),
                 "body_names": list(BODY_NAMES),
                 "body_pos": xpos.tolist(),
-            }
+            })

@@ -9,8 +9,6 @@ enqueue commands (push, reset, pause, clip), which the thread applies between st
 from __future__ import annotations
 
 import dataclasses
-import queue
-import threading
 import time
 
 import numpy as np
@@ -23,6 +21,7 @@ from pdp.expert.vecenv import VecTrackingEnv
 from pdp.motion.library import MotionLibrary
 from pdp.sim.env import GRAVITY
 
+from app.loop import PacedPlayer
 from app.scene import CharacterView, add_ground, add_world, follow
 
 SESSION_SECONDS = 600.0  # the reference runs this long, then the character starts the clip again
@@ -69,11 +68,13 @@ def load_controller(path: str):
     return actor
 
 
-class PhysicsPlayer:
-    """One simulated character tracking a library clip with an expert, in its own thread."""
+class PhysicsPlayer(PacedPlayer):
+    """One simulated character tracking a library clip with an expert or a policy, in its own
+    thread, one control step per tick."""
 
     def __init__(self, server: viser.ViserServer, library: MotionLibrary, checkpoint: str, *,
                  clip: str | None = None, fall_reset_s: float = 1.5) -> None:
+        super().__init__("physics")
         self.server, self.library = server, library
         self.controller = load_controller(checkpoint)
         torch.set_num_threads(1)
@@ -85,9 +86,8 @@ class PhysicsPlayer:
         tables = [ReferenceTable.build(library.get(c), 1.0 / 30.0, horizon_s=SESSION_SECONDS) for c in self.clips]
         self.venv = VecTrackingEnv(tables, 1, config=task, threads=1)
         self.env = self.venv.envs[0]
-        self.dt = self.venv.dt
+        self.dt = self.period = self.venv.dt
         self.fall_reset_s = fall_reset_s
-        self.commands: queue.Queue[object] = queue.Queue()
         self.world = add_world(server)
         add_ground(server, prefix="/world")
         self.character = CharacterView.add(server, self.env.model, prefix="/world/character")
@@ -96,10 +96,7 @@ class PhysicsPlayer:
         self.paused, self.fallen_since = False, None
         self.rtf, self.policy_ms, self.steps = 0.0, 0.0, 0
         self.pushes = 0
-        self._lock = threading.Lock()
-        self._snapshot: dict = {}
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="physics", daemon=True)
+        self._window = (time.perf_counter(), 0)  # start and steps of the real-time-factor window
         self._reset(self.clip)
 
     # ----------------------------------------------------------------------------- GUI
@@ -124,18 +121,9 @@ class PhysicsPlayer:
         return {"info": info, "clip": clip, "follow": follow_box}
 
     # ----------------------------------------------------------------------------- lifecycle
-    def start(self) -> None:
-        self._thread.start()
-
     def stop(self) -> None:
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=2.0)
+        super().stop()
         self.venv.close()
-
-    def snapshot(self) -> dict:
-        with self._lock:
-            return dict(self._snapshot)
 
     # ----------------------------------------------------------------------------- loop
     def _reset(self, clip: str | None) -> None:
@@ -147,7 +135,7 @@ class PhysicsPlayer:
         self.controller.reset(1, 0)
         self.fallen_since = None
 
-    def _apply(self, cmd) -> None:
+    def apply(self, cmd) -> None:
         if isinstance(cmd, Push):
             f = cmd.fraction * TOTAL_MASS * GRAVITY
             a = np.radians(cmd.direction_deg)
@@ -171,28 +159,17 @@ class PhysicsPlayer:
         else:
             self.fallen_since = None
 
-    def _run(self) -> None:
-        next_tick = time.perf_counter()
-        window_start, window_steps = time.perf_counter(), 0
-        while not self._stop.is_set():
-            while True:
-                try:
-                    self._apply(self.commands.get_nowait())
-                except queue.Empty:
-                    break
-            if not self.paused:
-                self._step()
-                window_steps += 1
-            self._draw()
-            now = time.perf_counter()
-            if now - window_start > 1.0:
-                self.rtf = window_steps * self.dt / (now - window_start)
-                window_start, window_steps = now, 0
-            next_tick += self.dt
-            delay = next_tick - time.perf_counter()
-            if delay < -self.dt:  # too slow for real time: carry on without a backlog
-                next_tick = time.perf_counter()
-            self._stop.wait(max(0.0, delay))
+    def tick(self) -> None:
+        start, steps = self._window
+        if not self.paused:
+            self._step()
+            steps += 1
+        self._draw()
+        now = time.perf_counter()
+        if now - start > 1.0:
+            self.rtf = steps * self.dt / (now - start)
+            start, steps = now, 0
+        self._window = (start, steps)
 
     def _draw(self) -> None:
         d = self.env.data
@@ -206,12 +183,11 @@ class PhysicsPlayer:
         self.ghost.update(self.venv._ref("body_pos")[0], self.venv._ref("body_quat")[0])
         self.gui["info"].content = (f"real-time factor {self.rtf:.2f} · policy {self.policy_ms:.1f} ms · "
                                     f"{1 / self.dt:.0f} Hz control{' · fallen' if self.env.fallen else ''}")
-        with self._lock:
-            self._snapshot = {
+        self.publish({
                 "mode": "physics", "clip": self.clip, "time": float(self.venv.step_count[0] * self.dt),
                 "paused": self.paused, "real_time_factor": self.rtf, "policy_ms": self.policy_ms,
                 "control_hz": 1.0 / self.dt, "pushing": self.env.pushing, "pushes": self.pushes,
                 "fallen": self.env.fallen, "qpos": d.qpos.tolist(), "reference_qpos": ref_q.tolist(),
                 "body_names": list(BODY_NAMES), "body_pos": body.tolist(),
                 "contacts": [{"foot": c.foot, "pos": c.pos.tolist()} for c in self.env.contacts()],
-            }
+            })

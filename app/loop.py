@@ -1,0 +1,62 @@
+"""The player thread both sandbox modes share: commands applied between ticks, wall-clock
+pacing without a backlog, a stoppable thread and a thread-safe snapshot for the HTTP API."""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+
+
+class PacedPlayer:
+    """Subclasses set ``period`` (s) and implement ``apply(command)`` and ``tick()``; ``tick``
+    publishes its state with ``publish``."""
+
+    period: float = 1.0 / 30.0
+
+    def __init__(self, name: str) -> None:
+        self.commands: queue.Queue[object] = queue.Queue()
+        self._lock = threading.Lock()
+        self._snapshot: dict = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    def apply(self, command) -> None:
+        """Apply one queued command (in the player thread)."""
+
+    def tick(self) -> None:
+        """Advance one period and draw."""
+
+    # ----------------------------------------------------------------------------- lifecycle
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+
+    def snapshot(self) -> dict:
+        """The latest published state as plain data."""
+        with self._lock:
+            return dict(self._snapshot)
+
+    def publish(self, state: dict) -> None:
+        with self._lock:
+            self._snapshot = state
+
+    # ----------------------------------------------------------------------------- loop
+    def _run(self) -> None:
+        next_tick = time.perf_counter()
+        while not self._stop.is_set():
+            while True:
+                try:
+                    self.apply(self.commands.get_nowait())
+                except queue.Empty:
+                    break
+            self.tick()
+            next_tick += self.period
+            delay = next_tick - time.perf_counter()
+            if delay < -self.period:  # too slow for real time: carry on, no backlog
+                next_tick = time.perf_counter()
+            self._stop.wait(max(0.0, delay))
