@@ -6,8 +6,15 @@ import argparse
 import signal
 import sys
 import threading
+from pathlib import Path
 
 from pdp.motion.clip import ClipError
+
+
+ROOT = Path(__file__).resolve().parents[1]
+# Shipped with the repository, in the order the GUI offers them: the diffusion policy first.
+DEFAULT_CHECKPOINTS = [ROOT / "checkpoints" / n for n in ("text.pt", "track_walk.pt", "experts/push.pt",
+                                                          "experts/walk.pt")]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -16,8 +23,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=8080, help="port of the 3D view (viser)")
     p.add_argument("--api-port", type=int, default=None, help="port of the HTTP API (default: --port + 1)")
     p.add_argument("--clip", default=None, help="clip shown first (see `pdp clips`; default walk, or the checkpoint's first)")
-    p.add_argument("--checkpoint", help="an expert (checkpoints/experts/walk.pt) or a track/push policy: physics "
-                                        "in real time instead of the kinematic viewer")
+    p.add_argument("--checkpoint", action="append", default=[],
+                   help="an expert (checkpoints/experts/walk.pt) or a track/push policy, simulated in real time; "
+                        "repeat to switch between several in the GUI (default: the shipped checkpoints)")
+    p.add_argument("--kinematic", action="store_true", help="the kinematic viewer: library clips, no physics")
+    p.add_argument("--max-sessions", type=int, default=4, help="characters simulated at once: one per browser tab")
+    p.add_argument("--recordings", default="recordings", help="folder of the saved recordings (default ./recordings)")
+    p.add_argument("--fall-reset", type=float, default=1.5, help="seconds a fallen character lies before it starts "
+                                                                  "again (0: never)")
     return p
 
 
@@ -26,45 +39,51 @@ def main(argv: list[str] | None = None) -> int:
     import viser
 
     from app.api import ApiServer, create_api
-    from app.kinematic import KinematicPlayer
+    from app.recording import RecordingStore
+    from app.session import SessionConfig, checkpoint_names
+    from app.sessions import SessionManager
+    from pdp.expert.checkpoint import CheckpointError
     from pdp.motion.library import MotionLibrary
 
-    from pdp.expert.checkpoint import CheckpointError
+    import torch
 
+    torch.set_num_threads(1)  # sessions run in threads of their own: one core each, no oversubscription
+    if args.max_sessions < 1:
+        print(f"pdp-sandbox: error: --max-sessions must be >= 1, got {args.max_sessions}", file=sys.stderr)
+        return 2
     try:
         library = MotionLibrary.default()
         if args.clip is not None:
             library.get(args.clip)
-        if args.checkpoint:
-            from app.physics import load_controller
+        paths = [] if args.kinematic else args.checkpoint or [str(p) for p in DEFAULT_CHECKPOINTS if p.exists()]
+        checkpoints = checkpoint_names(paths)
+        from app.sim import load_controller
 
-            load_controller(args.checkpoint)  # fail here, before any server starts
-    except (ClipError, CheckpointError, ValueError) as e:
+        for path in checkpoints.values():
+            load_controller(path)  # fail here, before any server starts
+        store = RecordingStore(Path(args.recordings))
+    except (ClipError, CheckpointError, ValueError, OSError) as e:
         print(f"pdp-sandbox: error: {e}", file=sys.stderr)
         return 2
     api_port = args.api_port or args.port + 1
     try:
-        server = viser.ViserServer(host=args.host, port=args.port, label="PDP Sandbox", verbose=False)
+        server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
     except OSError as e:
         print(f"pdp-sandbox: error: cannot serve on {args.host}:{args.port} ({e}); pick another --port", file=sys.stderr)
         return 2
-    if args.checkpoint:
-        from app.physics import PhysicsPlayer
-
-        player = PhysicsPlayer(server, library, args.checkpoint, clip=args.clip)
-    else:
-        player = KinematicPlayer(server, library, clip=args.clip or "walk")
     viewer_url = f"http://{args.host}:{server.get_port()}"
-    api = ApiServer(create_api(player, viewer_url=viewer_url), args.host, api_port)
-    player.start()
+    api_url = f"http://{args.host}:{api_port}"
+    manager = SessionManager(library, checkpoints, store, max_sessions=args.max_sessions, clip=args.clip,
+                             config=SessionConfig(fall_reset_s=args.fall_reset), api_url=api_url)
+    manager.attach(server)
+    api = ApiServer(create_api(manager, viewer_url=viewer_url), args.host, api_port)
     api.start()
-    print(f"PDP Sandbox: 3D view {viewer_url}  API http://{args.host}:{api_port}/api/state  (Ctrl-C to stop)",
-          flush=True)
+    print(f"PDP Sandbox: 3D view {viewer_url}  API {api_url}/docs  ({manager.mode}; Ctrl-C to stop)", flush=True)
     done = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: done.set())
     done.wait()
-    player.stop()
+    manager.close_all()  # saves recordings in progress
     api.stop()
     server.stop()
     return 0

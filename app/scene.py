@@ -55,24 +55,30 @@ def body_meshes(model: mujoco.MjModel) -> dict[str, trimesh.Trimesh]:
 
 @dataclasses.dataclass
 class CharacterView:
-    """The character's body frames in the scene; ``update`` moves them."""
+    """The character's body frames in a scene (the server's, or one client's); ``update`` moves them."""
 
     frames: list[viser.FrameHandle]
+    meshes: list
 
     @classmethod
-    def add(cls, server: viser.ViserServer, model: mujoco.MjModel, *, prefix: str = "/character",
-            ghost: bool = False) -> "CharacterView":
-        """The character's meshes; ``ghost`` draws a translucent one (the reference pose)."""
-        frames = []
+    def add(cls, scene, model: mujoco.MjModel, *, prefix: str = "/character", ghost: bool = False) -> "CharacterView":
+        """The character's meshes in ``scene``; ``ghost`` draws a translucent one (the reference pose)."""
+        frames, meshes = [], []
         for name, mesh in body_meshes(model).items():
-            frame = server.scene.add_frame(f"{prefix}/{name}", show_axes=False)
+            frame = scene.add_frame(f"{prefix}/{name}", show_axes=False)
             if ghost:
-                server.scene.add_mesh_simple(f"{prefix}/{name}/mesh", mesh.vertices, mesh.faces, color=(120, 200, 140),
-                                             opacity=0.35, cast_shadow=False, receive_shadow=False)
+                handle = scene.add_mesh_simple(f"{prefix}/{name}/mesh", mesh.vertices, mesh.faces, color=(120, 200, 140),
+                                               opacity=0.35, cast_shadow=False, receive_shadow=False)
             else:
-                server.scene.add_mesh_trimesh(f"{prefix}/{name}/mesh", mesh)
+                handle = scene.add_mesh_trimesh(f"{prefix}/{name}/mesh", mesh)
             frames.append(frame)
-        return cls(frames)
+            meshes.append(handle)
+        return cls(frames, meshes)
+
+    def on_click(self, callback) -> None:
+        """Call ``callback(event)`` when any body is clicked (the event carries the click ray)."""
+        for mesh in self.meshes:
+            mesh.on_click(callback)
 
     def update(self, xpos: np.ndarray, xquat: np.ndarray) -> None:
         """Move the bodies to world positions (15, 3) and orientations (15, 4) w x y z."""
@@ -80,23 +86,35 @@ class CharacterView:
             frame.position = p
             frame.wxyz = q
 
+    def set_visible(self, visible: bool) -> None:
+        for frame in self.frames:
+            frame.visible = visible
 
-def add_world(server: viser.ViserServer) -> viser.FrameHandle:
+
+def add_world(scene, name: str = "/world") -> viser.FrameHandle:
     """The frame everything is drawn in; moving it (``follow``) keeps the character in view
     while the floor slides underneath, without touching anyone's camera."""
-    return server.scene.add_frame("/world", show_axes=False)
+    return scene.add_frame(name, show_axes=False)
 
 
 def follow(world: viser.FrameHandle, pelvis: np.ndarray) -> None:
     world.position = (-float(pelvis[0]), -float(pelvis[1]), 0.0)
 
 
-def add_ground(server: viser.ViserServer, prefix: str = "") -> None:
-    """Z-up world, a floor grid, and a camera that frames a standing character."""
-    server.scene.set_up_direction("+z")
-    server.initial_camera.position = (1.6, -2.4, 1.3)
-    server.initial_camera.look_at = (0.3, 0.0, 0.8)
-    server.initial_camera.up = (0.0, 0.0, 1.0)
-    server.initial_camera.fov = np.radians(50.0)
-    server.scene.add_grid(f"{prefix}/ground", width=400.0, height=400.0, cell_size=0.5, plane="xy",
-                          plane_color=(235, 235, 235), plane_opacity=1.0, shadow_opacity=0.3)
+CAMERA_POSITION = (1.6, -2.4, 1.3)
+CAMERA_LOOK_AT = (0.0, 0.0, 0.9)  # the pelvis of a standing character: a click at the view's centre hits it
+
+
+def set_camera(camera) -> None:
+    """Aim a camera (``server.initial_camera`` or a client's ``camera``) at a standing character."""
+    camera.position = CAMERA_POSITION
+    camera.look_at = CAMERA_LOOK_AT
+    camera.up = (0.0, 0.0, 1.0)
+    camera.fov = np.radians(50.0)
+
+
+def add_ground(scene, prefix: str = "") -> None:
+    """Z-up world and a floor grid."""
+    scene.set_up_direction("+z")
+    scene.add_grid(f"{prefix}/ground", width=400.0, height=400.0, cell_size=0.5, plane="xy",
+                   plane_color=(235, 235, 235), plane_opacity=1.0, shadow_opacity=0.3)

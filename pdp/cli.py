@@ -81,6 +81,17 @@ def cmd_bench_env(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_sandbox(args: argparse.Namespace) -> int:
+    from app.bench import bench_sandbox, format_table
+
+    result = bench_sandbox(args.checkpoint, seconds=args.seconds, sessions=args.sessions,
+                           load_seconds=args.load_seconds)
+    print(format_table(result))
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2))
+    return 0
+
+
 def cmd_train_expert(args: argparse.Namespace) -> int:
     import dataclasses
 
@@ -277,6 +288,14 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--repeat", type=int, default=20)
     b.add_argument("--json", metavar="OUT")
     b.set_defaults(func=cmd_bench_policy)
+    b = bench.add_parser("sandbox", help="real-time factor and ms per stage of one sandbox session (1 core); "
+                                         "optionally several paced sessions at once")
+    b.add_argument("checkpoint", nargs="?", default=None, help="expert or policy (none: the kinematic viewer)")
+    b.add_argument("--seconds", type=float, default=10.0, help="wall time of the unpaced one-session run")
+    b.add_argument("--sessions", type=int, default=0, help="then run this many paced sessions at once")
+    b.add_argument("--load-seconds", type=float, default=60.0, help="for this long")
+    b.add_argument("--json", help="write the measurements here")
+    b.set_defaults(func=cmd_bench_sandbox)
     return p
 
 

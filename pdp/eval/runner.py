@@ -38,9 +38,14 @@ class ExpertActor:
     def reset(self, n: int, seed: int) -> None:
         pass
 
+    def observe(self, venv: VecTrackingEnv) -> np.ndarray:
+        return venv.observe()
+
     @torch.no_grad()
-    def act(self, venv: VecTrackingEnv) -> np.ndarray:
-        return self.model.act(torch.from_numpy(venv.observe())).numpy().astype(np.float64)
+    def act(self, venv: VecTrackingEnv, obs: np.ndarray | None = None) -> np.ndarray:
+        """Residual actions of every env (``obs`` from ``observe``, computed when omitted)."""
+        obs = self.observe(venv) if obs is None else obs
+        return self.model.act(torch.from_numpy(obs)).numpy().astype(np.float64)
 
 
 class PolicyActor:
@@ -64,11 +69,15 @@ class PolicyActor:
 
         self.policies = [SequencePolicy(self.model, seed=seed + i, **self.predict_kwargs) for i in range(n)]
 
-    def act(self, venv: VecTrackingEnv) -> np.ndarray:
+    def observe(self, venv: VecTrackingEnv) -> np.ndarray:
         from pdp.data.collect import state_rows
         from pdp.data.observations import observation
 
-        obs = observation(self.task_name, state_rows(venv))
+        return observation(self.task_name, state_rows(venv))
+
+    def act(self, venv: VecTrackingEnv, obs: np.ndarray | None = None) -> np.ndarray:
+        """Residual actions of every env (``obs`` from ``observe``, computed when omitted)."""
+        obs = self.observe(venv) if obs is None else obs
         targets = np.stack([p.act(o) for p, o in zip(self.policies, obs)])
         return (targets - venv._ref("qpos", 1)[:, 7:]) / venv.config.action_scale
 

@@ -104,6 +104,11 @@ class HumanoidEnv:
     def pushing(self) -> bool:
         return self._push_left > 0
 
+    @property
+    def push_force(self) -> np.ndarray:
+        """The force (N, world x y z) on the pelvis now; zero when it is not pushed."""
+        return self._push_force.copy() if self._push_left > 0 else np.zeros(3)
+
     # ----------------------------------------------------------------------------- control
     def reset(self, clip: MotionClip | None = None, time: float = 0.0) -> None:
         """Start from the clip's pose and velocities at ``time`` (s), or stand in the rest pose."""

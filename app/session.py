@@ -1,0 +1,256 @@
+"""One sandbox session: one character, its own thread, its own commands.
+
+A browser tab (or an API client) owns a session. The session thread is the only one that
+touches its simulation: it applies queued commands between ticks, steps physics and the
+policy at the control rate paced to the wall clock (slowing down without a backlog when the
+machine is too slow), logs foot contacts since the last push, records, and draws into its
+view (if it has one) and publishes a snapshot for the HTTP API.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pdp.character import BODY_NAMES
+from pdp.motion.library import MotionLibrary
+
+from app import commands as cmd
+from app.loop import PacedPlayer
+from app.recording import Recorder, RecordingStore
+from app.sim import KinematicSim, PhysicsSim, Pose, push_force
+
+PROMPT_SETTLE_S = 0.4  # a prompt typed in the GUI applies once typing pauses this long
+
+
+@dataclasses.dataclass(frozen=True)
+class SessionConfig:
+    fall_reset_s: float = 1.5  # a fallen character starts again after this long (<= 0: never)
+    max_contacts: int = 400  # touchdowns kept for the contact plot
+
+
+def heading(quat: np.ndarray) -> float:
+    """Yaw (rad) of a wxyz orientation."""
+    w, x, y, z = quat
+    return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+
+
+class ContactLog:
+    """Foot touchdowns since the last push, in the character frame at that push (x forward,
+    y left, origin under the pelvis)."""
+
+    def __init__(self, max_points: int = 400) -> None:
+        self.max_points = max_points
+        self.points: list[tuple[str, float, float, float]] = []  # foot, x, y, seconds after the push
+        self.version = 0
+        self._down = {"left": False, "right": False}
+        self.set_frame(np.zeros(3), 0.0, 0.0)
+
+    def set_frame(self, pelvis: np.ndarray, yaw: float, t: float) -> None:
+        """Start a new log in the frame of ``pelvis`` (world) facing ``yaw``, at time ``t``."""
+        self.origin, self.t0 = np.asarray(pelvis[:2], dtype=float), t
+        c, s = np.cos(yaw), np.sin(yaw)
+        self.rot = np.array([[c, s], [-s, c]])  # world xy -> frame xy
+        self.clear()
+
+    def clear(self) -> None:
+        self.points = []
+        self.version += 1
+
+    def update(self, contacts: list[tuple[str, np.ndarray]], t: float) -> None:
+        for foot in ("left", "right"):
+            at = [p for f, p in contacts if f == foot]
+            if at and not self._down[foot]:
+                x, y = self.rot @ (np.mean(at, axis=0)[:2] - self.origin)
+                self.points.append((foot, float(x), float(y), float(t - self.t0)))
+                del self.points[: -self.max_points]
+                self.version += 1
+            self._down[foot] = bool(at)
+
+
+class Session(PacedPlayer):
+    """A character driven by one of the loaded checkpoints (or the kinematic viewer)."""
+
+    def __init__(self, session_id: str, library: MotionLibrary, checkpoints: dict[str, str], store: RecordingStore,
+                 *, clip: str | None = None, config: SessionConfig = SessionConfig(), view=None) -> None:
+        super().__init__(f"session-{session_id}")
+        self.id, self.library, self.store, self.config = session_id, library, store, config
+        self.checkpoints = dict(checkpoints)  # name -> path, in the order given
+        self._sims: dict[str, object] = {}
+        self.sim = self._sim(next(iter(self.checkpoints), None), clip)
+        self.period = self.sim.dt
+        self.view = view
+        self.paused, self.speed, self.prompt = False, 1.0, ""
+        self._pending_prompt: tuple[str, float] | None = None
+        self._single_steps = 0
+        self.recorder: Recorder | None = None
+        self.last_recording: dict | None = None
+        self.contacts = ContactLog(config.max_contacts)
+        self.pushes, self.resets, self.steps = 0, 0, 0
+        self.rtf, self.stage_ms = 0.0, {}
+        self.fallen_since: float | None = None
+        self.created = time.time()
+        self._window = (time.perf_counter(), 0.0)
+        self._closed = threading.Event()
+        self.pose = self.sim.pose()
+        self.contacts.set_frame(self.pose.body_pos[0], heading(self.pose.body_quat[0]), 0.0)
+        if view is not None:
+            view.build(self)
+        self._publish()
+
+    # ----------------------------------------------------------------------------- sims
+    @property
+    def checkpoint(self) -> str:
+        return self.sim.name
+
+    def _sim(self, name: str | None, clip: str | None):
+        if name is None:
+            return KinematicSim(self.library, clip or "walk")
+        if name not in self._sims:
+            self._sims[name] = PhysicsSim(self.checkpoints[name], self.library, clip)
+        sim = self._sims[name]
+        sim.reset(clip if clip in sim.clips else None)
+        return sim
+
+    @property
+    def uses_prompt(self) -> bool:
+        return getattr(self.sim, "uses_prompt", False)
+
+    # ----------------------------------------------------------------------------- commands
+    def apply(self, c) -> None:
+        if isinstance(c, cmd.Push):
+            yaw = heading(self.pose.body_quat[0])
+            direction = c.direction_deg + (np.degrees(yaw) if c.relative else 0.0)
+            self.sim.push(push_force(direction, c.fraction), c.duration)
+            self.pushes += 1
+            self.contacts.set_frame(self.pose.body_pos[0], yaw, self.pose.time)
+        elif isinstance(c, cmd.Reset):
+            self._reset(c.clip)
+        elif isinstance(c, cmd.Seek):
+            self.sim.reset(None, c.time)
+            self._after_reset()
+        elif isinstance(c, cmd.Pause):
+            self.paused = c.paused
+        elif isinstance(c, cmd.Step):
+            self._single_steps += 1
+        elif isinstance(c, cmd.Speed):
+            self.speed = float(np.clip(c.factor, *cmd.SPEEDS))
+            self.period = self.sim.dt / self.speed
+        elif isinstance(c, cmd.Prompt):
+            self._pending_prompt = (c.text, time.perf_counter() + c.settle)
+        elif isinstance(c, cmd.UseCheckpoint) and c.name in self.checkpoints and c.name != self.checkpoint:
+            self.sim = self._sim(c.name, self.sim.clip)
+            self.period = self.sim.dt / self.speed
+            self._after_reset()
+        elif isinstance(c, cmd.Record):
+            self._record(c.on)
+        elif isinstance(c, cmd.ClearContacts):
+            self.contacts.clear()
+
+    def _reset(self, clip: str | None = None) -> None:
+        self.sim.reset(clip if clip in self.sim.clips else None)
+        self._after_reset()
+
+    def _after_reset(self) -> None:
+        self.resets += 1
+        self.fallen_since = None
+        self.pose = self.sim.pose()
+        self.contacts.set_frame(self.pose.body_pos[0], heading(self.pose.body_quat[0]), self.pose.time)
+
+    def _set_prompt(self, text: str) -> None:
+        self.prompt = text
+        if hasattr(self.sim, "set_prompt"):
+            self.sim.set_prompt(text)
+
+    def _record(self, on: bool) -> None:
+        if on and self.recorder is None:
+            self.recorder = Recorder(checkpoint=self.sim.name, clip=self.sim.clip, dt=self.sim.dt, session=self.id)
+        elif not on and self.recorder is not None:
+            rec, self.recorder = self.recorder, None
+            if rec.steps:
+                self.last_recording = self.store.save(rec)
+
+    # ----------------------------------------------------------------------------- loop
+    def tick(self) -> None:
+        if self._pending_prompt is not None and time.perf_counter() >= self._pending_prompt[1]:
+            self._set_prompt(self._pending_prompt[0])
+            self._pending_prompt = None
+        start, sim_seconds = self._window
+        if not self.paused or self._single_steps:
+            self._single_steps = max(0, self._single_steps - 1)
+            force = self.sim.push_force()  # what this step applies, recorded with its outcome
+            self.stage_ms = self.sim.step()
+            self.steps += 1
+            sim_seconds += self.sim.dt
+            self.pose = self.sim.pose()
+            self.contacts.update(self.pose.contacts, self.pose.time)
+            if self.recorder is not None:
+                p = self.pose
+                self.recorder.add(time=p.time, qpos=p.qpos, qvel=p.qvel, action=self.sim.targets(),
+                                  contacts=p.contacts, push_force=force, prompt=self.prompt)
+            self._check_fall()
+        if self.view is not None:
+            t0 = time.perf_counter()
+            self.view.draw(self)
+            self.stage_ms = {**self.stage_ms, "scene": 1e3 * (time.perf_counter() - t0)}
+        now = time.perf_counter()
+        if now - start > 1.0:
+            self.rtf = sim_seconds / (now - start)
+            start, sim_seconds = now, 0.0
+        self._window = (start, sim_seconds)
+        self._publish()
+
+    def _check_fall(self) -> None:
+        if not self.pose.fallen:
+            self.fallen_since = None
+            return
+        now = time.perf_counter()
+        self.fallen_since = self.fallen_since or now
+        if self.config.fall_reset_s > 0 and now - self.fallen_since > self.config.fall_reset_s:
+            self._reset(None)
+
+    def stop(self) -> None:
+        """Stop the thread; a recording in progress is saved."""
+        super().stop()
+        if self._closed.is_set():
+            return
+        self._closed.set()
+        self._record(False)
+        for sim in {id(s): s for s in [*self._sims.values(), self.sim]}.values():
+            sim.close()
+
+    # ----------------------------------------------------------------------------- state
+    def _publish(self) -> None:
+        p = self.pose
+        self.publish({
+            "session": self.id, "mode": "physics" if self.sim.physics else "kinematic",
+            "checkpoint": self.checkpoint, "checkpoints": list(self.checkpoints),
+            "clip": self.sim.clip, "clips": list(self.sim.clips), "duration": self.sim.duration,
+            "time": p.time, "clip_time": p.clip_time, "paused": self.paused, "speed": self.speed,
+            "real_time_factor": self.rtf, "policy_ms": self.stage_ms.get("policy", 0.0),
+            "stage_ms": dict(self.stage_ms), "control_hz": 1.0 / self.sim.dt, "steps": self.steps,
+            "pushing": bool(np.any(p.push_force)), "push_force": p.push_force.tolist(), "pushes": self.pushes,
+            "resets": self.resets, "fallen": p.fallen, "prompt": self.prompt, "uses_prompt": self.uses_prompt,
+            "recording": self.recorder is not None, "recorded_steps": self.recorder.steps if self.recorder else 0,
+            "last_recording": self.last_recording,
+            "qpos": p.qpos.tolist(), "reference_qpos": p.ref_qpos.tolist(), "body_names": list(BODY_NAMES),
+            "body_pos": p.body_pos.tolist(), "reference_body_pos": p.ref_body_pos.tolist(),
+            "contacts": [{"foot": f, "pos": pos.tolist()} for f, pos in p.contacts],
+            "contacts_since_push": [{"foot": f, "x": x, "y": y, "t": t} for f, x, y, t in self.contacts.points],
+        })
+
+
+def checkpoint_names(paths: list[str]) -> dict[str, str]:
+    """Short unique names (file stems, then parent/stem) for the given checkpoint files."""
+    out: dict[str, str] = {}
+    for path in paths:
+        p = Path(path)
+        name = p.stem if p.suffix else p.name
+        if name in out:
+            name = f"{p.parent.name}/{name}"
+        out[name] = str(path)
+    return out

@@ -1,0 +1,194 @@
+"""What a session simulates: a library clip played kinematically, or the physics character
+driven by a loaded expert or policy. Both expose the same small interface (``reset``,
+``step``, ``pose``) so the session, the view and the benchmark do not care which it is."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from pdp.character import TOTAL_MASS, ModelIds, load_model
+from pdp.expert.reference import ReferenceTable
+from pdp.expert.vecenv import VecTrackingEnv
+from pdp.motion.library import MotionLibrary
+from pdp.sim.env import GRAVITY
+
+CONTROL_DT = 1.0 / 30.0
+SESSION_SECONDS = 600.0  # a cyclic reference runs this long, then the character starts the clip again
+
+
+@dataclasses.dataclass
+class Pose:
+    """One tick's state for drawing, publishing and recording."""
+
+    time: float  # simulated seconds since the last reset
+    clip_time: float  # the reference's time within its clip
+    qpos: np.ndarray  # (35,)
+    qvel: np.ndarray  # (34,)
+    body_pos: np.ndarray  # (15, 3) world
+    body_quat: np.ndarray  # (15, 4) wxyz
+    ref_qpos: np.ndarray
+    ref_body_pos: np.ndarray
+    ref_body_quat: np.ndarray
+    contacts: list[tuple[str, np.ndarray]]  # (foot, world position) touching the floor now
+    push_force: np.ndarray  # (2,) N, zero when not pushed
+    fallen: bool = False
+
+
+def load_controller(path: str | Path):
+    """The controller of an expert file or a track/push policy checkpoint (the evaluator's actors,
+    with a fast sampler for policies: DDIM in 3 steps)."""
+    from pdp.eval.runner import load_actor
+
+    actor = load_actor(path, steps=3, sampler="ddim")
+    actor.reset(1, 0)
+    return actor
+
+
+def _clip_time(table: ReferenceTable, frame: int, duration: float, loop: bool, dt: float) -> float:
+    t = frame * dt
+    return t % duration if loop and duration > 0 else min(t, duration)
+
+
+class KinematicSim:
+    """A library clip played on the character (no physics, no policy)."""
+
+    physics = False
+
+    def __init__(self, library: MotionLibrary, clip: str = "walk") -> None:
+        self.library = library
+        self.clips = list(library.names())
+        self.model = load_model()
+        self.data = mujoco.MjData(self.model)
+        self.ids = ModelIds.of(self.model)
+        self.dt = CONTROL_DT
+        self.name = "kinematic"
+        self.reset(clip)
+
+    def reset(self, clip: str | None = None, clip_time: float = 0.0) -> None:
+        if clip is not None:
+            self.clip = self.library.get(clip).name
+        self.time, self.clip_time = 0.0, float(clip_time)
+
+    def step(self) -> dict[str, float]:
+        clip = self.library.get(self.clip)
+        self.time += self.dt
+        self.clip_time = (self.clip_time + self.dt) % clip.duration if clip.duration > 0 else 0.0
+        return {}
+
+    @property
+    def duration(self) -> float:
+        return self.library.get(self.clip).duration
+
+    def push(self, force: np.ndarray, duration: float) -> None:
+        raise ValueError("the kinematic viewer has no physics to push: load an expert or a policy (--checkpoint)")
+
+    def targets(self) -> np.ndarray:
+        return self.library.get(self.clip).sample_qpos(self.clip_time)[7:]
+
+    def push_force(self) -> np.ndarray:
+        return np.zeros(2)
+
+    def pose(self) -> Pose:
+        clip = self.library.get(self.clip)
+        self.data.qpos[:] = clip.sample_qpos(self.clip_time)
+        mujoco.mj_kinematics(self.model, self.data)
+        qpos, body = self.data.qpos.copy(), self.data.xpos[self.ids.bodies].copy()
+        quat = self.data.xquat[self.ids.bodies].copy()
+        return Pose(self.time, self.clip_time, qpos, clip.sample_qvel(self.clip_time), body, quat, qpos, body, quat,
+                    [], np.zeros(2))
+
+    def close(self) -> None:
+        pass
+
+
+class PhysicsSim:
+    """The simulated character tracking a library clip with an expert or a policy, one control
+    step per ``step``; the reference runs alongside (the ghost)."""
+
+    physics = True
+
+    def __init__(self, checkpoint: str | Path, library: MotionLibrary, clip: str | None = None) -> None:
+        self.checkpoint = str(checkpoint)
+        self.name = Path(checkpoint).stem
+        self.controller = load_controller(checkpoint)
+        self.clips = list(self.controller.clips)
+        clip = clip if clip in self.clips else self.clips[0]
+        task = dataclasses.replace(self.controller.task, terminate_distance=np.inf, horizon_s=SESSION_SECONDS)
+        self.tables = [ReferenceTable.build(library.get(c), CONTROL_DT, horizon_s=SESSION_SECONDS) for c in self.clips]
+        self.library = library
+        self.venv = VecTrackingEnv(self.tables, 1, config=task, threads=1)
+        self.env = self.venv.envs[0]
+        self.dt = self.venv.dt
+        self._action = np.zeros(self.env.model.nu)
+        self.reset(clip)
+
+    @property
+    def clip(self) -> str:
+        return self.clips[int(self.venv.clip[0])]
+
+    @property
+    def duration(self) -> float:
+        return self.library.get(self.clip).duration
+
+    def reset(self, clip: str | None = None, clip_time: float = 0.0) -> None:
+        c = self.clips.index(clip) if clip in self.clips else int(self.venv.clip[0])
+        start = int(np.clip(round(clip_time / self.dt), 0, self.tables[c].num_starts - 1))
+        self.venv.reset(np.ones(1, dtype=bool), clip=np.array([c]), start=np.array([start]))
+        self.venv.next_push[:] = np.inf
+        self.controller.reset(1, 0)
+        self._action = self.venv._ref("qpos")[0, 7:].copy()
+
+    def push(self, force: np.ndarray, duration: float) -> None:
+        self.env.push(np.asarray(force, dtype=float), duration)
+
+    def push_force(self) -> np.ndarray:
+        """The horizontal force (N) the next step applies to the pelvis."""
+        return self.env.push_force[:2]
+
+    def step(self) -> dict[str, float]:
+        """One control step; milliseconds per stage."""
+        t0 = time.perf_counter()
+        obs = self.controller.observe(self.venv)
+        t1 = time.perf_counter()
+        action = self.controller.act(self.venv, obs)
+        t2 = time.perf_counter()
+        self._action = self.venv._ref("qpos", 1)[0, 7:] + self.venv.config.action_scale * action[0]
+        result = self.venv.step(action)
+        if result.terminated[0] or result.truncated[0]:  # a clip that plays once ended: it started again
+            self.controller.reset(1, 0)
+        t3 = time.perf_counter()
+        return {"observation": 1e3 * (t1 - t0), "policy": 1e3 * (t2 - t1), "physics": 1e3 * (t3 - t2)}
+
+    def targets(self) -> np.ndarray:
+        """The PD targets (rad) of the last step."""
+        return self._action
+
+    def pose(self) -> Pose:
+        e, v = self.env, self.venv
+        d = e.data
+        table = self.tables[int(v.clip[0])]
+        frame = int(v.start[0] + v.step_count[0])
+        clip = self.library.get(self.clip)
+        force = self.push_force()
+        return Pose(float(v.step_count[0] * self.dt), _clip_time(table, frame, clip.duration, clip.loop, self.dt),
+                    d.qpos.copy(), d.qvel.copy(), d.xpos[e.ids.bodies].copy(), d.xquat[e.ids.bodies].copy(),
+                    v._ref("qpos")[0].copy(), v._ref("body_pos")[0].copy(), v._ref("body_quat")[0].copy(),
+                    [(c.foot, c.pos) for c in e.contacts()], force, bool(e.fallen))
+
+    def close(self) -> None:
+        self.venv.close()
+
+
+def push_force(direction_deg: float, fraction: float) -> np.ndarray:
+    """The horizontal force (N) of a push of ``fraction`` of body weight towards ``direction_deg``."""
+    a = np.radians(direction_deg)
+    return fraction * TOTAL_MASS * GRAVITY * np.array([np.cos(a), np.sin(a)])
+
+
+def make_sim(checkpoint: str | None, library: MotionLibrary, clip: str | None = None):
+    return PhysicsSim(checkpoint, library, clip) if checkpoint else KinematicSim(library, clip or "walk")

@@ -1,0 +1,263 @@
+"""The sandbox's HTTP API (httpx) against a real server process running the shipped walk expert."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+
+from app.recording import load_recording
+from conftest import ROOT, Sandbox
+
+EXPERT = ROOT / "checkpoints" / "experts" / "walk.pt"
+PUSH_EXPERT = ROOT / "checkpoints" / "experts" / "push.pt"
+
+
+@pytest.fixture(scope="module")
+def sandbox(tmp_path_factory):
+    box = Sandbox("--checkpoint", str(EXPERT), "--checkpoint", str(PUSH_EXPERT), "--max-sessions", "3",
+                  "--fall-reset", "0.5", recordings=tmp_path_factory.mktemp("recordings"))
+    yield box
+    box.close()
+
+
+@pytest.fixture
+def session(sandbox):
+    """A fresh API session (closed afterwards), so each test starts from a standing character."""
+    r = sandbox.api.post("/api/sessions")
+    assert r.status_code == 201, r.text
+    sid = r.json()["session"]
+    yield sid
+    sandbox.api.delete(f"/api/sessions/{sid}")
+
+
+def _state(sandbox, sid):
+    r = sandbox.api.get("/api/state", params={"session": sid})
+    assert r.status_code == 200, r.text
+    return r.json()
+
+
+def _post(sandbox, route, sid, body=None):
+    return sandbox.api.post(route, params={"session": sid}, json=body)
+
+
+def _offset(state, axis=1):
+    return state["qpos"][axis] - state["reference_qpos"][axis]
+
+
+def test_health_openapi_and_session_addressing(sandbox):
+    health = sandbox.api.get("/api/health").json()
+    assert health["status"] == "ok" and health["mode"] == "physics" and health["checkpoints"] == ["walk", "push"]
+    paths = sandbox.api.get("/openapi.json").json()["paths"]
+    for route in ("/api/health", "/api/state", "/api/push", "/api/prompt", "/api/reset", "/api/recordings",
+                  "/api/recordings/{recording_id}", "/api/sessions"):
+        assert route in paths
+    assert b"3D view" in sandbox.api.get("/").content
+    r = sandbox.api.get("/api/state")
+    assert r.status_code == 404 and "POST /api/sessions" in r.json()["detail"]  # no session yet
+    assert sandbox.api.get("/api/state", params={"session": "nope"}).status_code == 404
+    clips = sandbox.api.get("/api/clips").json()
+    assert len(clips) == 15 and all(c["captions"] for c in clips)
+
+
+def test_the_simulation_runs_in_real_time_and_a_push_moves_the_pelvis(sandbox, session):
+    s0 = _state(sandbox, session)
+    time.sleep(1.5)
+    s1 = _state(sandbox, session)
+    assert s1["time"] > s0["time"] + 0.8  # follows the wall clock (slower only on an overloaded machine)
+    assert s1["control_hz"] == 30.0 and s1["policy_ms"] > 0 and s1["real_time_factor"] > 0
+    assert set(s1["stage_ms"]) >= {"observation", "policy", "physics"}
+    before = _offset(s1)
+    assert abs(before) < 0.1  # the expert tracks its reference when nobody pushes
+    r = _post(sandbox, "/api/push", session, {"direction_deg": 90.0, "fraction": 0.3, "duration": 0.4})
+    assert r.status_code == 200, r.text
+    pushed = sandbox.wait_for(lambda: _state(sandbox, session)["pushing"], what="the push to act")
+    assert pushed
+    time.sleep(0.8)
+    s2 = _state(sandbox, session)
+    assert s2["pushes"] == 1 and _offset(s2) - before > 0.1  # pushed towards +y, away from the reference
+
+
+def test_bad_inputs_get_a_clear_4xx_and_the_simulation_keeps_stepping(sandbox, session):
+    bad = [
+        ("/api/push", {"direction_deg": 0, "fraction": 1e9, "duration": 0.3}, 422, "fraction"),  # ~10^11 N
+        ("/api/push", {"direction_deg": 0, "fraction": 0.1, "duration": 100}, 422, "duration"),
+        ("/api/push", {"direction_deg": "NaN", "fraction": 0.1, "duration": 0.3}, 422, "direction"),
+        ("/api/push", {"direction_deg": 0, "fraction": "x", "duration": 0.3}, 422, "fraction"),
+        ("/api/prompt", {"text": "a" * 100_000}, 422, "prompt"),
+        ("/api/prompt", {"text": "line\nbreak"}, 422, "prompt"),
+        ("/api/reset", {"clip": "moonwalk"}, 422, "moonwalk"),
+        ("/api/seek", {"time": -1}, 422, "time"),
+        ("/api/speed", {"factor": 100}, 422, "speed"),
+        ("/api/checkpoint", {"name": "nope"}, 422, "nope"),
+    ]
+    for route, body, code, word in bad:
+        r = _post(sandbox, route, session, body)
+        assert r.status_code == code and word in r.text, (route, body, r.status_code, r.text)
+    # Raw NaN in the JSON body, as json.dumps writes it.
+    r = sandbox.api.post("/api/push", params={"session": session}, headers={"content-type": "application/json"},
+                         content=json.dumps({"direction_deg": float("nan"), "fraction": 0.1, "duration": 0.3}))
+    assert r.status_code == 422 and "direction" in r.text
+    assert sandbox.api.get("/api/recordings/20991231-000000-abcd").status_code == 404
+    assert sandbox.api.get("/api/recordings/..%2F..%2Fetc").status_code == 404
+    t = _state(sandbox, session)["time"]
+    time.sleep(0.5)
+    s = _state(sandbox, session)
+    assert s["time"] > t and s["pushes"] == 0
+
+
+def test_controls_pause_step_seek_speed_prompt_and_checkpoint_switch(sandbox, session):
+    assert _post(sandbox, "/api/pause", session, {"paused": True}).status_code == 200
+    paused = sandbox.wait_for(lambda: _state(sandbox, session)["paused"], what="pause")
+    assert paused
+    t = _state(sandbox, session)["time"]
+    time.sleep(0.3)
+    assert _state(sandbox, session)["time"] == t
+    _post(sandbox, "/api/step", session)
+    sandbox.wait_for(lambda: abs(_state(sandbox, session)["time"] - (t + 1 / 30)) < 1e-6, what="one step")
+    _post(sandbox, "/api/seek", session, {"time": 0.6})
+    s = sandbox.wait_for(lambda: (lambda s: s if abs(s["clip_time"] - 0.6) < 0.02 else None)(_state(sandbox, session)),
+                         what="the seek")
+    assert np.allclose(s["qpos"][7:], s["reference_qpos"][7:], atol=1e-6)  # the character is put on the reference
+    _post(sandbox, "/api/speed", session, {"factor": 0.5})
+    assert sandbox.wait_for(lambda: _state(sandbox, session)["speed"] == 0.5, what="the speed")
+    _post(sandbox, "/api/prompt", session, {"text": "  a person   dances "})
+    assert sandbox.wait_for(lambda: _state(sandbox, session)["prompt"] == "a person dances", what="the prompt")
+    _post(sandbox, "/api/checkpoint", session, {"name": "push"})
+    assert sandbox.wait_for(lambda: _state(sandbox, session)["checkpoint"] == "push", what="the switch")
+    _post(sandbox, "/api/pause", session, {"paused": False})
+    t = _state(sandbox, session)["time"]
+    time.sleep(0.5)
+    assert _state(sandbox, session)["time"] > t
+
+
+def test_a_fall_resets_the_character(sandbox, session):
+    _post(sandbox, "/api/push", session, {"direction_deg": 0.0, "fraction": 1.0, "duration": 1.5})
+    assert sandbox.wait_for(lambda: _state(sandbox, session)["fallen"], timeout=20, what="the fall")
+    s = sandbox.wait_for(lambda: (lambda s: s if s["resets"] >= 1 and not s["fallen"] else None)(
+        _state(sandbox, session)), timeout=20, what="the automatic reset")
+    assert s["time"] < 1.0  # started again
+
+
+def test_session_cap_refuses_clearly_and_frees_slots(sandbox):
+    made = []
+    try:
+        while True:
+            r = sandbox.api.post("/api/sessions")
+            if r.status_code != 201:
+                break
+            made.append(r.json()["session"])
+            assert len(made) <= 3
+        assert r.status_code == 503 and "--max-sessions" in r.json()["detail"] and len(made) == 3
+        r = sandbox.api.get("/api/state")
+        assert r.status_code == 400 and "?session=" in r.json()["detail"]
+        assert len(sandbox.api.get("/api/sessions").json()) == 3
+        assert sandbox.api.delete(f"/api/sessions/{made.pop()}").status_code == 200
+        r = sandbox.api.post("/api/sessions")
+        assert r.status_code == 201
+        made.append(r.json()["session"])
+    finally:
+        for sid in made:
+            sandbox.api.delete(f"/api/sessions/{sid}")
+    assert sandbox.api.delete("/api/sessions/api-999").status_code == 404
+
+
+def test_a_recording_downloads_as_npz_bvh_and_mp4(sandbox, session):
+    from pdp.motion.bvh import load_bvh
+
+    _post(sandbox, "/api/prompt", session, {"text": "a person walks forward"})
+    _post(sandbox, "/api/recording", session, {"on": True})
+    sandbox.wait_for(lambda: _state(sandbox, session)["recorded_steps"] > 20, what="recorded steps")
+    _post(sandbox, "/api/push", session, {"direction_deg": 45.0, "fraction": 0.15, "duration": 0.3})
+    time.sleep(0.5)
+    _post(sandbox, "/api/recording", session, {"on": False})
+    done = sandbox.wait_for(lambda: _state(sandbox, session)["last_recording"], what="the saved recording")
+    listed = sandbox.api.get("/api/recordings").json()
+    assert done["id"] in [r["id"] for r in listed]
+    r = sandbox.api.get(f"/api/recordings/{done['id']}", params={"format": "npz"})
+    assert r.status_code == 200 and "attachment" in r.headers["content-disposition"]
+    path = sandbox.recordings / "downloaded.npz"
+    path.write_bytes(r.content)
+    rec = load_recording(path)
+    assert len(rec["qpos"]) == done["steps"] > 20 and rec["qpos"].shape[1] == 35
+    assert np.abs(rec["push_force"]).max() > 0  # the push is in it
+    assert "a person walks forward" in list(rec["prompts"])
+    r = sandbox.api.get(f"/api/recordings/{done['id']}", params={"format": "bvh"})
+    assert r.status_code == 200 and r.content.startswith(b"HIERARCHY")
+    (sandbox.recordings / "downloaded.bvh").write_bytes(r.content)
+    assert len(load_bvh(sandbox.recordings / "downloaded.bvh").joints) == done["steps"]
+    r = sandbox.api.get(f"/api/recordings/{done['id']}", params={"format": "mp4"})
+    assert r.status_code in (200, 501), r.text
+    if r.status_code == 200:
+        assert r.content[4:8] == b"ftyp"
+    else:
+        assert "MUJOCO_GL" in r.text or "render" in r.text
+    assert sandbox.api.get(f"/api/recordings/{done['id']}", params={"format": "gif"}).status_code == 422
+
+
+def test_a_killed_server_loses_no_finished_recording(tmp_path):
+    box = Sandbox("--checkpoint", str(EXPERT), recordings=tmp_path)
+    try:
+        sid = box.api.post("/api/sessions").json()["session"]
+        box.api.post("/api/recording", params={"session": sid}, json={"on": True})
+        box.wait_for(lambda: box.api.get("/api/state", params={"session": sid}).json()["recorded_steps"] > 10,
+                     what="recorded steps")
+        box.api.post("/api/recording", params={"session": sid}, json={"on": False})
+        done = box.wait_for(lambda: box.api.get("/api/state", params={"session": sid}).json()["last_recording"],
+                            what="the saved recording")
+        box.api.post("/api/recording", params={"session": sid}, json={"on": True})  # still open when killed
+        time.sleep(0.5)
+    finally:
+        box.close(kill=True)
+    box = Sandbox("--checkpoint", str(EXPERT), recordings=tmp_path)
+    try:
+        listed = box.api.get("/api/recordings").json()
+        assert [r["id"] for r in listed] == [done["id"]]
+        path = tmp_path / "downloaded.npz"
+        path.write_bytes(box.api.get(f"/api/recordings/{done['id']}").content)
+        rec = load_recording(path)
+        assert len(rec["time"]) == done["steps"]
+    finally:
+        box.close()
+
+
+def test_the_kinematic_viewer_has_no_physics_to_push(tmp_path):
+    box = Sandbox("--kinematic", recordings=tmp_path)
+    try:
+        assert box.api.get("/api/health").json()["mode"] == "kinematic"
+        sid = box.api.post("/api/sessions").json()["session"]
+        s = box.api.get("/api/state", params={"session": sid}).json()
+        assert s["mode"] == "kinematic" and s["clip"] == "walk" and len(s["body_pos"]) == 15
+        r = box.api.post("/api/push", params={"session": sid}, json={})
+        assert r.status_code == 409 and "--checkpoint" in r.json()["detail"]
+        box.api.post("/api/reset", params={"session": sid}, json={"clip": "run"})
+        assert box.wait_for(lambda: box.api.get("/api/state", params={"session": sid}).json()["clip"] == "run",
+                            what="the clip switch")
+    finally:
+        box.close()
+
+
+def test_without_flags_the_shipped_checkpoints_load(tmp_path):
+    box = Sandbox(recordings=tmp_path)
+    try:
+        health = box.api.get("/api/health").json()
+        assert health["mode"] == "physics" and health["checkpoints"][:3] == ["track_walk", "push", "walk"]
+        sid = box.api.post("/api/sessions").json()["session"]
+        s = box.wait_for(lambda: (lambda s: s if s["time"] > 0.5 else None)(
+            box.api.get("/api/state", params={"session": sid}).json()), what="the diffusion policy to step")
+        assert s["checkpoint"] == "track_walk" and not s["fallen"]
+    finally:
+        box.close()
+
+
+def test_a_wrong_checkpoint_is_one_clear_error(tmp_path):
+    import subprocess
+    import sys
+
+    bad = tmp_path / "x.pt"
+    bad.write_bytes(b"not a checkpoint")
+    r = subprocess.run([sys.executable, "-m", "app.main", "--checkpoint", str(bad)], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 2 and "x.pt" in r.stderr and "Traceback" not in r.stderr

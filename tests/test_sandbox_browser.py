@@ -1,0 +1,125 @@
+"""The sandbox driven for real in headless Chromium (Playwright): one tab, one character."""
+
+from __future__ import annotations
+
+import re
+import tempfile
+import time
+
+import numpy as np
+import pytest
+
+from app.recording import load_recording
+from conftest import CHROMIUM_ARGS, ROOT, Sandbox
+
+EXPERT = ROOT / "checkpoints" / "experts" / "walk.pt"
+
+
+@pytest.fixture
+def sandbox(tmp_path):
+    box = Sandbox("--checkpoint", str(EXPERT), "--max-sessions", "1", recordings=tmp_path)
+    yield box
+    box.close()
+
+
+def _widget(page, label: str, role: str = "input"):
+    """The input of the viser GUI row labelled ``label``."""
+    row = page.locator("div.mantine-Flex-root", has=page.locator("label", has_text=re.compile(f"^{re.escape(label)}$")))
+    return row.locator(role).first
+
+
+def _browse(sandbox, chromium_path, scenario) -> None:
+    from playwright.sync_api import Error as PlaywrightError
+    from playwright.sync_api import sync_playwright
+
+    last_error = None
+    for _attempt in range(3):  # the websocket can drop under load: retry the whole session
+        try:
+            with tempfile.TemporaryDirectory() as profile, sync_playwright() as p:
+                browser = p.chromium.launch_persistent_context(
+                    profile, executable_path=chromium_path, args=CHROMIUM_ARGS, accept_downloads=True,
+                    viewport={"width": 1280, "height": 900})
+                try:
+                    page = browser.new_page()
+                    page.goto(sandbox.viewer, timeout=60000)
+                    page.get_by_text("Connected", exact=True).wait_for(timeout=60000)
+                    page.get_by_text("Push the pelvis").wait_for(timeout=60000)
+                    scenario(browser, page)
+                    return
+                finally:
+                    browser.close()
+        except PlaywrightError as e:
+            last_error = e
+    pytest.fail(f"browser session failed 3 times: {last_error}")
+
+
+def test_prompt_scrub_click_push_record_and_download(sandbox, chromium_path):
+    api = sandbox.api
+
+    def state():
+        return api.get("/api/state").json()
+
+    def scenario(browser, page):
+        sessions = sandbox.wait_for(lambda: api.get("/api/sessions").json(), what="the tab's session")
+        assert len(sessions) == 1 and sessions[0]["browser"]
+
+        # Typing a prompt reaches the session (applied once typing pauses).
+        _widget(page, "Prompt").fill("a person dances")
+        sandbox.wait_for(lambda: state()["prompt"] == "a person dances", what="the prompt to reach the session")
+
+        # Scrubbing the timeline (paused) moves the ghost, and the character with it.
+        _widget(page, "Pause").click()
+        sandbox.wait_for(lambda: state()["paused"], what="pause")
+        before = state()
+        target_end = before["clip_time"] < before["duration"] / 2
+        slider = _widget(page, "Clip time (s)", "[role=slider]")
+        slider.focus()
+        page.keyboard.press("End" if target_end else "Home")
+        target = before["duration"] if target_end else 0.0
+        after = sandbox.wait_for(lambda: (lambda s: s if abs(s["clip_time"] - target) < 0.05 else None)(state()),
+                                 what="the scrubbed time")
+        ghost_shift = np.abs(np.array(after["reference_body_pos"]) - np.array(before["reference_body_pos"])).max()
+        assert ghost_shift > 0.05
+        _widget(page, "Pause").click()
+        sandbox.wait_for(lambda: not state()["paused"], what="play")
+
+        # Clicking the character pushes its pelvis along the click ray, away from the reference
+        # track that the unpushed expert follows.
+        time.sleep(1.0)
+        s0 = state()
+        box = page.locator("canvas").first.bounding_box()
+        page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)  # the camera aims at the pelvis
+        sandbox.wait_for(lambda: state()["pushes"] == 1, what="the click to push")
+        pushed = sandbox.wait_for(lambda: (lambda s: s if not s["pushing"] else None)(state()), what="the push to end")
+        force = np.array(pushed["push_force"] or [0, 0])
+        time.sleep(0.5)
+        s1 = state()
+        camera = np.array([1.6, -2.4])  # the view looks from here towards the pelvis at the origin
+        d = -camera / np.linalg.norm(camera)
+        off0 = np.array(s0["qpos"][:2]) - np.array(s0["reference_qpos"][:2])
+        off1 = np.array(s1["qpos"][:2]) - np.array(s1["reference_qpos"][:2])
+        assert np.linalg.norm(off0) < 0.1, "unpushed, the expert tracks its reference"
+        assert (off1 - off0) @ d > 0.1, f"the pelvis did not move along the click ray ({off0} -> {off1}, {force})"
+
+        # Record, stop, download the npz from the panel's link and read it back with our reader.
+        page.get_by_role("button", name="Start recording").click()
+        sandbox.wait_for(lambda: state()["recorded_steps"] > 15, what="recorded steps")
+        page.get_by_role("button", name="Stop recording").click()
+        done = sandbox.wait_for(lambda: state()["last_recording"], what="the saved recording")
+        link = page.get_by_role("link", name="npz").first
+        link.wait_for(timeout=30000)
+        with page.expect_download(timeout=30000) as download:
+            link.click()
+        path = sandbox.recordings / "from-browser.npz"
+        download.value.save_as(path)
+        rec = load_recording(path)
+        assert rec["meta"]["id"] == done["id"] and len(rec["time"]) == done["steps"] > 15
+        assert "a person dances" in list(rec["prompts"])
+
+        # The tab after the cap gets a clear message instead of a character.
+        other = browser.new_page()
+        other.goto(sandbox.viewer, timeout=60000)
+        other.get_by_text("PDP Sandbox is full").wait_for(timeout=60000)
+        assert len(api.get("/api/sessions").json()) == 1
+
+    _browse(sandbox, chromium_path, scenario)

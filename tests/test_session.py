@@ -1,0 +1,115 @@
+"""A sandbox session in-process: commands, contact log, recording, fall reset, and the benchmark."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app import commands as cmd
+from app.recording import RecordingStore, load_recording
+from app.session import ContactLog, Session, SessionConfig, checkpoint_names, heading
+from conftest import ROOT
+from pdp.motion.library import MotionLibrary
+
+EXPERT = ROOT / "checkpoints" / "experts" / "walk.pt"
+
+
+def test_contact_log_keeps_touchdowns_in_the_frame_of_the_push():
+    log = ContactLog()
+    yaw = np.pi / 2  # facing +y
+    log.set_frame(np.array([1.0, 2.0, 0.9]), yaw, t=10.0)
+    log.update([("left", np.array([1.0, 2.5, 0.0]))], t=10.2)  # 0.5 m ahead
+    log.update([("left", np.array([1.0, 2.5, 0.0]))], t=10.3)  # still down: no new touchdown
+    log.update([], t=10.4)
+    log.update([("right", np.array([1.3, 2.0, 0.0])), ("right", np.array([1.1, 2.0, 0.0]))], t=10.5)  # 0.2 m right
+    assert [(f, round(x, 6), round(y, 6), round(t, 6)) for f, x, y, t in log.points] == [
+        ("left", 0.5, 0.0, 0.2), ("right", 0.0, -0.2, 0.5)]
+    v = log.version
+    log.clear()
+    assert log.points == [] and log.version > v
+
+
+def test_heading_of_a_yaw_rotation():
+    for yaw in (-2.0, 0.0, 0.7, 3.0):
+        assert heading(np.array([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)])) == pytest.approx(yaw)
+
+
+def test_checkpoint_names_are_short_and_unique():
+    assert checkpoint_names(["a/walk.pt", "b/walk.pt", "c/push.pt"]) == {
+        "walk": "a/walk.pt", "b/walk": "b/walk.pt", "push": "c/push.pt"}
+
+
+def test_validation_names_the_bad_value():
+    with pytest.raises(ValueError, match="fraction"):
+        cmd.validate_push(0, 2.0, 0.3)
+    with pytest.raises(ValueError, match="direction_deg"):
+        cmd.validate_push(float("inf"), 0.1, 0.3)
+    with pytest.raises(ValueError, match="at most"):
+        cmd.validate_prompt("x" * 501)
+    assert cmd.validate_prompt("  a  person\tdances ").text == "a person dances"
+    with pytest.raises(ValueError, match="speed"):
+        cmd.validate_speed(0.0)
+
+
+@pytest.fixture
+def session(tmp_path):
+    s = Session("t", MotionLibrary.default(), checkpoint_names([str(EXPERT)]), RecordingStore(tmp_path),
+                config=SessionConfig(fall_reset_s=0.2))
+    yield s
+    s.stop()
+
+
+def _run(s: Session, ticks: int) -> None:
+    for _ in range(ticks):
+        while not s.commands.empty():
+            s.apply(s.commands.get())
+        s.tick()
+
+
+def test_a_push_reaches_the_physics_and_the_recording(session, tmp_path):
+    session.commands.put(cmd.Record(True))
+    session.commands.put(cmd.Prompt("a person walks"))
+    _run(session, 10)
+    session.commands.put(cmd.Push(90.0, 0.3, 0.3, relative=True))
+    _run(session, 30)
+    session.commands.put(cmd.Record(False))
+    _run(session, 1)
+    state = session.snapshot()
+    assert state["pushes"] == 1 and state["prompt"] == "a person walks"
+    assert state["contacts_since_push"], "the feet landed after the push"
+    rec = load_recording(tmp_path / f"{state['last_recording']['id']}.npz")
+    assert len(rec["time"]) == 40
+    force = rec["push_force"]
+    assert np.count_nonzero(np.linalg.norm(force, axis=1)) == 9  # 0.3 s at 30 Hz
+    assert np.linalg.norm(force, axis=1).max() == pytest.approx(0.3 * 60.4 * 9.81, rel=0.02)
+
+
+def test_a_fall_resets_after_the_configured_pause(session):
+    session.commands.put(cmd.Push(0.0, 1.0, 2.0))
+    for _ in range(300):
+        _run(session, 1)
+        if session.resets:
+            break
+    assert session.resets == 1 and session.snapshot()["time"] < 0.1
+
+
+def test_pause_single_step_and_seek(session):
+    session.commands.put(cmd.Pause(True))
+    _run(session, 5)
+    t = session.snapshot()["time"]
+    session.commands.put(cmd.Step())
+    _run(session, 3)
+    assert session.snapshot()["time"] == pytest.approx(t + 1 / 30)
+    session.commands.put(cmd.Seek(0.9))
+    _run(session, 1)
+    s = session.snapshot()
+    assert s["clip_time"] == pytest.approx(0.9, abs=1 / 60) and s["qpos"] == s["reference_qpos"]
+
+
+def test_bench_sandbox_reports_every_stage():
+    from app.bench import STAGES, bench_sandbox, format_table
+
+    r = bench_sandbox(str(EXPERT), seconds=0.5, sessions=2, load_seconds=1.0)
+    assert r["single"]["real_time_factor"] > 0 and set(r["single"]["stage_ms"]) == set(STAGES)
+    assert all(v > 0 for v in r["single"]["stage_ms"].values())
+    assert len(r["load"]["real_time_factor"]) == 2 and "session 1" in format_table(r)
