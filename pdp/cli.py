@@ -10,6 +10,7 @@ from pathlib import Path
 from pdp.data.dataset import DatasetError
 from pdp.expert.checkpoint import CheckpointError
 from pdp.motion.clip import ClipError
+from pdp.eval.report import ReportError
 
 
 def _clip_from_name_or_file(ref: str):
@@ -168,6 +169,19 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_report(args: argparse.Namespace) -> int:
+    from pdp.eval.report import Report, ReportConfig
+
+    import dataclasses
+
+    cfg = ReportConfig.load(args.config)
+    if args.work:
+        cfg = dataclasses.replace(cfg, work=args.work)
+    page = Report(cfg, args.out, progress=not args.quiet).run()
+    print(f"wrote {page}")
+    return 0
+
+
 def cmd_bench_policy(args: argparse.Namespace) -> int:
     from pdp.policy.bench import bench_policy, format_table
 
@@ -277,6 +291,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", metavar="OUT")
     s.set_defaults(func=cmd_eval)
 
+    s = sub.add_parser("report", help="run the experiments a config lists; write markdown tables and figures")
+    s.add_argument("--config", required=True, help="TOML report config (see configs/)")
+    s.add_argument("--out", required=True, help="output folder (README.md, results.json, figures)")
+    s.add_argument("--work", help="artifact cache (datasets, policies, evaluations; default: the config's work)")
+    s.add_argument("--quiet", action="store_true", help="no progress bars")
+    s.set_defaults(func=cmd_report)
+
     s = sub.add_parser("bench", help="benchmarks")
     bench = s.add_subparsers(dest="what", required=True)
     b = bench.add_parser("env", help="control steps/s of one env and raw mj_step/s, one core")
@@ -303,7 +324,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ClipError, CheckpointError, DatasetError, OSError) as e:
+    except (ClipError, CheckpointError, DatasetError, ReportError, OSError) as e:
         print(f"pdp {args.command}: error: {e}", file=sys.stderr)
         return 2
 

@@ -100,6 +100,45 @@ class Trajectory:
     body_pos: np.ndarray  # (T, 15, 3)
     ref_body_pos: np.ndarray  # (T, 15, 3)
     push_step: int | None
+    condition: tuple[float, float] | None = None  # (direction from facing (deg), fraction) of an id push
+    touchdowns: list[tuple[str, float, float, float]] = dataclasses.field(default_factory=list)
+    """Foot landings within TOUCHDOWN_WINDOW_S after the push: (foot, forward, left, seconds
+    after the push), in the character frame at the push (origin under the pelvis)."""
+
+    def first_touchdown(self, foot: str = "left") -> np.ndarray | None:
+        """(forward, left) of the first landing of ``foot`` after the push, or None."""
+        return next((np.array([x, y]) for f, x, y, _ in self.touchdowns if f == foot), None)
+
+
+TOUCHDOWN_WINDOW_S = 2.0
+
+
+class _Touchdowns:
+    """Landings of each foot after each env's push, in the character frame at the push."""
+
+    def __init__(self, n: int) -> None:
+        self.frames: dict[int, tuple[np.ndarray, np.ndarray, int]] = {}
+        self.down = np.zeros((n, 2), dtype=bool)
+        self.points: list[list] = [[] for _ in range(n)]
+
+    def start(self, i: int, env, step: int) -> None:
+        r = env.data.xmat[env.ids.root].reshape(3, 3)
+        yaw = np.arctan2(r[1, 0], r[0, 0])
+        rot = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])
+        self.frames[i] = (env.data.xpos[env.ids.root, :2].copy(), rot, step)
+        self.down[i] = [any(c.foot == f for c in env.contacts()) for f in ("left", "right")]
+
+    def update(self, venv, step: int, dt: float) -> None:
+        for i, (origin, rot, at) in self.frames.items():
+            if (step - at) * dt > TOUCHDOWN_WINDOW_S:
+                continue
+            contacts = venv.envs[i].contacts()
+            for k, foot in enumerate(("left", "right")):
+                pts = [c.pos[:2] for c in contacts if c.foot == foot]
+                if pts and not self.down[i, k]:
+                    x, y = rot @ (np.mean(pts, axis=0) - origin)
+                    self.points[i].append((foot, float(x), float(y), (step - at) * dt))
+                self.down[i, k] = bool(pts)
 
 
 ID_DIRECTIONS_DEG = (0.0, 90.0, 180.0, 270.0)  # relative to the heading: front, left, back, right
@@ -156,9 +195,11 @@ def run_episodes(actor, *, clips: list[str], episodes: int, seconds: float = 10.
     limit = np.array([tables[c].max_steps[j] for c, j in zip(clip_idx, starts)])
     plan = push_plan(pushes or ("random" if push_fraction > 0 else None), episodes, limit, rng, push_fraction)
     bodies, refs = [], []
+    landings = _Touchdowns(episodes)
     for step in range(int(limit.max())):
         for i in np.flatnonzero(plan.step == step):
             env = venv.envs[i]
+            landings.start(i, env, step)
             if plan.angle is not None:
                 a = plan.angle[i]
             else:
@@ -171,12 +212,37 @@ def run_episodes(actor, *, clips: list[str], episodes: int, seconds: float = 10.
             # In residual units for every actor (x action_scale = rad on the PD targets).
             action = action + rng.normal(0.0, action_noise, size=action.shape)
         result = venv.step(action)
+        landings.update(venv, step + 1, venv.dt)
         bodies.append(result.body_pos)
         refs.append(result.ref_body_pos)
     venv.close()
     body, ref = np.stack(bodies, 1), np.stack(refs, 1)  # (N, T, 15, 3)
-    return [Trajectory(body[i, : limit[i]], ref[i, : limit[i]], int(plan.step[i]) if plan.step[i] >= 0 else None)
+    return [Trajectory(body[i, : limit[i]], ref[i, : limit[i]], int(plan.step[i]) if plan.step[i] >= 0 else None,
+                       condition=None if plan.relative_deg is None else (float(plan.relative_deg[i]),
+                                                                         float(plan.fraction[i])),
+                       touchdowns=landings.points[i])
             for i in range(episodes)]
+
+
+def first_touchdowns(trajectories: list[Trajectory], foot: str = "left") -> dict[tuple[float, float], np.ndarray]:
+    """Per id push condition, the (forward, left) first landings of ``foot`` after the push (K, 2)."""
+    out: dict[tuple[float, float], list] = {}
+    for t in trajectories:
+        p = t.first_touchdown(foot)
+        if t.condition is not None and p is not None:
+            out.setdefault(t.condition, []).append(p)
+    return {k: np.stack(v) for k, v in out.items()}
+
+
+def fpc(trajectories: list[Trajectory], truth: dict[tuple[float, float], np.ndarray], foot: str = "left") -> float:
+    """Foot placement correctness (mm): the mean over pushed rollouts of the distance from the
+    first post-push landing of ``foot`` to the nearest ground-truth landing of the same push
+    condition (``truth`` from ``first_touchdowns`` of the ground-truth rollouts)."""
+    dist = []
+    for cond, points in first_touchdowns(trajectories, foot).items():
+        if cond in truth and len(truth[cond]):
+            dist += [metrics.foot_placement_correctness(p, truth[cond]) for p in points]
+    return 1000.0 * float(np.mean(dist)) if dist else float("nan")
 
 
 def score(trajectories: list[Trajectory], dt: float = 1.0 / 30.0) -> dict:
@@ -197,11 +263,28 @@ def score(trajectories: list[Trajectory], dt: float = 1.0 / 30.0) -> dict:
 
 def evaluate(path: str | Path, *, episodes: int = 100, seconds: float = 10.0, seed: int = 0,
              action_noise: float = 0.0, push_fraction: float = 0.0, pushes: str | None = None,
-             clips: list[str] | None = None, **predict_kwargs) -> dict:
-    """Evaluate an expert or a policy; ``pushes`` "id" / "ood" for the perturbation task."""
+             clips: list[str] | None = None, fpc_truth: dict | None = None, **predict_kwargs) -> dict:
+    """Evaluate an expert or a policy; ``pushes`` "id" / "ood" for the perturbation task;
+    ``fpc_truth`` (from ``ground_truth_touchdowns``) adds FPC for id pushes."""
     actor = load_actor(path, **predict_kwargs)
     clips = list(clips or actor.clips)
     traj = run_episodes(actor, clips=clips, episodes=episodes, seconds=seconds, seed=seed,
                         action_noise=action_noise, push_fraction=push_fraction, pushes=pushes)
-    return {**score(traj), "clips": clips, "action_noise": action_noise, "push_fraction": push_fraction,
-            "pushes": pushes, "seed": seed, "checkpoint": str(path)}
+    out = {**score(traj), "clips": clips, "action_noise": action_noise, "push_fraction": push_fraction,
+           "pushes": pushes, "seed": seed, "checkpoint": str(path)}
+    if fpc_truth is not None and pushes == "id":
+        out["fpc_mm"] = fpc(traj, fpc_truth)
+    if pushes == "id":
+        out["left_touchdowns"] = {f"{d:g}/{f:g}": v.tolist() for (d, f), v in first_touchdowns(traj).items()}
+    return out
+
+
+def ground_truth_touchdowns(expert: str | Path, *, episodes: int, noise: float, seconds: float = 8.0,
+                            seed: int = 1000, clips: list[str] | None = None) -> dict[tuple[float, float], np.ndarray]:
+    """The ground-truth landing distribution of the id push conditions: the expert's first
+    post-push left-foot landings under the collection's action noise (no human push data ships;
+    the expert is what the policy imitates)."""
+    actor = load_actor(expert)
+    traj = run_episodes(actor, clips=list(clips or actor.clips), episodes=episodes, seconds=seconds, seed=seed,
+                        action_noise=noise, pushes="id")
+    return first_touchdowns(traj)

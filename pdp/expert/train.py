@@ -72,9 +72,20 @@ class ExpertConfig:
         return cls(**d)
 
 
+MIRRORED = ":mirrored"  # "walk:mirrored" is the library's walk, left and right swapped
+
+
+def library_clip(name: str, lib: MotionLibrary | None = None):
+    """A library clip by name; ``NAME:mirrored`` gives its left/right mirror (a held-out clip)."""
+    lib = lib or MotionLibrary.default()
+    if name.endswith(MIRRORED):
+        return lib.get(name[: -len(MIRRORED)]).mirrored()
+    return lib.get(name)
+
+
 def build_tables(clips: tuple[str, ...], dt: float, horizon_s: float) -> list[ReferenceTable]:
     lib = MotionLibrary.default()
-    return [ReferenceTable.build(lib.get(c), dt, horizon_s=horizon_s) for c in clips]
+    return [ReferenceTable.build(library_clip(c, lib), dt, horizon_s=horizon_s) for c in clips]
 
 
 def build_model(cfg: ExpertConfig, obs_size: int) -> ppo.ActorCritic:

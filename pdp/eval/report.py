@@ -1,0 +1,315 @@
+"""`pdp report --config FILE --out DIR`: the paper's experiments on our data, as markdown tables
+and PNG figures.
+
+A TOML config names the experts, the collection, training and evaluation settings, and which
+tables to make. Every artifact (dataset, policy, evaluation, ground truth) lands in the
+config's ``work`` folder under a name made of its settings and is reused when it exists, so
+a stopped report picks up where it left off and two tables that need the same policy train it
+once. The output folder gets ``README.md`` (tables, commands, checkpoints, seeds, dataset
+metadata, machine, date), ``results.json`` and ``foot_contacts.png``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import json
+import os
+import platform
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+STRATEGIES = ("clean-clean", "noisy-noisy", "noisy-clean")
+
+
+class ReportError(ValueError):
+    """A report config that cannot run; the message names the file and the key."""
+
+
+@dataclasses.dataclass
+class ReportConfig:
+    title: str = "PDP results"
+    note: str = ""
+    work: str = "runs/report"
+    seed: int = 0
+    experts: dict = dataclasses.field(default_factory=dict)  # task (track, push) -> expert files
+    collect: dict = dataclasses.field(default_factory=dict)  # CollectConfig fields
+    train: dict = dataclasses.field(default_factory=dict)  # TrainConfig fields
+    eval: dict = dataclasses.field(default_factory=dict)  # episodes, seconds, push_seconds, truth_episodes, ...
+    tables: dict = dataclasses.field(default_factory=dict)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "ReportConfig":
+        path = Path(path)
+        try:
+            raw = tomllib.loads(path.read_text())
+        except (OSError, tomllib.TOMLDecodeError) as e:
+            raise ReportError(f"{path}: not a readable TOML report config ({e})") from None
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(raw) - known
+        if unknown:
+            raise ReportError(f"{path}: unknown keys {sorted(unknown)}; known: {sorted(known)}")
+        cfg = cls(**raw)
+        for task in cfg.experts:
+            if task not in ("track", "push"):
+                raise ReportError(f"{path}: experts are listed per task (track, push), got {task!r}")
+        return cfg
+
+
+def _fmt(v, digits: int = 1, pct: bool = False) -> str:
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "–"
+    return f"{100 * v:.{digits}f}" if pct else f"{v:.{digits}f}"
+
+
+def _key(*names: str, **kw) -> str:
+    """An artifact's file name from its settings: ``_key("push", "mlp", n=0.1)`` is push-mlp-n0.1."""
+    return "-".join([*names, *(f"{k}{v:g}" if isinstance(v, float) else f"{k}{v}" for k, v in kw.items()
+                              if v is not None)])
+
+
+class Report:
+    def __init__(self, cfg: ReportConfig, out: str | Path, *, progress: bool = False) -> None:
+        self.cfg, self.out, self.progress = cfg, Path(out), progress
+        self.work = Path(cfg.work)
+        for d in ("data", "policies", "evals"):
+            (self.work / d).mkdir(parents=True, exist_ok=True)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.commands: list[str] = []
+        self.datasets: dict[str, dict] = {}
+        self.ev = {"episodes": 30, "seconds": 10.0, "push_seconds": 8.0, "truth_episodes": 64, "sampler": "ddim",
+                   "sampling_steps": 3, **cfg.eval}
+        self.noise = float(cfg.collect.get("noise", 0.1))
+
+    # ----------------------------------------------------------------------------- artifacts
+    def experts(self, task: str) -> list[str]:
+        if task not in self.cfg.experts:
+            raise ReportError(f"the config lists no experts for the {task} task ([experts] {task} = [...])")
+        return list(self.cfg.experts[task])
+
+    def dataset(self, task: str, strategy: str, noise: float | None = None) -> Path:
+        from pdp.data.collect import CollectConfig, collect
+        from pdp.data.dataset import Dataset
+
+        noise = self.noise if noise is None else noise
+        path = self.work / "data" / f"{_key(task, strategy, n=noise)}.zarr"
+        done = path.with_suffix(".done")
+        c = {**self.cfg.collect, "strategy": strategy, "noise": noise, "seed": self.cfg.seed}
+        self.commands.append(f"pdp collect --experts {' '.join(self.experts(task))} --strategy {strategy} "
+                             f"--noise {noise:g} --episodes {c.get('episodes', 100)} --out {path}")
+        if not done.exists():
+            if path.exists():
+                import shutil
+
+                shutil.rmtree(path)  # an interrupted collection: start it again
+            collect(self.experts(task), path, CollectConfig(**c), progress=self.progress)
+            done.touch()
+        ds = Dataset(path)
+        self.datasets[path.name] = {"rows": ds.num_steps, "episodes": ds.num_episodes, **{
+            k: ds.meta.get(k) for k in ("strategy", "noise", "experts", "clips", "control_dt")}}
+        return path
+
+    def policy(self, task: str, kind: str = "diffusion", *, strategy: str = "noisy-clean", noise: float | None = None,
+               beta: float | None = None, horizon: int | None = None) -> Path:
+        from pdp.policy.train import BCTrainer, TrainConfig
+
+        data = self.dataset(task, strategy, noise)
+        name = _key(task, kind, strategy, n=self.noise if noise is None else noise, b=beta, h=horizon)
+        out = self.work / "policies" / f"{name}.pt"
+        t = {**self.cfg.train, "seed": self.cfg.seed}
+        if beta is not None:
+            t["beta"] = beta
+        if horizon is not None:
+            t["action_horizon"] = horizon
+        cfg = TrainConfig(dataset=str(data), out=str(out), policy=kind, task=task, **t)
+        extra = "".join(f" --{k.replace('_', '-')} {v:g}" if isinstance(v, float) else f" --{k.replace('_', '-')} {v}"
+                        for k, v in t.items())
+        self.commands.append(f"pdp train --dataset {data} --policy {kind} --task {task}{extra} --out {out}")
+        trainer = BCTrainer(cfg, resume=out.exists())
+        if trainer.step < cfg.steps:
+            trainer.run(progress=self.progress)
+        return out
+
+    def evaluation(self, ckpt: Path, *, pushes: str | None = None, clips: list[str] | None = None,
+                   fpc: bool = False) -> dict:
+        from pdp.eval.runner import evaluate
+
+        tag = _key(*[pushes] if pushes else [], *[c.replace(":", "_") for c in clips or []])
+        path = self.work / "evals" / f"{ckpt.stem}{'-' + tag if tag else ''}.json"
+        seconds = self.ev["push_seconds"] if pushes else self.ev["seconds"]
+        self.commands.append(f"pdp eval --checkpoint {ckpt} --task {'push' if pushes else 'track'} --episodes "
+                             f"{self.ev['episodes']} --seconds {seconds:g} --seed {self.cfg.seed}"
+                             f"{' --pushes ' + pushes if pushes else ''} --json {path}")
+        if path.exists():
+            return json.loads(path.read_text())
+        r = evaluate(ckpt, episodes=self.ev["episodes"], seconds=seconds, seed=self.cfg.seed, pushes=pushes,
+                     clips=clips, fpc_truth=self.truth() if fpc else None, steps=self.ev["sampling_steps"],
+                     sampler=self.ev["sampler"], execute=1)
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(r, indent=2))
+        tmp.replace(path)
+        return r
+
+    def truth(self) -> dict:
+        """The ground-truth landings of the id push conditions (the push expert under collection noise)."""
+        from pdp.eval.runner import ground_truth_touchdowns
+
+        path = self.work / "evals" / f"truth-{_key(n=self.noise, e=self.ev['truth_episodes'])}.json"
+        if not path.exists():
+            t = ground_truth_touchdowns(self.experts("push")[0], episodes=self.ev["truth_episodes"], noise=self.noise,
+                                        seconds=self.ev["push_seconds"], seed=self.cfg.seed + 1000)
+            path.write_text(json.dumps([[d, f, v.tolist()] for (d, f), v in t.items()]))
+        return {(d, f): np.array(v) for d, f, v in json.loads(path.read_text())}
+
+    # ----------------------------------------------------------------------------- tables
+    def strategies(self) -> str:
+        rows = ["| State | Action | Success (%) ↑ | E_g-mpjpe ↓ | E_mpjpe ↓ | E_vel ↓ | E_acc ↓ | Success ID (%) ↑ | FPC (mm) ↓ |",
+                "|---|---|---|---|---|---|---|---|---|"]
+        for s in self.cfg.tables.get("strategies", STRATEGIES):
+            state, action = s.split("-")
+            tr = self.evaluation(self.policy("track", strategy=s)) if "track" in self.cfg.experts else {}
+            pu = self.evaluation(self.policy("push", strategy=s), pushes="id", fpc=True) if "push" in self.cfg.experts else {}
+            rows.append(f"| {state} | {action} | {_fmt(tr.get('success_rate'), pct=True)} | "
+                        f"{_fmt(tr.get('g_mpjpe_mm'))} | {_fmt(tr.get('mpjpe_mm'))} | {_fmt(tr.get('vel_mm'), 2)} | "
+                        f"{_fmt(tr.get('acc_mm'), 2)} | {_fmt(pu.get('survival_rate'), pct=True)} | "
+                        f"{_fmt(pu.get('fpc_mm'))} |")
+        return "\n".join(rows)
+
+    def _push_row(self, label: str, beta: str, ckpt: Path) -> str:
+        i = self.evaluation(ckpt, pushes="id", fpc=True)
+        o = self.evaluation(ckpt, pushes="ood")
+        return (f"| {label} | {beta} | {_fmt(i['survival_rate'], pct=True)} | {_fmt(o['survival_rate'], pct=True)} | "
+                f"{_fmt(i.get('fpc_mm'))} |")
+
+    def baselines(self) -> str:
+        rows = ["| Method | Beta | Success ID (%) ↑ | Success OOD (%) ↑ | FPC (mm) ↓ |", "|---|---|---|---|---|"]
+        for b in self.cfg.tables.get("baseline_betas", [1e-4, 1e-3, 1e-2, 1e-1, 1.0]):
+            rows.append(self._push_row("C-VAE", f"{b:g}", self.policy("push", "cvae", beta=float(b))))
+        rows.append(self._push_row("MLP", "–", self.policy("push", "mlp")))
+        rows.append(self._push_row("PDP", "–", self.policy("push")))
+        return "\n".join(rows)
+
+    def ablation(self) -> str:
+        rows = ["| Noise level | Horizon | Success ID (%) ↑ | Success OOD (%) ↑ | FPC (mm) ↓ |", "|---|---|---|---|---|"]
+        for n in self.cfg.tables.get("ablation_noise", [0.0, 0.05, 0.1, 0.2]):
+            n = float(n)  # noise 0 is clean-state clean-action data (the strategy table's policy)
+            ckpt = self.policy("push", noise=n) if n > 0 else self.policy("push", strategy="clean-clean")
+            rows.append(self._push_row(f"{n:g}", "1", ckpt))
+        for h in self.cfg.tables.get("ablation_horizon", [1, 4, 8]):
+            if int(h) == 1:
+                continue  # the row above at the default noise
+            rows.append(self._push_row(f"{self.noise:g}", f"{int(h)}", self.policy("push", horizon=int(h))))
+        return "\n".join(rows)
+
+    def tracking(self) -> str:
+        clips = list(self.cfg.tables.get("tracking_clips", []))
+        held_out = [f"{c}:mirrored" for c in clips]
+        rows = ["| Method | Clips | Success (%) ↑ | E_g-mpjpe ↓ | E_mpjpe ↓ | E_vel ↓ | E_acc ↓ |",
+                "|---|---|---|---|---|---|---|"]
+        for kind, label in (("mlp", "MLP"), ("diffusion", "PDP")):
+            ckpt = self.policy("track", kind)
+            for name, cs in (("library (trained on)", clips), ("mirrored (held out)", held_out)):
+                r = self.evaluation(ckpt, clips=cs)
+                rows.append(f"| {label} | {name}: {', '.join(cs)} | {_fmt(r['success_rate'], pct=True)} | "
+                            f"{_fmt(r['g_mpjpe_mm'])} | {_fmt(r['mpjpe_mm'])} | {_fmt(r['vel_mm'], 2)} | "
+                            f"{_fmt(r['acc_mm'], 2)} |")
+        return "\n".join(rows)
+
+    def figure(self, path: Path) -> str:
+        """Left-foot first landings after a 15 % push, one colour per direction, over the
+        ground-truth distribution (the paper's Figure 5)."""
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        truth = self.truth()
+        policies = [("PDP", self.policy("push"))]
+        if self.cfg.tables.get("baselines", True) and "baseline_betas" in self.cfg.tables:
+            policies.append(("C-VAE beta " + f"{self.cfg.tables['baseline_betas'][0]:g}",
+                             self.policy("push", "cvae", beta=float(self.cfg.tables["baseline_betas"][0]))))
+        colours = {0.0: "tab:blue", 90.0: "tab:orange", 180.0: "tab:green", 270.0: "tab:red"}
+        words = {0.0: "push forward", 90.0: "push to the left", 180.0: "push backward", 270.0: "push to the right"}
+        fig, axes = plt.subplots(1, len(policies), figsize=(5 * len(policies), 5), squeeze=False)
+        for ax, (label, ckpt) in zip(axes[0], policies):
+            landings = self.evaluation(ckpt, pushes="id", fpc=True).get("left_touchdowns", {})
+            for (d, f), pts in truth.items():
+                if abs(f - 0.15) > 1e-9 or not len(pts):
+                    continue
+                # Plotted as the paper does: +x right, +y forward.
+                ax.scatter(-pts[:, 1], pts[:, 0], s=90, color=colours[d], alpha=0.15, edgecolors="none")
+                ax.scatter(-pts[:, 1].mean(), pts[:, 0].mean(), marker="x", color="black", s=60)
+                got = np.array(landings.get(f"{d:g}/{f:g}", []))
+                if len(got):
+                    ax.scatter(-got[:, 1], got[:, 0], s=22, color=colours[d], label=words[d])
+            for d, colour in colours.items():
+                a = np.radians(d)  # from the facing: 0 forward (+y here), 90 left (-x here)
+                ax.annotate("", xytext=(0.0, 0.0), xy=(-0.3 * np.sin(a), 0.3 * np.cos(a)),
+                            arrowprops={"arrowstyle": "->", "color": colour, "lw": 2})
+            ax.set_xlim(-1.0, 1.0)
+            ax.set_ylim(-0.8, 1.6)
+            ax.set_title(f"{label}: left-foot landings after a 15 % push")
+            ax.set_xlabel("right (m)")
+            ax.set_ylabel("forward (m)")
+            ax.set_aspect("equal")
+            ax.grid(alpha=0.3)
+            ax.legend(loc="lower right", fontsize=8)
+        fig.text(0.5, 0.005, "shaded: the push expert's landings under the collection noise (ground truth); "
+                             "x: their mean; dots: the policy; arrows: push directions", ha="center", fontsize=8)
+        fig.tight_layout(rect=(0, 0.03, 1, 1))
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        return f"![Left-foot landings after a 15 % push]({path.name})"
+
+    # ----------------------------------------------------------------------------- run
+    def run(self) -> Path:
+        start = time.time()
+        t = self.cfg.tables
+        sections: list[tuple[str, str]] = []
+        if t.get("strategies") is not False:
+            sections.append(("Sampling strategies (tracking; pushes in distribution)", self.strategies()))
+        if "baseline_betas" in t:
+            sections.append(("Baselines on pushes (C-VAE, MLP, PDP)", self.baselines()))
+        if "ablation_noise" in t or "ablation_horizon" in t:
+            sections.append(("Noise level and action horizon (pushes)", self.ablation()))
+        if t.get("tracking_clips"):
+            sections.append(("Tracking: MLP vs PDP on library and held-out (mirrored) clips", self.tracking()))
+        if t.get("text_prompts"):
+            sections.append(("Text to motion", "Not run: no text-to-motion policy in this config yet."))
+        if t.get("figure", True) and "push" in self.cfg.experts:
+            sections.append(("Foot placement (the paper's Figure 5)", self.figure(self.out / "foot_contacts.png")))
+        return self._write(sections, time.time() - start)
+
+    def _write(self, sections: list[tuple[str, str]], seconds: float) -> Path:
+        import torch
+
+        when = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+        machine = (f"{platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
+                   f"load {os.getloadavg()[0]:.2f} at the end")
+        lines = [f"# {self.cfg.title}", ""]
+        if self.cfg.note:
+            lines += [self.cfg.note, ""]
+        lines += [f"Generated {when} on {machine}, in {seconds / 60:.1f} min (reused artifacts count zero), "
+                  f"seed {self.cfg.seed}.", "",
+                  "Evaluation: " + ", ".join(f"{k} {v}" for k, v in self.ev.items()) + "; policies re-plan every "
+                  "step (the paper's inference); push success = no fall within 6 s after the push; tracking "
+                  "errors over successful episodes (PHC style); FPC = mean distance (mm) from each pushed "
+                  "rollout's first left-foot landing to the nearest landing of the push expert under the "
+                  "collection noise for the same push (our ground truth: no human push data ships).", ""]
+        for title, body in sections:
+            lines += [f"## {title}", "", body, ""]
+        lines += ["## Experts", ""] + [f"- {task}: {', '.join(map(str, e))}" for task, e in self.cfg.experts.items()]
+        lines += ["", "## Datasets", "", "| dataset | rows | episodes | strategy | noise |", "|---|---|---|---|---|"]
+        lines += [f"| {k} | {v['rows']:,} | {v['episodes']} | {v['strategy']} | {v['noise']} |"
+                  for k, v in self.datasets.items()]
+        lines += ["", "## Commands (equivalent CLI calls of every artifact)", "", "```"]
+        lines += list(dict.fromkeys(self.commands)) + ["```", ""]
+        page = self.out / "README.md"
+        page.write_text("\n".join(lines))
+        (self.out / "results.json").write_text(json.dumps({"config": dataclasses.asdict(self.cfg),
+                                                           "datasets": self.datasets, "generated": when,
+                                                           "machine": machine}, indent=2, default=str))
+        return page

@@ -1,0 +1,64 @@
+"""`pdp report` end to end on the tiny config (every table and the figure), and FPC on rollouts."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+from pdp.eval.runner import Trajectory, first_touchdowns, fpc
+
+
+def _traj(condition, *landings):
+    return Trajectory(np.zeros((2, 15, 3)), np.zeros((2, 15, 3)), 30, condition=condition,
+                      touchdowns=[(foot, x, y, 0.1 * i) for i, (foot, x, y) in enumerate(landings)])
+
+
+def test_fpc_of_rollouts_uses_the_first_left_landing_per_push_condition():
+    truth_rollouts = [_traj((90.0, 0.15), ("right", 5.0, 5.0), ("left", 0.5, 0.2)),
+                      _traj((90.0, 0.15), ("left", 0.7, 0.2)),
+                      _traj((0.0, 0.15), ("left", 0.9, 0.1))]
+    truth = first_touchdowns(truth_rollouts)
+    assert set(truth) == {(90.0, 0.15), (0.0, 0.15)} and len(truth[(90.0, 0.15)]) == 2
+    assert fpc(truth_rollouts, truth) == 0.0  # identical landings
+    moved = [_traj((90.0, 0.15), ("left", 0.5, 0.3), ("left", 9.0, 9.0)),  # 10 cm from its nearest
+             _traj((0.0, 0.15), ("left", 0.9, 0.1))]  # exact
+    assert fpc(moved, truth) == pytest.approx(50.0)
+    assert np.isnan(fpc([_traj(None, ("left", 0.0, 0.0))], truth))  # no id push: no FPC
+
+
+def test_report_on_the_tiny_config_writes_every_table_and_the_figure(tmp_path):
+    out, work = tmp_path / "results", tmp_path / "work"
+    cmd = [sys.executable, "-m", "pdp.cli", "report", "--config", str(ROOT / "configs" / "report_tiny.toml"),
+           "--out", str(out), "--work", str(work), "--quiet"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert r.returncode == 0, r.stdout + r.stderr
+    page = (out / "README.md").read_text()
+    for title in ("Sampling strategies", "Baselines on pushes", "Noise level and action horizon",
+                  "Tracking: MLP vs PDP", "Foot placement", "## Datasets", "## Commands"):
+        assert title in page, title
+    for row in ("| noisy | clean |", "| C-VAE | 0.001 |", "| C-VAE | 1 |", "| MLP | – |", "| PDP | – |",
+                "| 0.1 | 2 |", "| PDP | mirrored (held out): walk:mirrored |", "pdp train --dataset"):
+        assert row in page, row
+    assert (out / "foot_contacts.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    results = json.loads((out / "results.json").read_text())
+    assert len(results["datasets"]) == 6  # 3 strategies x 2 tasks
+    evals = list((work / "evals").glob("push-*-id.json"))
+    assert evals and all(np.isfinite(json.loads(e.read_text())["fpc_mm"]) for e in evals)
+    # A second run reuses every artifact: nothing is trained again.
+    policies = {p: p.stat().st_mtime for p in (work / "policies").glob("*.pt")}
+    assert len(policies) == 11
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert r.returncode == 0 and {p: p.stat().st_mtime for p in policies} == policies
+
+
+def test_a_bad_config_is_one_clear_error(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('title = "x"\ncolour = "red"\n')
+    r = subprocess.run([sys.executable, "-m", "pdp.cli", "report", "--config", str(bad), "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert r.returncode != 0 and "colour" in r.stderr and "Traceback" not in r.stderr
