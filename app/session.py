@@ -118,7 +118,12 @@ class Session(PacedPlayer):
 
     @property
     def uses_prompt(self) -> bool:
-        return getattr(self.sim, "uses_prompt", False)
+        return self.sim.uses_prompt
+
+    @property
+    def prompt_in_effect(self) -> str:
+        """The prompt typed, or, for a text policy before anyone typed, the one it uses."""
+        return self.prompt or (self.sim.prompt if self.sim.uses_prompt else "")
 
     # ----------------------------------------------------------------------------- commands
     def apply(self, c) -> None:
@@ -145,6 +150,8 @@ class Session(PacedPlayer):
         elif isinstance(c, cmd.UseCheckpoint) and c.name in self.checkpoints and c.name != self.checkpoint:
             self.sim = self._sim(c.name, self.sim.clip)
             self.period = self.sim.dt / self.speed
+            if self.sim.uses_prompt and self.prompt:
+                self.sim.set_prompt(self.prompt)
             self._after_reset()
         elif isinstance(c, cmd.Record):
             self._record(c.on)
@@ -163,7 +170,7 @@ class Session(PacedPlayer):
 
     def _set_prompt(self, text: str) -> None:
         self.prompt = text
-        if hasattr(self.sim, "set_prompt"):
+        if self.sim.uses_prompt:
             self.sim.set_prompt(text)
 
     def _record(self, on: bool) -> None:
@@ -191,7 +198,7 @@ class Session(PacedPlayer):
             if self.recorder is not None:
                 p = self.pose
                 self.recorder.add(time=p.time, qpos=p.qpos, qvel=p.qvel, action=self.sim.targets(),
-                                  contacts=p.contacts, push_force=force, prompt=self.prompt)
+                                  contacts=p.contacts, push_force=force, prompt=self.prompt_in_effect)
             self._check_fall()
         if self.view is not None:
             t0 = time.perf_counter()
@@ -234,7 +241,7 @@ class Session(PacedPlayer):
             "real_time_factor": self.rtf, "policy_ms": self.stage_ms.get("policy", 0.0),
             "stage_ms": dict(self.stage_ms), "control_hz": 1.0 / self.sim.dt, "steps": self.steps,
             "pushing": bool(np.any(p.push_force)), "push_force": p.push_force.tolist(), "pushes": self.pushes,
-            "resets": self.resets, "fallen": p.fallen, "prompt": self.prompt, "uses_prompt": self.uses_prompt,
+            "resets": self.resets, "fallen": p.fallen, "prompt": self.prompt_in_effect, "uses_prompt": self.uses_prompt,
             "recording": self.recorder is not None, "recorded_steps": self.recorder.steps if self.recorder else 0,
             "last_recording": self.last_recording,
             "qpos": p.qpos.tolist(), "reference_qpos": p.ref_qpos.tolist(), "body_names": list(BODY_NAMES),

@@ -58,6 +58,8 @@ class KinematicSim:
     """A library clip played on the character (no physics, no policy)."""
 
     physics = False
+    uses_prompt = False
+    has_reference = True
 
     def __init__(self, library: MotionLibrary, clip: str = "walk") -> None:
         self.library = library
@@ -116,7 +118,15 @@ class PhysicsSim:
         self.checkpoint = str(checkpoint)
         self.name = Path(checkpoint).stem
         self.controller = load_controller(checkpoint)
+        self.uses_prompt = bool(getattr(self.controller, "uses_prompt", False))
         self.clips = list(self.controller.clips)
+        if self.uses_prompt:
+            # A text policy follows its prompt, not a reference: one cyclic clip gives the start
+            # pose (and the env's reference, an offset of the actions that cancels out).
+            from pdp.eval.prompts import start_clip
+
+            self.clips = [start_clip(self.clips, library)]
+        self.has_reference = not self.uses_prompt
         clip = clip if clip in self.clips else self.clips[0]
         task = dataclasses.replace(self.controller.task, terminate_distance=np.inf, horizon_s=SESSION_SECONDS)
         self.tables = [ReferenceTable.build(library.get(c), CONTROL_DT, horizon_s=SESSION_SECONDS) for c in self.clips]
@@ -140,11 +150,23 @@ class PhysicsSim:
         start = int(np.clip(round(clip_time / self.dt), 0, self.tables[c].num_starts - 1))
         self.venv.reset(np.ones(1, dtype=bool), clip=np.array([c]), start=np.array([start]))
         self.venv.next_push[:] = np.inf
+        prompt = self.prompt
         self.controller.reset(1, 0)
+        if self.uses_prompt:
+            self.controller.set_prompt(prompt)
         self._action = self.venv._ref("qpos")[0, 7:].copy()
 
     def push(self, force: np.ndarray, duration: float) -> None:
         self.env.push(np.asarray(force, dtype=float), duration)
+
+    def set_prompt(self, text: str) -> None:
+        """A text policy's prompt (embedded once per distinct prompt); others ignore it."""
+        if self.uses_prompt:
+            self.controller.set_prompt(text)
+
+    @property
+    def prompt(self) -> str:
+        return getattr(self.controller, "prompt", "")
 
     def push_force(self) -> np.ndarray:
         """The horizontal force (N) the next step applies to the pelvis."""
@@ -160,7 +182,10 @@ class PhysicsSim:
         self._action = self.venv._ref("qpos", 1)[0, 7:] + self.venv.config.action_scale * action[0]
         result = self.venv.step(action)
         if result.terminated[0] or result.truncated[0]:  # a clip that plays once ended: it started again
+            prompt = self.prompt
             self.controller.reset(1, 0)
+            if self.uses_prompt:
+                self.controller.set_prompt(prompt)
         t3 = time.perf_counter()
         return {"observation": 1e3 * (t1 - t0), "policy": 1e3 * (t2 - t1), "physics": 1e3 * (t3 - t2)}
 

@@ -52,6 +52,7 @@ class SessionView:
         self.captions = captions or []
         self._panel_at = 0.0
         self._plot_version = -1
+        self.ghost_shown = True
         self._recordings_version: tuple | None = None
         self.w: dict = {}
 
@@ -152,7 +153,11 @@ class SessionView:
         follow_on = self.w["follow"].value if "follow" in self.w else True
         follow(self.world, p.body_pos[0] if follow_on else np.zeros(3))
         self.character.update(p.body_pos, p.body_quat)
-        self.ghost.update(p.ref_body_pos, p.ref_body_quat)
+        if self.ghost_shown != s.sim.has_reference:  # a text policy has no reference to show
+            self.ghost_shown = s.sim.has_reference
+            self.ghost.set_visible(self.ghost_shown)
+        if self.ghost_shown:
+            self.ghost.update(p.ref_body_pos, p.ref_body_quat)
         pushing = bool(np.any(p.push_force))
         if pushing:
             self.arrow.position = p.body_pos[0]
@@ -180,8 +185,8 @@ class SessionView:
         w["timeline"].value = round(min(s.pose.clip_time, w["timeline"].max), 2)
         if "checkpoint" in w and w["checkpoint"].value != s.checkpoint:
             w["checkpoint"].value = s.checkpoint
-        shown = s.prompt or "(none)"
-        uses = "" if s.uses_prompt else " — this checkpoint does not take prompts"
+        shown = s.prompt_in_effect or "(none)"
+        uses = "" if s.uses_prompt else " — this checkpoint does not take prompts (it is recorded)"
         w["prompt_info"].content = f"Current prompt: **{shown}**{uses}"
         if s.contacts.version != self._plot_version:
             self._plot_version = s.contacts.version

@@ -158,6 +158,24 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_eval(args: argparse.Namespace) -> int:
     from pdp.eval.runner import evaluate
 
+    if args.task == "text":
+        from pdp.eval.prompts import evaluate_text, read_prompts
+
+        try:
+            prompts = read_prompts(args.prompts) if args.prompts else None
+            r = evaluate_text(args.checkpoint, prompts, episodes=args.episodes, seconds=args.seconds, seed=args.seed,
+                              steps=args.sampling_steps, sampler=args.sampler)
+        except ValueError as e:
+            print(f"pdp eval: error: {e}", file=sys.stderr)
+            return 2
+        for prompt, v in r["prompts"].items():
+            print(f"{100 * v['success_rate']:5.1f} %  {prompt!r} ({v['clip']}): judged {v['judged']}")
+        print(f"{args.checkpoint}: text-to-motion success {100 * r['success_rate']:.1f} % "
+              f"({r['episodes_per_prompt']} episodes per prompt)")
+        if args.json:
+            Path(args.json).write_text(json.dumps(r, indent=2))
+        return 0
+
     pushes = args.pushes if args.task == "push" else None
     r = evaluate(args.checkpoint, episodes=args.episodes, seed=args.seed, pushes=pushes, seconds=args.seconds,
                  steps=args.sampling_steps, sampler=args.sampler)
@@ -177,7 +195,11 @@ def cmd_report(args: argparse.Namespace) -> int:
     cfg = ReportConfig.load(args.config)
     if args.work:
         cfg = dataclasses.replace(cfg, work=args.work)
-    page = Report(cfg, args.out, progress=not args.quiet).run()
+    try:
+        page = Report(cfg, args.out, progress=not args.quiet).run()
+    except KeyboardInterrupt as e:
+        print(f"pdp report: stopped ({e}); run the same command again to continue", file=sys.stderr)
+        return 130
     print(f"wrote {page}")
     return 0
 
@@ -281,8 +303,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("eval", help="evaluate a policy (or an expert) with the paper's metrics")
     s.add_argument("--checkpoint", required=True)
-    s.add_argument("--task", default="track", choices=("track", "push"))
-    s.add_argument("--episodes", type=int, default=100)
+    s.add_argument("--task", default="track", choices=("track", "push", "text"))
+    s.add_argument("--episodes", type=int, default=100, help="episodes (text: per prompt)")
+    s.add_argument("--prompts", help="text task: JSON {prompt: clip} or lines 'clip<TAB>prompt' "
+                                     "(default: one caption per clip of the policy)")
     s.add_argument("--seconds", type=float, default=10.0, help="episode length for cyclic clips")
     s.add_argument("--pushes", default="ood", choices=("id", "ood"), help="push set of the push task")
     s.add_argument("--sampler", default="ddim", choices=("ddim", "ddpm"))

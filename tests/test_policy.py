@@ -248,3 +248,28 @@ def test_bench_policy_cli(tiny_dataset, tmp_path, capsys):
     assert rows[("ddim", 2)]["ms_per_action"] > 0 and rows[("ddpm", 10)]["ms_per_action"] > 0
     assert rows[("ddpm", 100)]["ms_per_action"] is None  # beyond the 10 training steps
     assert r["train_samples_per_s"] > 0 and "ms/action" in capsys.readouterr().out
+
+
+def test_text_policy_rolls_out_per_prompt_and_embeds_each_prompt_once(tiny_dataset, tmp_path):
+    from pdp.eval.prompts import evaluate_text, read_prompts
+    from pdp.eval.runner import load_actor
+
+    out = tmp_path / "t.pt"
+    BCTrainer(dataclass_replace(_cfg(tiny_dataset, out), task="text", action_horizon=4)).run(progress=False)
+    actor = load_actor(out, steps=2, sampler="ddim")
+    assert actor.uses_prompt and actor.prompt == "a person walks"  # the first clip's caption by default
+    actor.reset(1, 0)
+    for _ in range(3):
+        actor.set_prompt("a person runs")
+    assert len(actor._embeddings) == 2  # the default prompt and "a person runs", each encoded once
+    r = evaluate_text(out, {"a person walks": "walk", "someone runs": "run"}, episodes=2, seconds=1.0, steps=2)
+    assert set(r["prompts"]) == {"a person walks", "someone runs"}
+    assert sum(sum(row.values()) for row in r["confusion"].values()) == 4
+    assert 0.0 <= r["success_rate"] <= 1.0
+    (tmp_path / "p.json").write_text('{"a person dances": "dance_a"}')
+    (tmp_path / "p.txt").write_text("# clip<TAB>prompt\nkick\ta person kicks\n")
+    assert read_prompts(tmp_path / "p.json") == {"a person dances": "dance_a"}
+    assert read_prompts(tmp_path / "p.txt") == {"a person kicks": "kick"}
+    (tmp_path / "bad.txt").write_text("kick a person kicks\n")
+    with pytest.raises(ValueError, match="bad.txt:1"):
+        read_prompts(tmp_path / "bad.txt")

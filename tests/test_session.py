@@ -113,3 +113,33 @@ def test_bench_sandbox_reports_every_stage():
     assert r["single"]["real_time_factor"] > 0 and set(r["single"]["stage_ms"]) == set(STAGES)
     assert all(v > 0 for v in r["single"]["stage_ms"].values())
     assert len(r["load"]["real_time_factor"]) == 2 and "session 1" in format_table(r)
+
+
+@pytest.fixture(scope="module")
+def text_checkpoint(tmp_path_factory):
+    """A text policy trained a few steps on a few seconds of the walk expert's data."""
+    from pdp.data.collect import CollectConfig, collect
+    from pdp.policy.train import BCTrainer, TrainConfig
+
+    tmp = tmp_path_factory.mktemp("text")
+    collect([str(EXPERT)], tmp / "d.zarr", CollectConfig(episodes=2, episode_seconds=1.0, num_envs=2), progress=False)
+    out = tmp / "text.pt"
+    BCTrainer(TrainConfig(dataset=str(tmp / "d.zarr"), out=str(out), task="text", steps=3, batch=8, emb=32,
+                          encoder_layers=1, decoder_layers=1, threads=1)).run(progress=False)
+    return out
+
+
+def test_a_text_checkpoint_takes_the_prompt_and_embeds_it_once(text_checkpoint, tmp_path):
+    s = Session("t", MotionLibrary.default(), checkpoint_names([str(text_checkpoint)]), RecordingStore(tmp_path))
+    try:
+        assert s.uses_prompt and s.snapshot()["prompt"] == "a person walks forward"  # the caption it starts with
+        assert not s.sim.has_reference
+        s.commands.put(cmd.Prompt("a person dances"))
+        _run(s, 5)
+        assert s.sim.controller.prompt == "a person dances" and s.snapshot()["prompt"] == "a person dances"
+        embeddings = dict(s.sim.controller._embeddings)
+        _run(s, 5)
+        assert s.sim.controller._embeddings.keys() == embeddings.keys()  # not recomputed per step
+        assert s.snapshot()["time"] > 0.3
+    finally:
+        s.stop()

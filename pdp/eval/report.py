@@ -131,6 +131,8 @@ class Report:
         trainer = BCTrainer(cfg, resume=out.exists())
         if trainer.step < cfg.steps:
             trainer.run(progress=self.progress)
+            if trainer.step < cfg.steps:  # stopped (Ctrl-C / SIGTERM): saved; the next run resumes it
+                raise KeyboardInterrupt(f"{out} stopped at step {trainer.step} of {cfg.steps}")
         return out
 
     def evaluation(self, ckpt: Path, *, pushes: str | None = None, clips: list[str] | None = None,

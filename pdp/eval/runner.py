@@ -49,25 +49,55 @@ class ExpertActor:
 
 
 class PolicyActor:
-    """A behaviour-cloned policy per env behind the Policy contract; its absolute PD targets
-    are turned into residuals around the reference."""
+    """A behaviour-cloned policy for a batch of envs behind the Policy contract; its absolute PD
+    targets are turned into residuals around the reference. A text policy also takes a prompt
+    (``set_prompt``), embedded once per distinct prompt with the checkpoint's text encoder."""
 
     def __init__(self, path: str | Path, **predict_kwargs) -> None:
         from pdp.policy.checkpoint import load_policy
 
         self.model, ck = load_policy(path)
-        if ck["task"] == "text":
-            raise CheckpointError(f"{path}: a text policy; evaluate it with --task text and --prompts")
+        self.path = str(path)
         self.task_name = ck["task"]
-        self.clips = list(ck["dataset_meta"]["clips"])
+        meta = ck["dataset_meta"]
+        self.clips = list(meta["clips"])
+        self.captions = {c: list(meta.get("captions", {}).get(c, [])) for c in self.clips}
         self.task = TaskConfig(push=PushConfig(enabled=True))
         self.predict_kwargs = predict_kwargs
-        self.policies: list = []
+        self.policy = None
+        self.uses_prompt = self.task_name == "text"
+        self.prompt, self._encoder, self._embeddings = "", None, {}
+        if self.uses_prompt:
+            self.task = TaskConfig()
+            self._encoder_info = ck["text_encoder"]
+            self.prompt = self.default_prompt()
+
+    def default_prompt(self) -> str:
+        first = self.clips[0]
+        return (self.captions.get(first) or [first.replace("_", " ")])[0]
+
+    def embed(self, prompt: str) -> np.ndarray:
+        from pdp.policy.text import check_encoder, text_encoder
+
+        if self._encoder is None:
+            self._encoder = text_encoder(self._encoder_info.get("spec", "minilm"))
+            check_encoder(self._encoder_info, self._encoder, self.path)
+        if prompt not in self._embeddings:
+            self._embeddings[prompt] = self._encoder.encode([prompt])[0]
+        return self._embeddings[prompt]
+
+    def set_prompt(self, prompt: str) -> None:
+        """Condition on ``prompt`` from the next step on ("" falls back to the first clip's caption)."""
+        self.prompt = prompt or self.default_prompt()
+        if self.policy is not None and self.uses_prompt:
+            self.policy.set_text(self.embed(self.prompt))
 
     def reset(self, n: int, seed: int) -> None:
         from pdp.policy.policy import SequencePolicy
 
-        self.policies = [SequencePolicy(self.model, seed=seed + i, **self.predict_kwargs) for i in range(n)]
+        self.policy = SequencePolicy(self.model, seed=seed, **self.predict_kwargs)  # all n envs in one batch
+        if self.uses_prompt:
+            self.policy.set_text(self.embed(self.prompt))
 
     def observe(self, venv: VecTrackingEnv) -> np.ndarray:
         from pdp.data.collect import state_rows
@@ -78,7 +108,7 @@ class PolicyActor:
     def act(self, venv: VecTrackingEnv, obs: np.ndarray | None = None) -> np.ndarray:
         """Residual actions of every env (``obs`` from ``observe``, computed when omitted)."""
         obs = self.observe(venv) if obs is None else obs
-        targets = np.stack([p.act(o) for p, o in zip(self.policies, obs)])
+        targets = self.policy.act(obs)
         return (targets - venv._ref("qpos", 1)[:, 7:]) / venv.config.action_scale
 
 
@@ -267,6 +297,8 @@ def evaluate(path: str | Path, *, episodes: int = 100, seconds: float = 10.0, se
     """Evaluate an expert or a policy; ``pushes`` "id" / "ood" for the perturbation task;
     ``fpc_truth`` (from ``ground_truth_touchdowns``) adds FPC for id pushes."""
     actor = load_actor(path, **predict_kwargs)
+    if getattr(actor, "uses_prompt", False):
+        raise CheckpointError(f"{path}: a text policy; evaluate it with --task text (and --prompts FILE)")
     clips = list(clips or actor.clips)
     traj = run_episodes(actor, clips=clips, episodes=episodes, seconds=seconds, seed=seed,
                         action_noise=action_noise, push_fraction=push_fraction, pushes=pushes)

@@ -58,13 +58,18 @@ class SequencePolicy:
         self.queue = collections.deque()
 
     def act(self, observation: np.ndarray) -> np.ndarray:
+        """The next action (Da,) for one observation (Do,), or (N, Da) for a batch of N
+        episodes stepped together (N, Do): one prediction serves the whole batch."""
         obs = np.asarray(observation, dtype=np.float32)
+        batch = obs if obs.ndim == 2 else obs[None]
         if not self.history:
-            self.history.extend([obs] * self.obs_horizon)
+            self.history.extend([batch] * self.obs_horizon)
         else:
-            self.history.append(obs)
+            self.history.append(batch)
         if not self.queue:
-            o = torch.from_numpy(np.stack(self.history))[None]
-            seq = self.model.predict(o, self.text, generator=self.generator, **self.predict_kwargs)[0].numpy()
-            self.queue.extend(seq[: self.execute])
-        return self.queue.popleft().astype(np.float64)
+            o = torch.from_numpy(np.stack(self.history, axis=1))  # (N, To, Do)
+            text = None if self.text is None else self.text.expand(len(o), -1)
+            seq = self.model.predict(o, text, generator=self.generator, **self.predict_kwargs).numpy()
+            self.queue.extend(seq[:, : self.execute].transpose(1, 0, 2))  # Te arrays of (N, Da)
+        action = self.queue.popleft().astype(np.float64)
+        return action if obs.ndim == 2 else action[0]

@@ -1,0 +1,100 @@
+"""Text-to-motion evaluation: rollouts of a text policy per prompt, judged automatically.
+
+A prompt succeeds in an episode when the character does not fall (pelvis below 0.5 m) and the
+judge (``pdp.eval.judge``: nearest library clip, with mirrors, under a time-warp-tolerant
+subsequence DTW on character-frame joint positions) names the clip the prompt asks for. Every
+episode starts at a random time of one cyclic clip of the policy's (walk, when it has it), so
+where the character starts does not give the answer away.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from pdp.eval.judge import Judge, motion_features
+from pdp.eval.runner import FALL_HEIGHT, load_actor
+from pdp.expert.checkpoint import CheckpointError
+from pdp.expert.reference import ReferenceTable
+from pdp.expert.vecenv import VecTrackingEnv
+from pdp.motion.library import MotionLibrary
+
+
+def read_prompts(path: str | Path) -> dict[str, str]:
+    """Prompts and the clip each asks for: a JSON object {prompt: clip}, or lines "clip<TAB>prompt"."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise ValueError(f"{path}: cannot read the prompts ({e})") from None
+    if path.suffix == ".json":
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{path}: not JSON ({e})") from None
+        if not isinstance(data, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in data.items()):
+            raise ValueError(f'{path}: expected {{"prompt": "clip", ...}}')
+        return data
+    out = {}
+    for n, line in enumerate(text.splitlines(), 1):
+        if line.strip() and not line.startswith("#"):
+            clip, sep, prompt = line.partition("\t")
+            if not sep or not prompt.strip():
+                raise ValueError(f"{path}:{n}: expected 'clip<TAB>prompt', got {line!r}")
+            out[prompt.strip()] = clip.strip()
+    return out
+
+
+def start_clip(clips: list[str], library: MotionLibrary) -> str:
+    return "walk" if "walk" in clips else next((c for c in clips if library.get(c).loop), clips[0])
+
+
+def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, episodes: int = 10,
+                  seconds: float = 6.0, seed: int = 0, **predict_kwargs) -> dict:
+    """Per prompt: success rate (no fall and recognised), what the judge saw; overall rate and
+    the confusion matrix (asked clip -> judged clip -> episodes)."""
+    torch.set_num_threads(1)
+    actor = load_actor(path, **predict_kwargs)
+    if not getattr(actor, "uses_prompt", False):
+        raise CheckpointError(f"{path}: not a text policy; evaluate it with --task track or push")
+    library = MotionLibrary.default()
+    prompts = prompts or {actor.default_prompt() if c == actor.clips[0] else (actor.captions.get(c) or [c])[0]: c
+                          for c in actor.clips}
+    for p, c in prompts.items():
+        if c not in library:
+            raise ValueError(f"prompt {p!r} asks for clip {c!r}, which is not in the library")
+    judge = Judge.from_library(library)
+    table = ReferenceTable.build(library.get(start_clip(actor.clips, library)), 1.0 / 30.0, horizon_s=seconds + 1)
+    steps = int(round(seconds * 30))
+    per_prompt, confusion = {}, {}
+    rng = np.random.default_rng(seed)
+    for k, (prompt, clip) in enumerate(prompts.items()):
+        cfg = dataclasses.replace(actor.task, terminate_distance=np.inf, horizon_s=seconds + 1)  # no reference to keep
+        venv = VecTrackingEnv([table], episodes, config=cfg, threads=min(2, os.cpu_count() or 1), seed=seed + k)
+        venv.reset(np.ones(episodes, dtype=bool), clip=np.zeros(episodes, dtype=int),
+                   start=rng.integers(table.num_starts, size=episodes))
+        actor.reset(episodes, seed + k)
+        actor.set_prompt(prompt)
+        body, quat = [], []
+        for _ in range(steps):
+            venv.step(actor.act(venv))
+            body.append(np.stack([e.data.xpos[e.ids.bodies] for e in venv.envs]))
+            quat.append(np.stack([e.data.qpos[3:7] for e in venv.envs]))
+        venv.close()
+        body, quat = np.stack(body, 1), np.stack(quat, 1)  # (N, T, ...)
+        fell = (body[:, :, 0, 2] < FALL_HEIGHT).any(axis=1)
+        judged = [judge.classify(motion_features(body[i], quat[i], 30.0)) for i in range(episodes)]
+        ok = [(not f) and j == clip for f, j in zip(fell, judged)]
+        per_prompt[prompt] = {"clip": clip, "success_rate": float(np.mean(ok)), "fall_rate": float(np.mean(fell)),
+                              "judged": {j: judged.count(j) for j in sorted(set(judged))}}
+        row = confusion.setdefault(clip, {})
+        for j in judged:
+            row[j] = row.get(j, 0) + 1
+    rates = [v["success_rate"] for v in per_prompt.values()]
+    return {"success_rate": float(np.mean(rates)), "prompts": per_prompt, "confusion": confusion,
+            "episodes_per_prompt": episodes, "seconds": seconds, "seed": seed, "checkpoint": str(path)}
