@@ -53,6 +53,7 @@ class SessionView:
         self._panel_at = 0.0
         self._plot_version = -1
         self.ghost_shown = True
+        self._ticks = 0
         self._recordings_version: tuple | None = None
         self.w: dict = {}
 
@@ -156,7 +157,8 @@ class SessionView:
         if self.ghost_shown != s.sim.has_reference:  # a text policy has no reference to show
             self.ghost_shown = s.sim.has_reference
             self.ghost.set_visible(self.ghost_shown)
-        if self.ghost_shown:
+        self._ticks += 1
+        if self.ghost_shown and (self._ticks % 2 == 0 or s.paused):  # the translucent ghost at half rate
             self.ghost.update(p.ref_body_pos, p.ref_body_quat)
         pushing = bool(np.any(p.push_force))
         if pushing:

@@ -134,6 +134,13 @@ def cmd_collect(args: argparse.Namespace) -> int:
     cfg = CollectConfig(strategy=args.strategy, noise=args.noise, episodes=args.episodes,
                         episode_seconds=args.episode_seconds, recovery_fraction=args.recovery_fraction,
                         num_envs=args.envs, seed=args.seed)
+    if args.ray is not None:
+        from pdp.data.shards import collect_ray
+
+        r = collect_ray(args.experts, args.out, cfg, shards=args.shards or 2,
+                        address=None if args.ray == "local" else args.ray)
+        print(f"{args.out}: {r['episodes']} episodes, {r['rows']:,} steps, merged from {r['shards']} Ray shards")
+        return 0
     r = collect(args.experts, args.out, cfg, progress=not args.quiet)
     print(f"{args.out}: {r['episodes']} episodes, {r['rows']:,} steps ({r['rows_added']:,} new in {r['seconds']:.0f} s)")
     return 0
@@ -274,6 +281,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--envs", type=int, default=32)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--out", required=True, help="dataset folder (zarr); appends if it exists")
+    s.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                   help="run the rollout workers as Ray tasks: on a cluster (ADDRESS: auto, ray://host:10001) or, "
+                        "without ADDRESS, on a Ray instance on this machine; shards merge into --out")
+    s.add_argument("--shards", type=int, default=None, help="with --ray: shards (tasks) to split into (default 2)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_collect)
 
