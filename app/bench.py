@@ -37,7 +37,7 @@ def _session(server, checkpoint: str | None, name: str, store):
     from app.session import Session, SessionConfig, checkpoint_names
     from app.view import SessionView
 
-    view = SessionView(server.scene, prefix=f"/{name}")
+    view = SessionView(server.scene, prefix=f"/{name}", atomic=server.atomic)
     return Session(name, MotionLibrary.default(), checkpoint_names([checkpoint] if checkpoint else []), store,
                    config=SessionConfig(fall_reset_s=0.5), view=view)
 

@@ -71,7 +71,8 @@ class SessionManager:
         server.on_client_disconnect(lambda client: self.close(f"tab-{client.client_id}"))
 
     def _connect(self, client: viser.ClientHandle) -> None:
-        view = SessionView(client.scene, client.gui, client.camera, api_url=self.api_url, captions=self._captions())
+        view = SessionView(client.scene, client.gui, client.camera, api_url=self.api_url, captions=self._captions(),
+                           atomic=client.atomic)
         try:
             self._create(f"tab-{client.client_id}", view)
         except SessionError as e:

@@ -132,6 +132,7 @@ class PhysicsSim:
         self.tables = [ReferenceTable.build(library.get(c), CONTROL_DT, horizon_s=SESSION_SECONDS) for c in self.clips]
         self.library = library
         self.venv = VecTrackingEnv(self.tables, 1, config=task, threads=1)
+        self.venv.observe_after_step = False  # the controller observes before its next action
         self.env = self.venv.envs[0]
         self.dt = self.venv.dt
         self._action = np.zeros(self.env.model.nu)

@@ -7,6 +7,7 @@ lower rate than the character.
 
 from __future__ import annotations
 
+import contextlib
 import time
 
 import numpy as np
@@ -46,8 +47,11 @@ class SessionView:
     """The scene (character, reference ghost, push arrow) and, when ``gui`` is given, the panel."""
 
     def __init__(self, scene, gui=None, camera=None, *, api_url: str = "", captions: list[str] | None = None,
-                 prefix: str = "") -> None:
+                 prefix: str = "", atomic=None) -> None:
         self.scene, self.gui, self.camera, self.prefix = scene, gui, camera, prefix
+        # The owner's atomic() (a client's or the server's): one tick's updates leave as one batch,
+        # waking the websocket thread once instead of once per body.
+        self.atomic = atomic or contextlib.nullcontext
         self.api_url = api_url.rstrip("/")
         self.captions = captions or []
         self._panel_at = 0.0
@@ -150,6 +154,10 @@ class SessionView:
 
     # ----------------------------------------------------------------------------- draw
     def draw(self, s) -> None:
+        with self.atomic():
+            self._draw(s)
+
+    def _draw(self, s) -> None:
         p = s.pose
         follow_on = self.w["follow"].value if "follow" in self.w else True
         follow(self.world, p.body_pos[0] if follow_on else np.zeros(3))

@@ -69,6 +69,7 @@ class VecTrackingEnv:
             if abs(t.dt - self.dt) > 1e-9:
                 raise ValueError(f"reference {t.name} is sampled every {t.dt} s, the env steps {self.dt} s")
         self.n = num_envs
+        self.observe_after_step = True  # False: step() leaves the observations to the caller (obs None)
         self.rng = np.random.default_rng(seed)
         self.clip = np.zeros(num_envs, dtype=int)
         self.start = np.zeros(num_envs, dtype=int)
@@ -170,10 +171,10 @@ class VecTrackingEnv:
         limit = np.array([self._max_steps[c][j] for c, j in zip(self.clip, self.start)])
         truncated = ~terminated & (self.step_count >= limit)
         done = terminated | truncated
-        final_obs = self.observe()
+        final_obs = self.observe() if self.observe_after_step else None
         if done.any():
             self.reset(done)
-            obs = self.observe()
+            obs = self.observe() if self.observe_after_step else None
         else:
             obs = final_obs
         return StepResult(obs, reward, terminated, truncated, final_obs, terms, body, ref_body)
