@@ -3,20 +3,24 @@
 #
 #   scripts/train_experts.sh MINUTES CLIP [CLIP ...]
 #
-# Each clip trains for MINUTES of wall time in runs/CLIP (rerunning resumes the run there),
-# then scripts/ship_expert.py evaluates it over 100 episodes and writes checkpoints/experts/CLIP.*.
+# Each clip trains for MINUTES of wall time in runs/CLIP (rerunning resumes the run there; on
+# a fresh clone it starts from the shipped checkpoints/experts/CLIP.pt, else from walk), then
+# scripts/ship_expert.py evaluates it over 100 episodes and writes checkpoints/experts/CLIP.*.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 minutes=$1; shift
 py=${PYTHON:-.venv/bin/python}
 for clip in "$@"; do
   if [ -f "runs/$clip/checkpoint.pt" ]; then
-    start=(--resume)
+    start=(--resume)  # the run of an earlier sitting, exactly
   else
-    start=(--init checkpoints/experts/walk.pt)
+    init=checkpoints/experts/walk.pt
+    [ -f "checkpoints/experts/$clip.pt" ] && init="checkpoints/experts/$clip.pt"  # shipped by an earlier session
+    start=(--init "$init")
+    mkdir -p "runs/$clip" && echo "$init" > "runs/$clip/origin.txt"
   fi
   "$py" -m pdp.cli train-expert --clips "$clip" --out "runs/$clip" "${start[@]}" \
       --max-minutes "$minutes" --quiet
   "$py" scripts/ship_expert.py "runs/$clip" "$clip" --episodes 100 \
-      --note "Warm-started from checkpoints/experts/walk.pt"
+      --note "This run warm-started from $(cat "runs/$clip/origin.txt" 2>/dev/null || echo walk.pt)"
 done
