@@ -65,6 +65,22 @@ def _fmt(v, digits: int = 1, pct: bool = False) -> str:
     return f"{100 * v:.{digits}f}" if pct else f"{v:.{digits}f}"
 
 
+def _last_wall(log: Path) -> float:
+    """Training seconds in a policy's CSV log (the sittings' last wall_s, summed)."""
+    import csv
+
+    if not log.exists():
+        return 0.0
+    total, prev = 0.0, 0.0
+    with log.open() as f:
+        for row in csv.DictReader(f):
+            wall = float(row["wall_s"])
+            if wall < prev:  # a new sitting restarts the clock
+                total += prev
+            prev = wall
+    return total + prev
+
+
 def _key(*names: str, **kw) -> str:
     """An artifact's file name from its settings: ``_key("push", "mlp", n=0.1)`` is push-mlp-n0.1."""
     return "-".join([*names, *(f"{k}{v:g}" if isinstance(v, float) else f"{k}{v}" for k, v in kw.items()
@@ -80,6 +96,7 @@ class Report:
         self.out.mkdir(parents=True, exist_ok=True)
         self.commands: list[str] = []
         self.datasets: dict[str, dict] = {}
+        self.policies: set[Path] = set()
         self.ev = {"episodes": 30, "seconds": 10.0, "push_seconds": 8.0, "truth_episodes": 64, "sampler": "ddim",
                    "sampling_steps": 3, **cfg.eval}
         self.noise = float(cfg.collect.get("noise", 0.1))
@@ -128,6 +145,7 @@ class Report:
         extra = "".join(f" --{k.replace('_', '-')} {v:g}" if isinstance(v, float) else f" --{k.replace('_', '-')} {v}"
                         for k, v in t.items())
         self.commands.append(f"pdp train --dataset {data} --policy {kind} --task {task}{extra} --out {out}")
+        self.policies.add(out)
         trainer = BCTrainer(cfg, resume=out.exists())
         if trainer.step < cfg.steps:
             trainer.run(progress=self.progress)
@@ -145,11 +163,15 @@ class Report:
         self.commands.append(f"pdp eval --checkpoint {ckpt} --task {'push' if pushes else 'track'} --episodes "
                              f"{self.ev['episodes']} --seconds {seconds:g} --seed {self.cfg.seed}"
                              f"{' --pushes ' + pushes if pushes else ''} --json {path}")
+        stamp = ckpt.stat().st_mtime_ns  # an evaluation is reused only for the very file it evaluated
         if path.exists():
-            return json.loads(path.read_text())
+            cached = json.loads(path.read_text())
+            if cached.get("checkpoint_mtime_ns") == stamp:
+                return cached
         r = evaluate(ckpt, episodes=self.ev["episodes"], seconds=seconds, seed=self.cfg.seed, pushes=pushes,
                      clips=clips, fpc_truth=self.truth() if fpc else None, steps=self.ev["sampling_steps"],
                      sampler=self.ev["sampler"], execute=1)
+        r["checkpoint_mtime_ns"] = stamp
         tmp = path.with_suffix(".tmp")
         tmp.write_text(json.dumps(r, indent=2))
         tmp.replace(path)
@@ -243,7 +265,6 @@ class Report:
                     continue
                 # Plotted as the paper does: +x right, +y forward.
                 ax.scatter(-pts[:, 1], pts[:, 0], s=90, color=colours[d], alpha=0.15, edgecolors="none")
-                ax.scatter(-pts[:, 1].mean(), pts[:, 0].mean(), marker="x", color="black", s=60)
                 got = np.array(landings.get(f"{d:g}/{f:g}", []))
                 if len(got):
                     ax.scatter(-got[:, 1], got[:, 0], s=22, color=colours[d], label=words[d])
@@ -259,8 +280,9 @@ class Report:
             ax.set_aspect("equal")
             ax.grid(alpha=0.3)
             ax.legend(loc="lower right", fontsize=8)
-        fig.text(0.5, 0.005, "shaded: the push expert's landings under the collection noise (ground truth); "
-                             "x: their mean; dots: the policy; arrows: push directions", ha="center", fontsize=8)
+        fig.text(0.5, 0.005, "shaded: the push expert's landings under the collection noise (our ground truth); "
+                             "dots: the policy; arrows: push directions; origin: the pelvis at the push",
+                 ha="center", fontsize=8)
         fig.tight_layout(rect=(0, 0.03, 1, 1))
         fig.savefig(path, dpi=110)
         plt.close(fig)
@@ -294,8 +316,10 @@ class Report:
         lines = [f"# {self.cfg.title}", ""]
         if self.cfg.note:
             lines += [self.cfg.note, ""]
-        lines += [f"Generated {when} on {machine}, in {seconds / 60:.1f} min (reused artifacts count zero), "
-                  f"seed {self.cfg.seed}.", "",
+        train_s = sum(_last_wall(p.with_suffix(".csv")) for p in self.policies)
+        lines += [f"Generated {when} on {machine}, seed {self.cfg.seed}: this run {seconds / 60:.1f} min (reused "
+                  f"artifacts count zero); the {len(self.policies)} policies trained {train_s / 60:.0f} min in all "
+                  "(their logs).", "",
                   "Evaluation: " + ", ".join(f"{k} {v}" for k, v in self.ev.items()) + "; policies re-plan every "
                   "step (the paper's inference); push success = no fall within 6 s after the push; tracking "
                   "errors over successful episodes (PHC style); FPC = mean distance (mm) from each pushed "
