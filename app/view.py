@@ -56,6 +56,7 @@ class SessionView:
         self.captions = captions or []
         self._panel_at = 0.0
         self._plot_version = -1
+        self.prompt_error = ""
         self.ghost_shown = True
         self._ticks = 0
         self._recordings_version: tuple | None = None
@@ -143,8 +144,9 @@ class SessionView:
     def _typed(self, q, text: str) -> None:
         try:
             q.put(cmd.Prompt(cmd.validate_prompt(text).text, settle=0.4))
-        except ValueError:
-            pass  # the panel shows the prompt in use; a too-long or odd text just does not apply
+            self.prompt_error = ""
+        except ValueError as e:  # not applied; the panel says why next to the prompt in use
+            self.prompt_error = str(e)
 
     def _clicked(self, session, event) -> None:
         d = np.asarray(event.ray_direction, dtype=float)
@@ -197,7 +199,8 @@ class SessionView:
             w["checkpoint"].value = s.checkpoint
         shown = s.prompt_in_effect or "(none)"
         uses = "" if s.uses_prompt else " — this checkpoint does not take prompts (it is recorded)"
-        w["prompt_info"].content = f"Current prompt: **{shown}**{uses}"
+        error = f"  \nNot applied: {self.prompt_error}" if self.prompt_error else ""
+        w["prompt_info"].content = f"Current prompt: **{shown}**{uses}{error}"
         if s.contacts.version != self._plot_version:
             self._plot_version = s.contacts.version
             w["plot"].figure = contact_figure(s.contacts.points)
