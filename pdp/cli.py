@@ -133,6 +133,7 @@ def cmd_collect(args: argparse.Namespace) -> int:
 
     cfg = CollectConfig(strategy=args.strategy, noise=args.noise, episodes=args.episodes,
                         episode_seconds=args.episode_seconds, recovery_fraction=args.recovery_fraction,
+                        transition_fraction=args.transition_fraction,
                         num_envs=args.envs, seed=args.seed)
     if args.ray is not None:
         from pdp.data.shards import collect_ray
@@ -171,7 +172,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         try:
             prompts = read_prompts(args.prompts) if args.prompts else None
             r = evaluate_text(args.checkpoint, prompts, episodes=args.episodes, seconds=args.seconds, seed=args.seed,
-                              steps=args.sampling_steps, sampler=args.sampler)
+                              steps=args.sampling_steps, sampler=args.sampler, progress=not args.quiet)
         except ValueError as e:
             print(f"pdp eval: error: {e}", file=sys.stderr)
             return 2
@@ -185,7 +186,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     pushes = args.pushes if args.task == "push" else None
     r = evaluate(args.checkpoint, episodes=args.episodes, seed=args.seed, pushes=pushes, seconds=args.seconds,
-                 steps=args.sampling_steps, sampler=args.sampler)
+                 steps=args.sampling_steps, sampler=args.sampler, progress=not args.quiet)
     print(f"{args.checkpoint}: success {100 * r['success_rate']:.1f} %, survival {100 * r['survival_rate']:.1f} % "
           f"of {r['episodes']} episodes; E_g-mpjpe {r['g_mpjpe_mm']:.1f} mm, E_mpjpe {r['mpjpe_mm']:.1f} mm, "
           f"E_vel {r['vel_mm']:.2f} mm/frame, E_acc {r['acc_mm']:.2f} mm/frame^2")
@@ -278,6 +279,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--episodes", type=int, default=100, help="episodes in all")
     s.add_argument("--episode-seconds", type=float, default=5.0)
     s.add_argument("--recovery-fraction", type=float, default=0.2, help="share of episodes from an offset root")
+    s.add_argument("--transition-fraction", type=float, default=0.0,
+                   help="share of episodes from a pose of another clip of the collection (text data)")
     s.add_argument("--envs", type=int, default=32)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--out", required=True, help="dataset folder (zarr); appends if it exists")
@@ -324,6 +327,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--sampling-steps", type=int, default=3, help="denoising steps per action")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--json", metavar="OUT")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_eval)
 
     s = sub.add_parser("report", help="run the experiments a config lists; write markdown tables and figures")

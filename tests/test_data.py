@@ -124,6 +124,31 @@ def test_recovery_episodes_start_off_the_reference(tmp_path, tiny_expert):
     assert offset.max() > 0.02 and offset.max() < 0.3
 
 
+def test_transition_episodes_start_from_another_clips_pose(tmp_path, tiny_expert):
+    from pdp.data.collect import CollectConfig, _yaw, collect
+    from pdp.expert.train import ExpertConfig, Trainer, build_tables
+
+    punch = tmp_path / "punch"
+    Trainer(ExpertConfig(clips=("punch",), num_envs=4, steps_per_iter=8, total_samples=32, hidden=(32, 32),
+                         checkpoint_every_s=1e9), punch).run(progress=False)
+    cfg = CollectConfig(episodes=6, episode_seconds=0.5, recovery_fraction=0.0, transition_fraction=1.0,
+                        transition_seconds=0.2, num_envs=3, failure_margin_s=0.0)
+    collect([tiny_expert, punch / "expert.pt"], tmp_path / "t.zarr", cfg, progress=False)
+    ds = Dataset(tmp_path / "t.zarr")
+    assert np.all(ds.episode_kind == 2) and np.all(ds.episode_ends - ds.episode_starts == 6)
+    d = ds.load(["qpos", "ref_qpos"])
+    poses = np.concatenate([t.qpos for t in build_tables(["walk", "punch"], 1.0 / 30.0, 0.2)])
+    for s in ds.episode_starts:
+        # The joints are exactly a frame of one of the collection's clips...
+        assert np.abs(poses[:, 7:] - d["qpos"][s, 7:]).max(axis=1).min() < 1e-6  # stored as float32
+        # ...put over the expert's reference root, facing its way (one frame of motion apart).
+        ref = d["ref_qpos"][s, 0]
+        assert np.linalg.norm(d["qpos"][s, :2] - ref[:2]) < 0.1
+        assert abs(np.angle(np.exp(1j * (_yaw(d["qpos"][s, 3:7]) - _yaw(ref[3:7]))))) < np.radians(10)
+    with pytest.raises(ValueError, match="transition_fraction"):
+        CollectConfig(recovery_fraction=0.5, transition_fraction=0.6)
+
+
 def test_collect_cli(tmp_path, tiny_expert, capsys):
     from pdp.cli import main
 

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
+from pdp.eval.report import ReportError
 from pdp.eval.runner import Trajectory, first_touchdowns, fpc
 
 
@@ -39,19 +40,20 @@ def test_report_on_the_tiny_config_writes_every_table_and_the_figure(tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     page = (out / "README.md").read_text()
     for title in ("Sampling strategies", "Baselines on pushes", "Noise level and action horizon",
-                  "Tracking: MLP vs PDP", "Foot placement", "## Datasets", "## Commands"):
+                  "Tracking: MLP vs PDP", "Text to motion: PDP vs MLP", "Foot placement", "## Datasets", "## Commands"):
         assert title in page, title
     for row in ("| noisy | clean |", "| C-VAE | 0.001 |", "| C-VAE | 1 |", "| MLP | – |", "| PDP | – |",
-                "| 0.1 | 2 |", "| PDP | mirrored (held out): walk:mirrored |", "pdp train --dataset"):
+                "| 0.1 | 2 |", "| PDP | mirrored (held out): walk:mirrored |", "pdp train --dataset",
+                "| someone throws a punch * | punch |", "| prompted → judged |", "--transition-fraction 0.25"):
         assert row in page, row
     assert (out / "foot_contacts.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     results = json.loads((out / "results.json").read_text())
-    assert len(results["datasets"]) == 6  # 3 strategies x 2 tasks
+    assert len(results["datasets"]) == 7  # 3 strategies x 2 tasks, and the text data
     evals = list((work / "evals").glob("push-*-id.json"))
     assert evals and all(np.isfinite(json.loads(e.read_text())["fpc_mm"]) for e in evals)
     # A second run reuses every artifact: nothing is trained again.
     policies = {p: p.stat().st_mtime for p in (work / "policies").glob("*.pt")}
-    assert len(policies) == 11
+    assert len(policies) == 13  # 11 for pushes and tracking, MLP and PDP for text
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert r.returncode == 0 and {p: p.stat().st_mtime for p in policies} == policies
 
@@ -62,3 +64,15 @@ def test_a_bad_config_is_one_clear_error(tmp_path):
     r = subprocess.run([sys.executable, "-m", "pdp.cli", "report", "--config", str(bad), "--out", str(tmp_path)],
                        capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert r.returncode != 0 and "colour" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_text_section_needs_its_experts_and_known_keys(tmp_path):
+    from pdp.eval.report import ReportConfig
+
+    bad = tmp_path / "t.toml"
+    bad.write_text('[text]\nprompts = { "a person dances" = "dance_a" }\n')
+    with pytest.raises(ReportError, match="experts"):
+        ReportConfig.load(bad)
+    bad.write_text('[experts]\ntext = ["w.pt"]\n[text]\nprompt = "x"\n')
+    with pytest.raises(ReportError, match="prompt"):
+        ReportConfig.load(bad)

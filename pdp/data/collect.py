@@ -7,6 +7,9 @@ Strategies (the paper's Table of sampling strategies):
 Actions are recorded as absolute PD targets (rad), what the behaviour-cloned policy outputs.
 Recovery episodes start from the reference with the root moved and turned by a random
 offset, so the data also covers getting back onto the motion (the paper's extension of DASS).
+Transition episodes (for text-to-motion) start from a pose of another clip of the collection,
+put where the expert's reference stands and facing its way: the expert goes from that motion
+into its own, which is what a text policy must do when the prompt changes.
 """
 
 from __future__ import annotations
@@ -44,6 +47,9 @@ class CollectConfig:
     recovery_offset_m: float = 0.2
     recovery_yaw_deg: float = 20.0
     recovery_seconds: float = 2.0
+    transition_fraction: float = 0.0
+    """Share of episodes that start from a pose of another clip of the collection (text data)."""
+    transition_seconds: float = 3.0
     failure_margin_s: float = 1.0
     """Rows this long before a failure are dropped (the expert's actions there are bad)."""
     num_envs: int = 32
@@ -56,6 +62,8 @@ class CollectConfig:
             raise ValueError(f"noise must be >= 0, got {self.noise}")
         if not 0 <= self.recovery_fraction <= 1:
             raise ValueError(f"recovery_fraction must be in [0, 1], got {self.recovery_fraction}")
+        if not 0 <= self.transition_fraction <= 1 - self.recovery_fraction:
+            raise ValueError(f"transition_fraction must be in [0, 1 - recovery_fraction], got {self.transition_fraction}")
         if self.episodes < 1 or self.num_envs < 1:
             raise ValueError("episodes and num_envs must be >= 1")
 
@@ -72,6 +80,27 @@ def _offset_root(env, rng, offset_m: float, yaw_deg: float) -> None:
     d.qvel[:3] = quat_to_mat(qz) @ d.qvel[:3]  # world linear velocity turns with the body
     import mujoco
 
+    mujoco.mj_forward(env.model, d)
+
+
+def _yaw(quat: np.ndarray) -> float:
+    m = quat_to_mat(quat)
+    return float(np.arctan2(m[1, 0], m[0, 0]))
+
+
+def _start_from_pose(env, qpos: np.ndarray, qvel: np.ndarray) -> None:
+    """Put the character in the pose ``qpos``/``qvel`` (another clip's), moved over the pelvis
+    the env stands at now and turned to face its way; the height is the pose's own."""
+    import mujoco
+
+    d = env.data
+    dyaw = _yaw(d.qpos[3:7]) - _yaw(qpos[3:7])
+    qz = np.array([np.cos(dyaw / 2), 0.0, 0.0, np.sin(dyaw / 2)])
+    q, v = qpos.copy(), qvel.copy()
+    q[:2] = d.qpos[:2]
+    q[3:7] = quat_mul(qz, qpos[3:7])
+    v[:3] = quat_to_mat(qz) @ qvel[:3]  # world linear velocity; the angular part is in the body frame
+    d.qpos[:], d.qvel[:] = q, v
     mujoco.mj_forward(env.model, d)
 
 
@@ -121,8 +150,10 @@ def state_rows(venv: VecTrackingEnv) -> dict[str, np.ndarray]:
 
 @torch.no_grad()
 def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: CollectConfig, *, episodes: int,
-                        expert_index: int, clip_ids: dict[str, int], seed: int, progress=None) -> int:
-    """Run ``episodes`` episodes of one expert into ``writer``; returns the rows written."""
+                        expert_index: int, clip_ids: dict[str, int], seed: int, progress=None,
+                        start_poses: list | None = None) -> int:
+    """Run ``episodes`` episodes of one expert into ``writer``; returns the rows written.
+    ``start_poses``: reference tables whose poses transition episodes start from."""
     model, ecfg = load_expert(expert_path)
     torch.set_num_threads(1)
     task_cfg = dataclasses.replace(ecfg.task, terminate_distance=np.inf, horizon_s=cfg.episode_seconds)
@@ -143,11 +174,19 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
         started += 1
         venv.reset(np.eye(n, dtype=bool)[i])
         venv.next_push[i] = np.inf if not ecfg.task.push.enabled else venv.next_push[i]
-        kind[i] = int(rng.uniform() < cfg.recovery_fraction)
+        u = rng.uniform()
+        kind[i] = 1 if u < cfg.recovery_fraction else 2 if u < cfg.recovery_fraction + cfg.transition_fraction else 0
+        if kind[i] == 2 and not start_poses:
+            kind[i] = 0
         base = venv._max_steps[venv.clip[i]][venv.start[i]]
-        limit[i] = min(base, int(round(cfg.recovery_seconds / venv.dt))) if kind[i] else base
-        if kind[i]:
+        seconds = {0: np.inf, 1: cfg.recovery_seconds, 2: cfg.transition_seconds}[int(kind[i])]
+        limit[i] = min(base, int(round(seconds / venv.dt))) if kind[i] else base
+        if kind[i] == 1:
             _offset_root(venv.envs[i], rng, cfg.recovery_offset_m, cfg.recovery_yaw_deg)
+        elif kind[i] == 2:
+            source = start_poses[int(rng.integers(len(start_poses)))]
+            f = int(rng.integers(len(source.qpos) - 1))
+            _start_from_pose(venv.envs[i], source.qpos[f], source.qvel[f])
         venv.prev_com[i] = venv.envs[i].com()
 
     for i in range(n):
@@ -214,10 +253,12 @@ def collect(experts: list[str | Path], out: str | Path, cfg: CollectConfig, *, p
         bar = tqdm(total=cfg.episodes, unit="episodes")
     start, rows = time.perf_counter(), 0
     per = np.array_split(np.arange(cfg.episodes), len(experts))
+    poses = build_tables(clips, 1.0 / 30.0, cfg.transition_seconds) if cfg.transition_fraction > 0 else None
     for k, (path, share) in enumerate(zip(experts, per)):
         if len(share):
             rows += collect_from_expert(path, writer, cfg, episodes=len(share), expert_index=k, clip_ids=clip_ids,
-                                        seed=cfg.seed + 1000 * k + writer.num_episodes, progress=bar)
+                                        seed=cfg.seed + 1000 * k + writer.num_episodes, progress=bar,
+                                        start_poses=poses)
     if bar is not None:
         bar.close()
     return {"episodes": writer.num_episodes, "rows": writer.rows, "rows_added": rows,

@@ -8,7 +8,7 @@ Layout (one row per control step, all arrays the same length):
     action (28): the recorded PD targets (rad); executed (28): the targets actually applied
     push_flag, phase, clip (index into meta["clips"])
 and per episode: episode_ends (exclusive end row), episode_clip, episode_kind (0 tracking,
-1 recovery from an offset root), episode_expert (index into meta["experts"]).
+1 recovery from an offset root, 2 transition from another clip's pose), episode_expert (index into meta["experts"]).
 
 An episode is committed by writing its rows first and its end last: a collection killed
 midway leaves a dataset whose committed episodes all read back, and the next append

@@ -55,7 +55,7 @@ def start_clip(clips: list[str], library: MotionLibrary) -> str:
 
 
 def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, episodes: int = 10,
-                  seconds: float = 6.0, seed: int = 0, **predict_kwargs) -> dict:
+                  seconds: float = 6.0, seed: int = 0, progress: bool = False, **predict_kwargs) -> dict:
     """Per prompt: success rate (no fall and recognised), what the judge saw; overall rate and
     the confusion matrix (asked clip -> judged clip -> episodes)."""
     torch.set_num_threads(1)
@@ -71,6 +71,10 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
     judge = Judge.from_library(library)
     table = ReferenceTable.build(library.get(start_clip(actor.clips, library)), 1.0 / 30.0, horizon_s=seconds + 1)
     steps = int(round(seconds * 30))
+    from tqdm import tqdm
+
+    bar = tqdm(total=steps * len(prompts), unit="step", desc=f"{len(prompts)} prompts x {episodes} episodes",
+               disable=not progress, leave=False)
     per_prompt, confusion = {}, {}
     rng = np.random.default_rng(seed)
     for k, (prompt, clip) in enumerate(prompts.items()):
@@ -83,6 +87,7 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
         body, quat = [], []
         for _ in range(steps):
             venv.step(actor.act(venv))
+            bar.update(1)
             body.append(np.stack([e.data.xpos[e.ids.bodies] for e in venv.envs]))
             quat.append(np.stack([e.data.qpos[3:7] for e in venv.envs]))
         venv.close()
@@ -95,6 +100,7 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
         row = confusion.setdefault(clip, {})
         for j in judged:
             row[j] = row.get(j, 0) + 1
+    bar.close()
     rates = [v["success_rate"] for v in per_prompt.values()]
     return {"success_rate": float(np.mean(rates)), "prompts": per_prompt, "confusion": confusion,
             "episodes_per_prompt": episodes, "seconds": seconds, "seed": seed, "checkpoint": str(path)}

@@ -35,11 +35,15 @@ class ReportConfig:
     note: str = ""
     work: str = "runs/report"
     seed: int = 0
-    experts: dict = dataclasses.field(default_factory=dict)  # task (track, push) -> expert files
+    experts: dict = dataclasses.field(default_factory=dict)  # task (track, push, text) -> expert files
     collect: dict = dataclasses.field(default_factory=dict)  # CollectConfig fields
     train: dict = dataclasses.field(default_factory=dict)  # TrainConfig fields
     eval: dict = dataclasses.field(default_factory=dict)  # episodes, seconds, push_seconds, truth_episodes, ...
     tables: dict = dataclasses.field(default_factory=dict)
+    text: dict = dataclasses.field(default_factory=dict)
+    """Text to motion: ``prompts`` (a file as ``pdp eval --prompts`` reads, or a table
+    {prompt = clip}), ``episodes`` and ``seconds`` per prompt, and ``collect`` / ``train``
+    settings over the shared ones (e.g. transition_fraction, steps)."""
 
     @classmethod
     def load(cls, path: str | Path) -> "ReportConfig":
@@ -54,8 +58,14 @@ class ReportConfig:
             raise ReportError(f"{path}: unknown keys {sorted(unknown)}; known: {sorted(known)}")
         cfg = cls(**raw)
         for task in cfg.experts:
-            if task not in ("track", "push"):
-                raise ReportError(f"{path}: experts are listed per task (track, push), got {task!r}")
+            if task not in ("track", "push", "text"):
+                raise ReportError(f"{path}: experts are listed per task (track, push, text), got {task!r}")
+        unknown = set(cfg.text) - {"prompts", "episodes", "seconds", "collect", "train"}
+        if unknown:
+            raise ReportError(f"{path}: unknown [text] keys {sorted(unknown)}; known: collect, episodes, prompts, "
+                              "seconds, train")
+        if cfg.text and "text" not in cfg.experts:
+            raise ReportError(f"{path}: a [text] section needs its experts ([experts] text = [...])")
         return cfg
 
 
@@ -114,9 +124,12 @@ class Report:
         noise = self.noise if noise is None else noise
         path = self.work / "data" / f"{_key(task, strategy, n=noise)}.zarr"
         done = path.with_suffix(".done")
-        c = {**self.cfg.collect, "strategy": strategy, "noise": noise, "seed": self.cfg.seed}
+        c = {**self.cfg.collect, **(self.cfg.text.get("collect", {}) if task == "text" else {}),
+             "strategy": strategy, "noise": noise, "seed": self.cfg.seed}
         self.commands.append(f"pdp collect --experts {' '.join(self.experts(task))} --strategy {strategy} "
-                             f"--noise {noise:g} --episodes {c.get('episodes', 100)} --out {path}")
+                             f"--noise {noise:g} --episodes {c.get('episodes', 100)}"
+                             + (f" --transition-fraction {c['transition_fraction']:g}" if c.get("transition_fraction") else "")
+                             + f" --out {path}")
         if not done.exists():
             if path.exists():
                 import shutil
@@ -136,7 +149,7 @@ class Report:
         data = self.dataset(task, strategy, noise)
         name = _key(task, kind, strategy, n=self.noise if noise is None else noise, b=beta, h=horizon)
         out = self.work / "policies" / f"{name}.pt"
-        t = {**self.cfg.train, "seed": self.cfg.seed}
+        t = {**self.cfg.train, **(self.cfg.text.get("train", {}) if task == "text" else {}), "seed": self.cfg.seed}
         if beta is not None:
             t["beta"] = beta
         if horizon is not None:
@@ -163,19 +176,46 @@ class Report:
         self.commands.append(f"pdp eval --checkpoint {ckpt} --task {'push' if pushes else 'track'} --episodes "
                              f"{self.ev['episodes']} --seconds {seconds:g} --seed {self.cfg.seed}"
                              f"{' --pushes ' + pushes if pushes else ''} --json {path}")
-        stamp = ckpt.stat().st_mtime_ns  # an evaluation is reused only for the very file it evaluated
+        return self._cached(path, ckpt, lambda: evaluate(
+            ckpt, episodes=self.ev["episodes"], seconds=seconds, seed=self.cfg.seed, pushes=pushes, clips=clips,
+            fpc_truth=self.truth() if fpc else None, steps=self.ev["sampling_steps"], sampler=self.ev["sampler"],
+            execute=1))
+
+    def _cached(self, path: Path, ckpt: Path, compute) -> dict:
+        """An evaluation of ``ckpt`` stored at ``path``, reused only for the very file it evaluated."""
+        stamp = ckpt.stat().st_mtime_ns
         if path.exists():
             cached = json.loads(path.read_text())
             if cached.get("checkpoint_mtime_ns") == stamp:
                 return cached
-        r = evaluate(ckpt, episodes=self.ev["episodes"], seconds=seconds, seed=self.cfg.seed, pushes=pushes,
-                     clips=clips, fpc_truth=self.truth() if fpc else None, steps=self.ev["sampling_steps"],
-                     sampler=self.ev["sampler"], execute=1)
+        r = compute()
         r["checkpoint_mtime_ns"] = stamp
         tmp = path.with_suffix(".tmp")
         tmp.write_text(json.dumps(r, indent=2))
         tmp.replace(path)
         return r
+
+    def prompts(self) -> dict[str, str]:
+        from pdp.eval.prompts import read_prompts
+
+        p = self.cfg.text.get("prompts")
+        if isinstance(p, dict):
+            return {str(k): str(v) for k, v in p.items()}
+        if isinstance(p, str):
+            return read_prompts(p)
+        raise ReportError("[text] prompts must be a prompts file or a table {prompt = clip}")
+
+    def text_evaluation(self, ckpt: Path) -> dict:
+        from pdp.eval.prompts import evaluate_text
+
+        episodes, seconds = int(self.cfg.text.get("episodes", 10)), float(self.cfg.text.get("seconds", 6.0))
+        path = self.work / "evals" / f"{ckpt.stem}-prompts.json"
+        src = self.cfg.text.get("prompts")
+        self.commands.append(f"pdp eval --checkpoint {ckpt} --task text --episodes {episodes} --seconds {seconds:g} "
+                             f"--seed {self.cfg.seed}{' --prompts ' + src if isinstance(src, str) else ''} --json {path}")
+        return self._cached(path, ckpt, lambda: evaluate_text(
+            ckpt, self.prompts(), episodes=episodes, seconds=seconds, seed=self.cfg.seed,
+            steps=self.ev["sampling_steps"], sampler=self.ev["sampler"]))
 
     def truth(self) -> dict:
         """The ground-truth landings of the id push conditions (the push expert under collection noise)."""
@@ -242,6 +282,35 @@ class Report:
                             f"{_fmt(r['acc_mm'], 2)} |")
         return "\n".join(rows)
 
+    def text_to_motion(self) -> str:
+        """PDP vs MLP success per prompt, and PDP's confusion matrix (asked clip -> judged clip)."""
+        results = {label: self.text_evaluation(self.policy("text", kind)) for kind, label in
+                   (("mlp", "MLP"), ("diffusion", "PDP"))}
+        episodes, seconds = int(self.cfg.text.get("episodes", 10)), float(self.cfg.text.get("seconds", 6.0))
+        rows = [f"{episodes} episodes of {seconds:g} s per prompt, each from a random time of the walk clip; success = "
+                "no fall and the judge (nearest library clip under subsequence DTW of character-frame joint "
+                "positions) names the prompted clip. Prompts marked * are not among the training captions.", "",
+                "| Prompt | Clip | MLP success (%) ↑ | PDP success (%) ↑ | PDP falls (%) | PDP judged as |",
+                "|---|---|---|---|---|---|"]
+        from pdp.motion.library import MotionLibrary
+
+        lib = MotionLibrary.default()
+        pdp_r, mlp_r = results["PDP"]["prompts"], results["MLP"]["prompts"]
+        for prompt, r in pdp_r.items():
+            seen = prompt in lib.captions(r["clip"]) if r["clip"] in lib else False
+            judged = ", ".join(f"{c} {n}" for c, n in sorted(r["judged"].items(), key=lambda kv: -kv[1]))
+            rows.append(f"| {prompt}{'' if seen else ' *'} | {r['clip']} | "
+                        f"{_fmt(mlp_r.get(prompt, {}).get('success_rate'), pct=True)} | "
+                        f"{_fmt(r['success_rate'], pct=True)} | {_fmt(r['fall_rate'], pct=True)} | {judged} |")
+        rows.append(f"| **all** | | {_fmt(results['MLP']['success_rate'], pct=True)} | "
+                    f"{_fmt(results['PDP']['success_rate'], pct=True)} | | |")
+        conf = results["PDP"]["confusion"]
+        judged = sorted({j for row in conf.values() for j in row})
+        rows += ["", "PDP's confusion matrix (episodes; rows: the prompted clip, columns: what the judge saw):", "",
+                 "| prompted → judged | " + " | ".join(judged) + " |", "|---" * (len(judged) + 1) + "|"]
+        rows += [f"| {c} | " + " | ".join(str(row.get(j, 0)) for j in judged) + " |" for c, row in conf.items()]
+        return "\n".join(rows)
+
     def figure(self, path: Path) -> str:
         """Left-foot first landings after a 15 % push, one colour per direction, over the
         ground-truth distribution (the paper's Figure 5)."""
@@ -301,8 +370,8 @@ class Report:
             sections.append(("Noise level and action horizon (pushes)", self.ablation()))
         if t.get("tracking_clips"):
             sections.append(("Tracking: MLP vs PDP on library and held-out (mirrored) clips", self.tracking()))
-        if t.get("text_prompts"):
-            sections.append(("Text to motion", "Not run: no text-to-motion policy in this config yet."))
+        if self.cfg.text:
+            sections.append(("Text to motion: PDP vs MLP per prompt", self.text_to_motion()))
         if t.get("figure", True) and "push" in self.cfg.experts:
             sections.append(("Foot placement (the paper's Figure 5)", self.figure(self.out / "foot_contacts.png")))
         return self._write(sections, time.time() - start)

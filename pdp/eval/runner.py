@@ -209,7 +209,12 @@ def push_plan(kind: str | None, episodes: int, limit: np.ndarray, rng: np.random
 
 
 def run_episodes(actor, *, clips: list[str], episodes: int, seconds: float = 10.0, seed: int = 0,
-                 action_noise: float = 0.0, push_fraction: float = 0.0, pushes: str | None = None) -> list[Trajectory]:
+                 action_noise: float = 0.0, push_fraction: float = 0.0, pushes: str | None = None,
+                 progress: bool = False) -> list[Trajectory]:
+    """Roll ``actor`` out in ``episodes`` envs stepped together (MuJoCo on both cores, one
+    batched policy forward per step); ``progress`` shows a bar over the control steps."""
+    from tqdm import tqdm
+
     torch.set_num_threads(1)
     tables = build_tables(tuple(clips), 1.0 / 30.0, seconds)
     cfg = dataclasses.replace(actor.task, terminate_distance=np.inf, horizon_s=seconds)
@@ -226,7 +231,8 @@ def run_episodes(actor, *, clips: list[str], episodes: int, seconds: float = 10.
     plan = push_plan(pushes or ("random" if push_fraction > 0 else None), episodes, limit, rng, push_fraction)
     bodies, refs = [], []
     landings = _Touchdowns(episodes)
-    for step in range(int(limit.max())):
+    for step in tqdm(range(int(limit.max())), desc=f"{episodes} episodes", unit="step", disable=not progress,
+                     leave=False):
         for i in np.flatnonzero(plan.step == step):
             env = venv.envs[i]
             landings.start(i, env, step)
@@ -293,7 +299,8 @@ def score(trajectories: list[Trajectory], dt: float = 1.0 / 30.0) -> dict:
 
 def evaluate(path: str | Path, *, episodes: int = 100, seconds: float = 10.0, seed: int = 0,
              action_noise: float = 0.0, push_fraction: float = 0.0, pushes: str | None = None,
-             clips: list[str] | None = None, fpc_truth: dict | None = None, **predict_kwargs) -> dict:
+             clips: list[str] | None = None, fpc_truth: dict | None = None, progress: bool = False,
+             **predict_kwargs) -> dict:
     """Evaluate an expert or a policy; ``pushes`` "id" / "ood" for the perturbation task;
     ``fpc_truth`` (from ``ground_truth_touchdowns``) adds FPC for id pushes."""
     actor = load_actor(path, **predict_kwargs)
@@ -301,7 +308,7 @@ def evaluate(path: str | Path, *, episodes: int = 100, seconds: float = 10.0, se
         raise CheckpointError(f"{path}: a text policy; evaluate it with --task text (and --prompts FILE)")
     clips = list(clips or actor.clips)
     traj = run_episodes(actor, clips=clips, episodes=episodes, seconds=seconds, seed=seed,
-                        action_noise=action_noise, push_fraction=push_fraction, pushes=pushes)
+                        action_noise=action_noise, push_fraction=push_fraction, pushes=pushes, progress=progress)
     out = {**score(traj), "clips": clips, "action_noise": action_noise, "push_fraction": push_fraction,
            "pushes": pushes, "seed": seed, "checkpoint": str(path)}
     if fpc_truth is not None and pushes == "id":
