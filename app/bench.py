@@ -4,7 +4,9 @@ sessions keep real time together.
 One session, unpaced, on one core: ticks back to back (physics, observation, policy, scene
 update into a real viser scene) for ``seconds``; the real-time factor is simulated seconds per
 wall second. Load: ``sessions`` paced sessions in their threads at once, each drawing into the
-scene, for ``load_seconds``; each one's real-time factor over the whole run.
+scene, for ``load_seconds``; each one's real-time factor over the whole run. Prompt response
+(text policies): two characters from the same start and seed, one given a new prompt; how
+long until their poses part (mean root-relative body-position distance over a threshold).
 """
 
 from __future__ import annotations
@@ -42,8 +44,50 @@ def _session(server, checkpoint: str | None, name: str, store):
                    config=SessionConfig(fall_reset_s=0.5), view=view)
 
 
+def prompt_response(checkpoint: str, prompt: str, *, before_s: float = 2.0, after_s: float = 3.0,
+                    threshold_m: float = 0.05) -> dict:
+    """Simulated seconds from a prompt change until the prompted character's pose parts from an
+    unprompted twin's (same start, same sampling seed: identical until then)."""
+    import torch
+
+    from pdp.motion.library import MotionLibrary
+
+    from app.sim import PhysicsSim
+
+    torch.set_num_threads(1)
+    lib = MotionLibrary.default()
+    twins = [PhysicsSim(checkpoint, lib), PhysicsSim(checkpoint, lib)]
+    if not twins[0].uses_prompt:
+        raise ValueError(f"{checkpoint}: not a text policy; --prompt needs one")
+    before = twins[0].prompt
+
+    def gap() -> float:
+        a, b = (t.pose().body_pos for t in twins)
+        return float(np.linalg.norm((a - a[:1]) - (b - b[:1]), axis=-1).mean())
+
+    for _ in range(int(round(before_s / twins[0].dt))):
+        for t in twins:
+            t.step()
+    twins[0].set_prompt(before)  # both plan anew now (a new prompt drops the queued actions)
+    t0 = time.perf_counter()
+    twins[1].set_prompt(prompt)
+    embed_ms = 1e3 * (time.perf_counter() - t0)
+    response, gaps = None, []
+    for k in range(int(round(after_s / twins[0].dt))):
+        for t in twins:
+            t.step()
+        gaps.append(gap())
+        if response is None and gaps[-1] > threshold_m:
+            response = (k + 1) * twins[0].dt
+    fallen = [bool(t.pose().fallen) for t in twins]
+    for t in twins:
+        t.close()
+    return {"from": before, "prompt": prompt, "response_s": response, "threshold_m": threshold_m,
+            "embed_ms": embed_ms, "gap_end_m": gaps[-1], "fallen": fallen}
+
+
 def bench_sandbox(checkpoint: str | None, *, seconds: float = 10.0, sessions: int = 0,
-                  load_seconds: float = 60.0) -> dict:
+                  load_seconds: float = 60.0, prompts: list[str] | None = None) -> dict:
     import torch
 
     from app.recording import RecordingStore
@@ -81,6 +125,8 @@ def bench_sandbox(checkpoint: str | None, *, seconds: float = 10.0, sessions: in
                 g.stop()
             out["load"] = {"sessions": sessions, "seconds": wall, "real_time_factor": rtf,
                            "min_real_time_factor": float(np.min(rtf)), "load_during": os.getloadavg()[0]}
+        if prompts:
+            out["prompts"] = [prompt_response(checkpoint, p) for p in prompts]
     finally:
         server.stop()
     return out
@@ -98,4 +144,10 @@ def format_table(r: dict) -> str:
         lines += ["", f"| {load['sessions']} paced sessions for {load['seconds']:.0f} s | real-time factor |", "|---|---|"]
         lines += [f"| session {i} | {v:.3f} |" for i, v in enumerate(load["real_time_factor"])]
         lines += [f"| load average during | {load['load_during']:.2f} |"]
+    if "prompts" in r:
+        lines += ["", "| prompt change (from the default, 2 s in) | poses part after (s) | embedding (ms) | "
+                      "gap after 3 s (m) |", "|---|---|---|---|"]
+        lines += [f"| {p['from']!r} -> {p['prompt']!r} | "
+                  f"{'never' if p['response_s'] is None else format(p['response_s'], '.2f')} | {p['embed_ms']:.0f} | "
+                  f"{p['gap_end_m']:.3f} |" for p in r["prompts"]]
     return "\n".join(lines)

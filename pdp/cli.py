@@ -86,7 +86,7 @@ def cmd_bench_sandbox(args: argparse.Namespace) -> int:
     from app.bench import bench_sandbox, format_table
 
     result = bench_sandbox(args.checkpoint, seconds=args.seconds, sessions=args.sessions,
-                           load_seconds=args.load_seconds)
+                           load_seconds=args.load_seconds, prompts=args.prompt)
     print(format_table(result))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))
@@ -354,6 +354,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--seconds", type=float, default=10.0, help="wall time of the unpaced one-session run")
     b.add_argument("--sessions", type=int, default=0, help="then run this many paced sessions at once")
     b.add_argument("--load-seconds", type=float, default=60.0, help="for this long")
+    b.add_argument("--prompt", action="append", help="text policies: how soon this prompt changes the motion "
+                                                     "(repeatable)")
     b.add_argument("--json", help="write the measurements here")
     b.set_defaults(func=cmd_bench_sandbox)
     return p

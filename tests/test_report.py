@@ -44,7 +44,7 @@ def test_report_on_the_tiny_config_writes_every_table_and_the_figure(tmp_path):
         assert title in page, title
     for row in ("| noisy | clean |", "| C-VAE | 0.001 |", "| C-VAE | 1 |", "| MLP | – |", "| PDP | – |",
                 "| 0.1 | 2 |", "| PDP | mirrored (held out): walk:mirrored |", "pdp train --dataset",
-                "| someone throws a punch * | punch |", "| prompted → judged |", "--transition-fraction 0.25"):
+                "| someone throws a punch * | punch |", "| 32, 1 + 1 |", "| 48, 1 + 1 |", "| prompted → judged |", "--transition-fraction 0.25"):
         assert row in page, row
     assert (out / "foot_contacts.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     results = json.loads((out / "results.json").read_text())
@@ -53,7 +53,7 @@ def test_report_on_the_tiny_config_writes_every_table_and_the_figure(tmp_path):
     assert evals and all(np.isfinite(json.loads(e.read_text())["fpc_mm"]) for e in evals)
     # A second run reuses every artifact: nothing is trained again.
     policies = {p: p.stat().st_mtime for p in (work / "policies").glob("*.pt")}
-    assert len(policies) == 13  # 11 for pushes and tracking, MLP and PDP for text
+    assert len(policies) == 14  # 11 for pushes and tracking, a larger tracking net, MLP and PDP for text
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert r.returncode == 0 and {p: p.stat().st_mtime for p in policies} == policies
 

@@ -143,3 +143,15 @@ def test_a_text_checkpoint_takes_the_prompt_and_embeds_it_once(text_checkpoint, 
         assert s.snapshot()["time"] > 0.3
     finally:
         s.stop()
+
+
+def test_prompt_response_parts_twins_only_after_the_prompt(text_checkpoint):
+    from app.bench import prompt_response
+
+    r = prompt_response(str(text_checkpoint), "a person kicks", before_s=0.3, after_s=0.5, threshold_m=1e-6)
+    # Identical twins until the prompt (same start, same sampling seed), parted right after it.
+    assert r["from"] == "a person walks forward" and r["response_s"] is not None and r["response_s"] <= 0.1
+    same = prompt_response(str(text_checkpoint), "a person walks forward", before_s=0.3, after_s=0.5, threshold_m=1e-6)
+    assert same["response_s"] is None and same["gap_end_m"] < 1e-9
+    with pytest.raises(ValueError, match="not a text policy"):
+        prompt_response(str(EXPERT), "a person kicks")

@@ -143,13 +143,18 @@ class Report:
         return path
 
     def policy(self, task: str, kind: str = "diffusion", *, strategy: str = "noisy-clean", noise: float | None = None,
-               beta: float | None = None, horizon: int | None = None) -> Path:
+               beta: float | None = None, horizon: int | None = None, net: tuple[int, int, int] | None = None) -> Path:
         from pdp.policy.train import BCTrainer, TrainConfig
 
         data = self.dataset(task, strategy, noise)
-        name = _key(task, kind, strategy, n=self.noise if noise is None else noise, b=beta, h=horizon)
-        out = self.work / "policies" / f"{name}.pt"
         t = {**self.cfg.train, **(self.cfg.text.get("train", {}) if task == "text" else {}), "seed": self.cfg.seed}
+        if net is not None and tuple(net) == self.default_net():
+            net = None  # the shared network: the same policy as the other tables'
+        name = _key(task, kind, strategy, n=self.noise if noise is None else noise, b=beta, h=horizon,
+                    e=None if net is None else net[0], l=None if net is None else f"{net[1]}x{net[2]}")
+        out = self.work / "policies" / f"{name}.pt"
+        if net is not None:
+            t.update(emb=int(net[0]), encoder_layers=int(net[1]), decoder_layers=int(net[2]))
         if beta is not None:
             t["beta"] = beta
         if horizon is not None:
@@ -165,6 +170,14 @@ class Report:
             if trainer.step < cfg.steps:  # stopped (Ctrl-C / SIGTERM): saved; the next run resumes it
                 raise KeyboardInterrupt(f"{out} stopped at step {trainer.step} of {cfg.steps}")
         return out
+
+    def default_net(self) -> tuple[int, int, int]:
+        from pdp.policy.train import TrainConfig
+
+        d = TrainConfig(dataset="", out="")
+        t = self.cfg.train
+        return (int(t.get("emb", d.emb)), int(t.get("encoder_layers", d.encoder_layers)),
+                int(t.get("decoder_layers", d.decoder_layers)))
 
     def evaluation(self, ckpt: Path, *, pushes: str | None = None, clips: list[str] | None = None,
                    fpc: bool = False) -> dict:
@@ -282,6 +295,40 @@ class Report:
                             f"{_fmt(r['acc_mm'], 2)} |")
         return "\n".join(rows)
 
+    def network_sizes(self) -> str:
+        """Tracking policies of several sizes on the same data: what the smaller network costs."""
+        import csv
+
+        import torch
+
+        from pdp.policy.bench import _time
+        from pdp.policy.checkpoint import load_policy
+
+        rows = ["| Network (emb, encoder + decoder layers) | Parameters | Training samples/s (2 cores) | "
+                "Final training loss ↓ | ms per action (1 core, DDIM 3) ↓ | Success (%) ↑ | E_mpjpe ↓ | E_g-mpjpe ↓ |",
+                "|---|---|---|---|---|---|---|---|"]
+        threads = torch.get_num_threads()
+        for net in self.cfg.tables["network_sizes"]:
+            ckpt = self.policy("track", net=tuple(int(v) for v in net))
+            with ckpt.with_suffix(".csv").open() as f:
+                log = list(csv.DictReader(f))
+            batch = int(self.cfg.train.get("batch", 256))
+            steps, wall = float(log[-1]["step"]), _last_wall(ckpt.with_suffix(".csv"))
+            loss = float(np.mean([float(r["loss"]) for r in log[-10:]]))
+            model, _ = load_policy(ckpt)
+            cfg = model.net_cfg
+            obs = torch.zeros(1, cfg.obs_horizon, cfg.obs_dim)
+            torch.set_num_threads(1)
+            with torch.no_grad():
+                ms = 1e3 * _time(lambda: model.predict(obs, None, steps=self.ev["sampling_steps"],
+                                                       sampler=self.ev["sampler"]), 20) / cfg.action_horizon
+            torch.set_num_threads(threads)
+            r = self.evaluation(ckpt)
+            rows.append(f"| {net[0]}, {net[1]} + {net[2]} | {sum(p.numel() for p in model.parameters()) / 1e6:.2f} M | "
+                        f"{steps * batch / max(wall, 1e-9):,.0f} | {loss:.4f} | {ms:.2f} | "
+                        f"{_fmt(r['success_rate'], pct=True)} | {_fmt(r['mpjpe_mm'])} | {_fmt(r['g_mpjpe_mm'])} |")
+        return "\n".join(rows)
+
     def text_to_motion(self) -> str:
         """PDP vs MLP success per prompt, and PDP's confusion matrix (asked clip -> judged clip)."""
         results = {label: self.text_evaluation(self.policy("text", kind)) for kind, label in
@@ -370,6 +417,8 @@ class Report:
             sections.append(("Noise level and action horizon (pushes)", self.ablation()))
         if t.get("tracking_clips"):
             sections.append(("Tracking: MLP vs PDP on library and held-out (mirrored) clips", self.tracking()))
+        if t.get("network_sizes"):
+            sections.append(("Network size (tracking, the same data and steps)", self.network_sizes()))
         if self.cfg.text:
             sections.append(("Text to motion: PDP vs MLP per prompt", self.text_to_motion()))
         if t.get("figure", True) and "push" in self.cfg.experts:

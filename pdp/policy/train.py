@@ -216,6 +216,9 @@ class BCTrainer:
                     break
         finally:
             stop.restore()
+            if self.rank == 0 and losses and self.step % 50:  # the log ends where the training stopped
+                append_row(log, {"step": self.step, "loss": float(np.mean(losses[-50:])),
+                                 "lr": self.sched.get_last_lr()[0], "wall_s": round(time.perf_counter() - start, 2)})
             self.save()
             if bar is not None:
                 bar.close()
