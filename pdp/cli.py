@@ -96,13 +96,14 @@ def cmd_bench_sandbox(args: argparse.Namespace) -> int:
 def cmd_train_expert(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from pdp.expert.train import ExpertConfig, Trainer
+    from pdp.expert.train import ExpertConfig, Trainer, library_clip, reference_problems
     from pdp.expert.vecenv import PushConfig, TaskConfig
     from pdp.motion.library import MotionLibrary
 
     lib = MotionLibrary.default()
     for c in args.clips:
-        lib.get(c)  # a clear error for an unknown name
+        for problem in reference_problems(library_clip(c, lib)):  # also a clear error for an unknown name
+            print(f"pdp train-expert: warning: {problem}", file=sys.stderr)
     base = ExpertConfig()
     cfg = ExpertConfig(
         clips=tuple(args.clips), num_envs=args.envs, steps_per_iter=args.steps, total_samples=int(args.samples),

@@ -192,3 +192,14 @@ def test_warm_start_adds_the_push_flag_without_changing_the_actions(tmp_path):
     obs[:, -1] = 1.0  # the flag changes nothing until the expert learns to use it
     assert torch.allclose(pushed.model.act(obs), src.act(obs[:, :-1]), atol=1e-5)
     pushed.venv.close()
+
+
+def test_reference_problems_name_the_joints_the_character_cannot_follow():
+    from pdp.expert.train import library_clip, reference_problems
+
+    assert reference_problems(library_clip("walk")) == []
+    # dance_a's right arm windmills a full turn per cycle: past the shoulder's hinge ranges, and
+    # a 360 deg jump from the loop's last frame to its first.
+    problems = reference_problems(library_clip("dance_a"))
+    assert len(problems) == 2 and all("right_shoulder_x" in p for p in problems)
+    assert "joint ranges" in problems[0] and "360 deg" in problems[1]

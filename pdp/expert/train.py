@@ -88,6 +88,30 @@ def build_tables(clips: tuple[str, ...], dt: float, horizon_s: float) -> list[Re
     return [ReferenceTable.build(library_clip(c, lib), dt, horizon_s=horizon_s) for c in clips]
 
 
+def reference_problems(clip) -> list[str]:
+    """What in a clip's reference the character cannot follow: joint angles past the joint
+    ranges (the PD targets get clipped there) and a loop whose last frame's joint angles are not
+    its first's (a hinge that winds a full turn per cycle, e.g. a windmilling arm)."""
+    from pdp.character.humanoid import JOINT_NAMES
+    from pdp.sim.env import HumanoidEnv
+
+    lo, hi = HumanoidEnv().model.actuator_ctrlrange.T
+    q = clip.qpos[:, 7:]
+    out = (q < lo - 1e-3) | (q > hi + 1e-3)
+    problems = []
+    if out.any():
+        joints = ", ".join(JOINT_NAMES[k] for k in np.flatnonzero(out.any(axis=0)))
+        problems.append(f"{clip.name}: the reference leaves the joint ranges in {100 * out.any(axis=1).mean():.0f} % "
+                        f"of its frames ({joints}); the character cannot follow it there")
+    if clip.loop:
+        jump = np.abs(q[-1] - q[0])
+        if jump.max() > np.radians(30):
+            joints = ", ".join(JOINT_NAMES[k] for k in np.flatnonzero(jump > np.radians(30)))
+            problems.append(f"{clip.name}: the loop's joint angles jump by up to {np.degrees(jump.max()):.0f} deg from "
+                            f"its last frame to its first ({joints}); the reference jumps there every cycle")
+    return problems
+
+
 def build_model(cfg: ExpertConfig, obs_size: int) -> ppo.ActorCritic:
     return ppo.ActorCritic(obs_size, NUM_JOINTS, cfg.hidden, cfg.log_std_init, float(np.log(cfg.min_std)))
 
