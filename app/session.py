@@ -50,9 +50,10 @@ class ContactLog:
         self._down = {"left": False, "right": False}
         self.set_frame(np.zeros(3), 0.0, 0.0)
 
-    def set_frame(self, pelvis: np.ndarray, yaw: float, t: float) -> None:
-        """Start a new log in the frame of ``pelvis`` (world) facing ``yaw``, at time ``t``."""
-        self.origin, self.t0 = np.asarray(pelvis[:2], dtype=float), t
+    def set_frame(self, pelvis: np.ndarray, yaw: float, t: float, push: tuple[float, float] | None = None) -> None:
+        """Start a new log in the frame of ``pelvis`` (world) facing ``yaw``, at time ``t``;
+        ``push``: (direction from the facing (deg), fraction of body weight) of the push it follows."""
+        self.origin, self.t0, self.push = np.asarray(pelvis[:2], dtype=float), t, push
         c, s = np.cos(yaw), np.sin(yaw)
         self.rot = np.array([[c, s], [-s, c]])  # world xy -> frame xy
         self.clear()
@@ -116,6 +117,19 @@ class Session(PacedPlayer):
         sim.reset(clip if clip in sim.clips else None)
         return sim
 
+    def training_contacts(self) -> tuple[str, list[tuple[str, float, float, float]]] | None:
+        """The landings the checkpoint learnt from after the push condition nearest the last push
+        (a label and the points), when the checkpoint carries them (``pdp contacts``)."""
+        from pdp.eval.contacts import as_points, nearest_condition
+
+        carried = getattr(self.sim, "training_contacts", None)
+        if not carried or self.contacts.push is None:
+            return None
+        c = nearest_condition(carried, *self.contacts.push)
+        if c is None:
+            return None
+        return f"trained on: push {c['direction_deg']:g} deg, {100 * c['fraction']:g} %", as_points(c)
+
     @property
     def uses_prompt(self) -> bool:
         return self.sim.uses_prompt
@@ -132,7 +146,8 @@ class Session(PacedPlayer):
             direction = c.direction_deg + (np.degrees(yaw) if c.relative else 0.0)
             self.sim.push(push_force(direction, c.fraction), c.duration)
             self.pushes += 1
-            self.contacts.set_frame(self.pose.body_pos[0], yaw, self.pose.time)
+            relative = (direction - np.degrees(yaw)) % 360.0
+            self.contacts.set_frame(self.pose.body_pos[0], yaw, self.pose.time, push=(float(relative), c.fraction))
         elif isinstance(c, cmd.Reset):
             self._reset(c.clip)
         elif isinstance(c, cmd.Seek):

@@ -118,6 +118,9 @@ class PhysicsSim:
         self.checkpoint = str(checkpoint)
         self.name = Path(checkpoint).stem
         self.controller = load_controller(checkpoint)
+        from pdp.eval.contacts import read_contacts
+
+        self.training_contacts = read_contacts(checkpoint)  # landings after pushes it learnt from, if carried
         self.uses_prompt = bool(getattr(self.controller, "uses_prompt", False))
         self.clips = list(self.controller.clips)
         if self.uses_prompt:

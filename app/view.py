@@ -26,9 +26,18 @@ def _yaw_quat(yaw: float) -> tuple[float, float, float, float]:
     return (float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2)))
 
 
-def contact_figure(points: list[tuple[str, float, float, float]]) -> go.Figure:
-    """Touchdowns since the last push in the character frame at the push (x forward, y left)."""
+def contact_figure(points: list[tuple[str, float, float, float]],
+                   training: tuple[str, list[tuple[str, float, float, float]]] | None = None) -> go.Figure:
+    """Touchdowns since the last push in the character frame at the push (x forward, y left),
+    over the landings the checkpoint learnt from after the nearest push condition, if given."""
     fig = go.Figure()
+    if training is not None:
+        label, pts = training
+        for foot, color in FOOT_COLORS.items():
+            xs = [x for f, x, _, _ in pts if f == foot]
+            ys = [y for f, _, y, _ in pts if f == foot]
+            fig.add_trace(go.Scatter(x=[-y for y in ys], y=xs, mode="markers", name=f"{label} ({foot})",
+                                     marker={"color": color, "size": 12, "opacity": 0.18}))
     for foot, color in FOOT_COLORS.items():
         xs = [x for f, x, _, _ in points if f == foot]
         ys = [y for f, _, y, _ in points if f == foot]
@@ -203,7 +212,7 @@ class SessionView:
         w["prompt_info"].content = f"Current prompt: **{shown}**{uses}{error}"
         if s.contacts.version != self._plot_version:
             self._plot_version = s.contacts.version
-            w["plot"].figure = contact_figure(s.contacts.points)
+            w["plot"].figure = contact_figure(s.contacts.points, s.training_contacts())
         recording = s.recorder is not None
         w["record"].label = "Stop recording" if recording else "Start recording"
         w["record_info"].content = (f"Recording: {s.recorder.steps} steps" if recording else

@@ -196,6 +196,16 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_contacts(args: argparse.Namespace) -> int:
+    from pdp.eval.contacts import attach_contacts
+
+    c = attach_contacts(args.checkpoint, episodes=args.episodes)
+    n = sum(len(k["points"]) for k in c["conditions"])
+    print(f"{args.checkpoint}: carries {n} landings over {len(c['conditions'])} push conditions of {c['source']} "
+          f"(noise {c['noise']:g}, {c['episodes']} episodes)")
+    return 0
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from pdp.eval.report import Report, ReportConfig
 
@@ -330,6 +340,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", metavar="OUT")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_eval)
+
+    s = sub.add_parser("contacts", help="store the foot landings after pushes a push checkpoint learnt from "
+                                        "in it (the sandbox overlays them on its contact plot)")
+    s.add_argument("checkpoint", help="a push expert, or a policy trained on a push expert's data")
+    s.add_argument("--episodes", type=int, default=64, help="pushed episodes of the expert (8 conditions)")
+    s.set_defaults(func=cmd_contacts)
 
     s = sub.add_parser("report", help="run the experiments a config lists; write markdown tables and figures")
     s.add_argument("--config", required=True, help="TOML report config (see configs/)")

@@ -155,3 +155,36 @@ def test_prompt_response_parts_twins_only_after_the_prompt(text_checkpoint):
     assert same["response_s"] is None and same["gap_end_m"] < 1e-9
     with pytest.raises(ValueError, match="not a text policy"):
         prompt_response(str(EXPERT), "a person kicks")
+
+
+def test_a_push_checkpoint_carries_its_training_landings_and_the_plot_overlays_them(tmp_path):
+    import shutil
+
+    import torch
+
+    from app.view import contact_figure
+    from pdp.eval.contacts import attach_contacts, nearest_condition, read_contacts
+    from pdp.expert.checkpoint import CheckpointError
+
+    push = tmp_path / "push.pt"
+    shutil.copy(ROOT / "checkpoints" / "experts" / "push.pt", push)
+    carried = attach_contacts(push, episodes=8)  # one episode per condition
+    assert len(carried["conditions"]) == 8 and carried["source"] == str(push)
+    assert any(c["points"] for c in carried["conditions"])
+    assert read_contacts(push) == carried and torch.load(push, weights_only=True)["format"] == "pdp-expert"
+    assert nearest_condition(carried, 85.0, 0.14)["direction_deg"] == 90.0
+    assert nearest_condition(carried, 350.0, 0.08) == carried["conditions"][0]  # front, 7.5 %
+    with pytest.raises(CheckpointError, match="without pushes"):
+        attach_contacts(shutil.copy(EXPERT, tmp_path / "walk.pt"))
+
+    s = Session("c", MotionLibrary.default(), checkpoint_names([str(push)]), RecordingStore(tmp_path))
+    try:
+        assert s.training_contacts() is None  # no push yet
+        s.commands.put(cmd.Push(direction_deg=180.0, fraction=0.15, duration=0.3, relative=True))
+        _run(s, 2)
+        label, pts = s.training_contacts()
+        assert "180 deg, 15 %" in label and len(pts) == len(nearest_condition(carried, 180.0, 0.15)["points"])
+        fig = contact_figure(s.contacts.points, s.training_contacts())
+        assert len(fig.data) == 5 and "trained on" in fig.data[0].name  # 2 carried + 2 feet + pelvis
+    finally:
+        s.stop()
