@@ -121,6 +121,7 @@ class Session(PacedPlayer):
         """The landings the checkpoint learnt from after the push condition nearest the last push
         (a label and the points), when the checkpoint carries them (``pdp contacts``)."""
         from pdp.eval.contacts import as_points, nearest_condition
+        from pdp.eval.runner import PUSH_DURATION
 
         carried = getattr(self.sim, "training_contacts", None)
         if not carried or self.contacts.push is None:
@@ -128,7 +129,8 @@ class Session(PacedPlayer):
         c = nearest_condition(carried, *self.contacts.push)
         if c is None:
             return None
-        return f"trained on: push {c['direction_deg']:g} deg, {100 * c['fraction']:g} %", as_points(c)
+        return (f"trained on: push {c['direction_deg']:g} deg, {100 * c['fraction']:g} % for {PUSH_DURATION:g} s",
+                as_points(c))
 
     @property
     def uses_prompt(self) -> bool:

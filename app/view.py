@@ -47,8 +47,8 @@ def contact_figure(points: list[tuple[str, float, float, float]],
     fig.add_trace(go.Scatter(x=[0], y=[0], mode="markers", name="pelvis at the push",
                              marker={"color": "black", "symbol": "x", "size": 8}))
     fig.update_layout(margin={"l": 30, "r": 10, "t": 10, "b": 30}, height=260, showlegend=True,
-                      legend={"orientation": "h", "y": -0.2}, xaxis={"title": "right (m)", "range": [-1.5, 1.5]},
-                      yaxis={"title": "forward (m)", "range": [-1.5, 1.5], "scaleanchor": "x"})
+                      legend={"orientation": "h", "y": -0.2}, xaxis={"title": "right (m)", "range": [-1.75, 1.75]},
+                      yaxis={"title": "forward (m)", "range": [-1.0, 2.5], "scaleanchor": "x"})
     return fig
 
 
