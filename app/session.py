@@ -132,6 +132,13 @@ class Session(PacedPlayer):
         return (f"trained on: push {c['direction_deg']:g} deg, {100 * c['fraction']:g} % for {PUSH_DURATION:g} s",
                 as_points(c))
 
+    def prompt_suggestions(self, fallback: list[str]) -> list[str]:
+        """A text policy's own captions (what it was trained on), else ``fallback``."""
+        if not self.sim.uses_prompt:
+            return list(fallback)
+        captions = getattr(self.sim.controller, "captions", {})
+        return [c for clip in self.sim.controller.clips for c in captions.get(clip, [])] or list(fallback)
+
     @property
     def uses_prompt(self) -> bool:
         return self.sim.uses_prompt

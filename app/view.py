@@ -206,6 +206,10 @@ class SessionView:
         w["timeline"].value = round(min(s.pose.clip_time, w["timeline"].max), 2)
         if "checkpoint" in w and w["checkpoint"].value != s.checkpoint:
             w["checkpoint"].value = s.checkpoint
+        if "suggest" in w:
+            options = ("(pick one)", *s.prompt_suggestions(self.captions))
+            if tuple(w["suggest"].options) != options:  # another checkpoint: its own captions
+                w["suggest"].options = options
         shown = s.prompt_in_effect or "(none)"
         uses = "" if s.uses_prompt else " — this checkpoint does not take prompts (it is recorded)"
         error = f"  \nNot applied: {self.prompt_error}" if self.prompt_error else ""

@@ -67,6 +67,7 @@ def _run(s: Session, ticks: int) -> None:
 
 
 def test_a_push_reaches_the_physics_and_the_recording(session, tmp_path):
+    assert session.prompt_suggestions(["a person dances"]) == ["a person dances"]  # not a text policy
     session.commands.put(cmd.Record(True))
     session.commands.put(cmd.Prompt("a person walks"))
     _run(session, 10)
@@ -134,6 +135,8 @@ def test_a_text_checkpoint_takes_the_prompt_and_embeds_it_once(text_checkpoint, 
     try:
         assert s.uses_prompt and s.snapshot()["prompt"] == "a person walks forward"  # the caption it starts with
         assert not s.sim.has_reference
+        # The panel suggests what the policy was trained on (its data's captions), not the library's.
+        assert s.prompt_suggestions(["a person does a backflip"]) == MotionLibrary.default().captions("walk")
         s.commands.put(cmd.Prompt("a person dances"))
         _run(s, 5)
         assert s.sim.controller.prompt == "a person dances" and s.snapshot()["prompt"] == "a person dances"
