@@ -205,6 +205,9 @@ def test_character_frame_observations_ignore_where_the_character_stands_and_face
         a, b = O.observation(task, rows), O.observation(task, moved)
         assert a.shape == (4, O.OBSERVATION_SIZE[task])
         assert np.allclose(a, b, atol=1e-4), task
+    # The text policy sees how high the body is above the floor (no reference tells it).
+    lifted = _turned(rows, 0.0, np.array([0.0, 0.0, 0.1]))
+    assert not np.allclose(O.observation("text", lifted), O.observation("text", rows), atol=1e-3)
     # The perturbation space is in world axes: turning changes it, moving on the ground does not.
     p = O.observation("push", rows)
     assert p.shape == (4, O.OBSERVATION_SIZE["push"]) and np.allclose(p[:, -1], rows["push_flag"])

@@ -10,7 +10,8 @@ and returns (N, D) float32. Rotations are the first two columns of the rotation 
 - tracking: in the character frame (origin at the pelvis, x along its heading, z up): the
   differences to the reference's next frame (positions, rotations, velocities) and the
   reference itself (positions, rotations).
-- text: character-frame body positions, rotations, linear and angular velocities.
+- text: character-frame body positions (from the pelvis' ground point, so with its height), rotations,
+  linear and angular velocities.
 """
 
 from __future__ import annotations
@@ -55,6 +56,8 @@ def _local_rot(quat: np.ndarray, heading: np.ndarray) -> np.ndarray:
 
 def text_observation(rows: dict[str, np.ndarray]) -> np.ndarray:
     heading, origin = _character_frame(rows)
+    origin = origin.copy()
+    origin[..., 2] = 0.0  # from the pelvis' ground point: the body's height above the floor is seen
     parts = [
         _local_vec(rows["body_pos"] - origin, heading),
         _rot6d(_local_rot(rows["body_quat"], heading)),
