@@ -76,3 +76,27 @@ def test_a_text_section_needs_its_experts_and_known_keys(tmp_path):
     bad.write_text('[experts]\ntext = ["w.pt"]\n[text]\nprompt = "x"\n')
     with pytest.raises(ReportError, match="prompt"):
         ReportConfig.load(bad)
+
+
+def test_a_changed_config_recollects_and_retrains_instead_of_reusing_stale_artifacts(tmp_path):
+    from pdp.data.dataset import Dataset
+    from pdp.eval.report import Report, ReportConfig
+
+    def report(episodes: int, steps: int) -> Report:
+        cfg = ReportConfig(work=str(tmp_path / "work"), experts={"track": [str(ROOT / "checkpoints/experts/walk.pt")]},
+                           collect={"episodes": episodes, "episode_seconds": 0.5, "num_envs": 2},
+                           train={"steps": steps, "emb": 16, "encoder_layers": 1, "decoder_layers": 1, "batch": 8,
+                                  "threads": 1})
+        return Report(cfg, tmp_path / "out")
+
+    first = report(2, 2).policy("track")
+    stamp = first.stat().st_mtime_ns
+    assert report(2, 2).policy("track").stat().st_mtime_ns == stamp  # same settings: reused
+    again = report(3, 2).policy("track")  # more episodes: new data, so a new policy
+    assert Dataset(tmp_path / "work/data/track-noisy-clean-n0.1.zarr").num_episodes == 3
+    assert again.stat().st_mtime_ns != stamp
+    import torch
+
+    stamp = again.stat().st_mtime_ns
+    last = report(3, 4).policy("track")  # more steps: trained again
+    assert last.stat().st_mtime_ns != stamp and torch.load(last, weights_only=True)["train"]["step"] == 4

@@ -130,13 +130,16 @@ class Report:
                              f"--noise {noise:g} --episodes {c.get('episodes', 100)}"
                              + (f" --transition-fraction {c['transition_fraction']:g}" if c.get("transition_fraction") else "")
                              + f" --out {path}")
+        settings = json.dumps({"experts": self.experts(task), **c}, sort_keys=True)
+        if done.exists() and done.read_text() not in ("", settings):  # an empty stamp: an older report's
+            done.unlink()  # the config changed since this dataset was collected: collect it again
         if not done.exists():
             if path.exists():
                 import shutil
 
-                shutil.rmtree(path)  # an interrupted collection: start it again
+                shutil.rmtree(path)  # interrupted, or collected with other settings: start it again
             collect(self.experts(task), path, CollectConfig(**c), progress=self.progress)
-            done.touch()
+        done.write_text(settings)
         ds = Dataset(path)
         self.datasets[path.name] = {"rows": ds.num_steps, "episodes": ds.num_episodes, **{
             k: ds.meta.get(k) for k in ("strategy", "noise", "experts", "clips", "control_dt")}}
@@ -164,6 +167,13 @@ class Report:
                         for k, v in t.items())
         self.commands.append(f"pdp train --dataset {data} --policy {kind} --task {task}{extra} --out {out}")
         self.policies.add(out)
+        stamp = out.with_suffix(".settings.json")
+        settings = json.dumps({"dataset": data.name, "dataset_settings": data.with_suffix(".done").read_text(),
+                               **dataclasses.asdict(cfg)}, sort_keys=True)
+        if out.exists() and stamp.exists() and stamp.read_text() != settings:
+            out.unlink()  # trained on other data or settings: train it again
+            out.with_suffix(".csv").unlink(missing_ok=True)
+        stamp.write_text(settings)
         trainer = BCTrainer(cfg, resume=out.exists())
         if trainer.step < cfg.steps:
             trainer.run(progress=self.progress)
