@@ -145,8 +145,9 @@ class Session(PacedPlayer):
 
     @property
     def prompt_in_effect(self) -> str:
-        """The prompt typed, or, for a text policy before anyone typed, the one it uses."""
-        return self.prompt or (self.sim.prompt if self.sim.uses_prompt else "")
+        """A text policy's prompt (what was typed, or its walking caption before anyone typed and
+        after a one-shot prompt's action); for other checkpoints the prompt typed (recorded only)."""
+        return self.sim.prompt if self.sim.uses_prompt else self.prompt
 
     # ----------------------------------------------------------------------------- commands
     def apply(self, c) -> None:
@@ -266,6 +267,7 @@ class Session(PacedPlayer):
             "stage_ms": dict(self.stage_ms), "control_hz": 1.0 / self.sim.dt, "steps": self.steps,
             "pushing": bool(np.any(p.push_force)), "push_force": p.push_force.tolist(), "pushes": self.pushes,
             "resets": self.resets, "fallen": p.fallen, "prompt": self.prompt_in_effect, "uses_prompt": self.uses_prompt,
+            "prompt_taken_as": self.sim.prompt_taken_as,
             "recording": self.recorder is not None, "recorded_steps": self.recorder.steps if self.recorder else 0,
             "last_recording": self.last_recording,
             "qpos": p.qpos.tolist(), "reference_qpos": p.ref_qpos.tolist(), "body_names": list(BODY_NAMES),

@@ -60,6 +60,7 @@ class KinematicSim:
     physics = False
     uses_prompt = False
     has_reference = True
+    prompt_taken_as = ""
 
     def __init__(self, library: MotionLibrary, clip: str = "walk") -> None:
         self.library = library
@@ -134,6 +135,7 @@ class PhysicsSim:
         task = dataclasses.replace(self.controller.task, terminate_distance=np.inf, horizon_s=SESSION_SECONDS)
         self.tables = [ReferenceTable.build(library.get(c), CONTROL_DT, horizon_s=SESSION_SECONDS) for c in self.clips]
         self.library = library
+        self._one_shot_steps: int | None = None  # steps left of a one-shot clip's prompt
         self.venv = VecTrackingEnv(self.tables, 1, config=task, threads=1)
         self.venv.observe_after_step = False  # the controller observes before its next action
         self.env = self.venv.envs[0]
@@ -156,21 +158,33 @@ class PhysicsSim:
         self.venv.next_push[:] = np.inf
         prompt = self.prompt
         self.controller.reset(1, 0)
-        if self.uses_prompt:
-            self.controller.set_prompt(prompt)
+        self.set_prompt(prompt)
         self._action = self.venv._ref("qpos")[0, 7:].copy()
 
     def push(self, force: np.ndarray, duration: float) -> None:
         self.env.push(np.asarray(force, dtype=float), duration)
 
     def set_prompt(self, text: str) -> None:
-        """A text policy's prompt (embedded once per distinct prompt); others ignore it."""
+        """A text policy's prompt (embedded once per distinct prompt); others ignore it. A prompt
+        for a one-shot clip (a kick) lasts the clip's length plus ONE_SHOT_MARGIN_S, as in the
+        evaluation; then the policy's first clip's caption (walking) takes over again."""
         if self.uses_prompt:
             self.controller.set_prompt(text)
+            self._one_shot_steps = None
+            clip = self.controller.caption_for(self.controller.prompt)[0]
+            if clip in self.library and not self.library.get(clip).loop:
+                from pdp.eval.prompts import ONE_SHOT_MARGIN_S
+
+                self._one_shot_steps = int(round((self.library.get(clip).duration + ONE_SHOT_MARGIN_S) / self.dt))
 
     @property
     def prompt(self) -> str:
         return getattr(self.controller, "prompt", "")
+
+    @property
+    def prompt_taken_as(self) -> str:
+        """The training caption that conditions a text policy for the prompt ("" for others)."""
+        return getattr(self.controller, "taken_as", "") if self.uses_prompt else ""
 
     def push_force(self) -> np.ndarray:
         """The horizontal force (N) the next step applies to the pelvis."""
@@ -188,8 +202,11 @@ class PhysicsSim:
         if result.terminated[0] or result.truncated[0]:  # a clip that plays once ended: it started again
             prompt = self.prompt
             self.controller.reset(1, 0)
-            if self.uses_prompt:
-                self.controller.set_prompt(prompt)
+            self.set_prompt(prompt)
+        elif self._one_shot_steps is not None:
+            self._one_shot_steps -= 1
+            if self._one_shot_steps <= 0:  # the kick is done: walk on
+                self.set_prompt("")
         t3 = time.perf_counter()
         return {"observation": 1e3 * (t1 - t0), "policy": 1e3 * (t2 - t1), "physics": 1e3 * (t3 - t2)}
 

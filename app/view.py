@@ -213,7 +213,9 @@ class SessionView:
         shown = s.prompt_in_effect or "(none)"
         uses = "" if s.uses_prompt else " — this checkpoint does not take prompts (it is recorded)"
         error = f"  \nNot applied: {self.prompt_error}" if self.prompt_error else ""
-        w["prompt_info"].content = f"Current prompt: **{shown}**{uses}{error}"
+        taken = s.sim.prompt_taken_as
+        heard = f" — taken as its nearest training caption: **{taken}**" if taken and taken != shown else ""
+        w["prompt_info"].content = f"Current prompt: **{shown}**{heard}{uses}{error}"
         if s.contacts.version != self._plot_version:
             self._plot_version = s.contacts.version
             w["plot"].figure = contact_figure(s.contacts.points, s.training_contacts())

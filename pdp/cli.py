@@ -109,7 +109,8 @@ def cmd_train_expert(args: argparse.Namespace) -> int:
         clips=tuple(args.clips), num_envs=args.envs, steps_per_iter=args.steps, total_samples=int(args.samples),
         min_std=args.min_std, seed=args.seed, threads=args.threads, checkpoint_every_s=args.checkpoint_every,
         ppo=dataclasses.replace(base.ppo, epochs=args.epochs, minibatch=args.minibatch),
-        task=TaskConfig(push=PushConfig(enabled=args.push)),
+        task=TaskConfig(push=PushConfig(enabled=args.push), entry_clips=tuple(args.entry_from),
+                        entry_fraction=args.entry_fraction if args.entry_from else 0.0),
     )
     trainer = Trainer(cfg, args.out, resume=args.resume, init=args.init)
     row = trainer.run(max_seconds=args.max_minutes * 60 if args.max_minutes else None, progress=not args.quiet)
@@ -173,12 +174,15 @@ def cmd_eval(args: argparse.Namespace) -> int:
         try:
             prompts = read_prompts(args.prompts) if args.prompts else None
             r = evaluate_text(args.checkpoint, prompts, episodes=args.episodes, seconds=args.seconds, seed=args.seed,
-                              steps=args.sampling_steps, sampler=args.sampler, progress=not args.quiet)
+                              steps=args.sampling_steps, sampler=args.sampler, progress=not args.quiet,
+                              snap_prompts=not args.free_text)
         except ValueError as e:
             print(f"pdp eval: error: {e}", file=sys.stderr)
             return 2
         for prompt, v in r["prompts"].items():
-            print(f"{100 * v['success_rate']:5.1f} %  {prompt!r} ({v['clip']}): judged {v['judged']}")
+            heard = "" if v["taken_as"] == prompt else f" as {v['taken_as']!r}"
+            print(f"{100 * v['success_rate']:5.1f} %  {prompt!r}{heard} ({v['clip']}, {v['seconds']:.1f} s, "
+                  f"{100 * v['fall_rate']:.0f} % falls): judged {v['judged']}")
         print(f"{args.checkpoint}: text-to-motion success {100 * r['success_rate']:.1f} % "
               f"({r['episodes_per_prompt']} episodes per prompt)")
         if args.json:
@@ -267,6 +271,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--minibatch", type=int, default=1024, help="PPO minibatch size")
     s.add_argument("--min-std", type=float, default=0.2, help="floor of the exploration noise (action units)")
     s.add_argument("--push", action="store_true", help="random pelvis pushes (the perturbation expert)")
+    s.add_argument("--entry-from", nargs="+", default=[], metavar="CLIP",
+                   help="start --entry-fraction of the episodes in poses of these clips (a one-shot clip's reference "
+                        "then starts at its beginning): the expert learns to enter its motion from theirs")
+    s.add_argument("--entry-fraction", type=float, default=0.3)
     s.add_argument("--threads", type=int, default=2, help="threads stepping the envs")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--checkpoint-every", type=float, default=180.0, help="seconds between checkpoints")
@@ -310,10 +318,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="checkpoint file (.pt)")
     s.add_argument("--resume", action="store_true")
     s.add_argument("--obs-horizon", type=int, default=4)
-    s.add_argument("--action-horizon", type=int, help="default: 1 (track, push), 12 (text)")
-    s.add_argument("--emb", type=int, default=256)
+    s.add_argument("--action-horizon", type=int, default=1, help="actions per plan (the paper: 12 for text)")
+    s.add_argument("--emb", type=int, default=128)
     s.add_argument("--encoder-layers", type=int, default=2)
-    s.add_argument("--decoder-layers", type=int, default=4)
+    s.add_argument("--decoder-layers", type=int, default=2)
     s.add_argument("--batch", type=int, default=256)
     s.add_argument("--steps", type=int, default=20000)
     s.add_argument("--lr", type=float, default=1e-4)
@@ -332,6 +340,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--episodes", type=int, default=100, help="episodes (text: per prompt)")
     s.add_argument("--prompts", help="text task: JSON {prompt: clip} or lines 'clip<TAB>prompt' "
                                      "(default: one caption per clip of the policy)")
+    s.add_argument("--free-text", action="store_true",
+                   help="text task: condition on each prompt's own embedding, not its nearest training caption's")
     s.add_argument("--seconds", type=float, default=10.0, help="episode length for cyclic clips")
     s.add_argument("--pushes", default="ood", choices=("id", "ood"), help="push set of the push task")
     s.add_argument("--sampler", default="ddim", choices=("ddim", "ddpm"))

@@ -50,14 +50,16 @@ def motion_table(dst: str, results: list[dict]) -> str:
 def text_table(dst: str, results: list[dict]) -> str:
     out = []
     for r in results:
-        out.append(f"""- Evaluated with `pdp eval --checkpoint {dst} --task text --episodes {r['episodes_per_prompt']} --seconds {r['seconds']:g} --prompts configs/prompts_text.txt` ({r['episodes_per_prompt']} episodes per prompt from random times of the walk clip; success: no fall and the judge names the prompted clip): {100 * r['success_rate']:.1f} % over all prompts
+        out.append(f"""- Evaluated with `pdp eval --checkpoint {dst} --task text --episodes {r['episodes_per_prompt']} --seconds {r['seconds']:g} --prompts configs/prompts_text.txt` ({r['episodes_per_prompt']} episodes per prompt from random times of the walk clip, {r['seconds']:g} s or a one-shot clip's length plus 1 s; success: no fall and the judge names the prompted clip; each prompt conditions the policy through its nearest training caption): {100 * r['success_rate']:.1f} % over all prompts
 
-| prompt | clip | success | falls | judged as |
-|---|---|---|---|---|
+| prompt | taken as | clip | seconds | success | falls | judged as |
+|---|---|---|---|---|---|---|
 """)
         for prompt, v in r["prompts"].items():
             judged = ", ".join(f"{c} {n}" for c, n in sorted(v["judged"].items(), key=lambda kv: -kv[1]))
-            out.append(f"| {prompt} | {v['clip']} | {100 * v['success_rate']:.0f} % | {100 * v['fall_rate']:.0f} % | {judged} |\n")
+            taken = v.get("taken_as", prompt)
+            out.append(f"| {prompt} | {'=' if taken == prompt else taken} | {v['clip']} | {v.get('seconds', r['seconds']):.1f} | "
+                       f"{100 * v['success_rate']:.0f} % | {100 * v['fall_rate']:.0f} % | {judged} |\n")
     return "".join(out)
 
 

@@ -125,7 +125,8 @@ def test_recovery_episodes_start_off_the_reference(tmp_path, tiny_expert):
 
 
 def test_transition_episodes_start_from_another_clips_pose(tmp_path, tiny_expert):
-    from pdp.data.collect import CollectConfig, _yaw, collect
+    from pdp.data.collect import CollectConfig, collect
+    from pdp.expert.vecenv import ENTRY_STEPS, yaw_angle
     from pdp.expert.train import ExpertConfig, Trainer, build_tables
 
     punch = tmp_path / "punch"
@@ -136,15 +137,23 @@ def test_transition_episodes_start_from_another_clips_pose(tmp_path, tiny_expert
     collect([tiny_expert, punch / "expert.pt"], tmp_path / "t.zarr", cfg, progress=False)
     ds = Dataset(tmp_path / "t.zarr")
     assert np.all(ds.episode_kind == 2) and np.all(ds.episode_ends - ds.episode_starts == 6)
-    d = ds.load(["qpos", "ref_qpos"])
+    d = ds.load(["qpos", "ref_qpos", "phase"])
     poses = np.concatenate([t.qpos for t in build_tables(["walk", "punch"], 1.0 / 30.0, 0.2)])
+    # The one-shot punch is entered from its beginning (the walk from any time of its cycle).
+    punch_id = ds.meta["clips"].index("punch")
+    punch_starts = ds.episode_starts[ds.episode_clip == punch_id]
+    assert len(punch_starts) == 3
+    from pdp.motion.library import MotionLibrary
+
+    punch_seconds = MotionLibrary.default().get("punch").duration
+    assert np.all(d["phase"][punch_starts] * punch_seconds < (ENTRY_STEPS + 1) / 30.0)
     for s in ds.episode_starts:
         # The joints are exactly a frame of one of the collection's clips...
         assert np.abs(poses[:, 7:] - d["qpos"][s, 7:]).max(axis=1).min() < 1e-6  # stored as float32
         # ...put over the expert's reference root, facing its way (one frame of motion apart).
         ref = d["ref_qpos"][s, 0]
         assert np.linalg.norm(d["qpos"][s, :2] - ref[:2]) < 0.1
-        assert abs(np.angle(np.exp(1j * (_yaw(d["qpos"][s, 3:7]) - _yaw(ref[3:7]))))) < np.radians(10)
+        assert abs(np.angle(np.exp(1j * (yaw_angle(d["qpos"][s, 3:7]) - yaw_angle(ref[3:7]))))) < np.radians(10)
     with pytest.raises(ValueError, match="transition_fraction"):
         CollectConfig(recovery_fraction=0.5, transition_fraction=0.6)
 

@@ -203,3 +203,26 @@ def test_reference_problems_name_the_joints_the_character_cannot_follow():
     problems = reference_problems(library_clip("dance_a"))
     assert len(problems) == 2 and all("right_shoulder_x" in p for p in problems)
     assert "joint ranges" in problems[0] and "360 deg" in problems[1]
+
+
+def test_entry_episodes_start_in_another_clips_pose_at_the_one_shot_clips_beginning(tmp_path):
+    from pdp.expert.train import build_tables
+    from pdp.expert.vecenv import ENTRY_STEPS, TaskConfig, VecTrackingEnv
+
+    walk = build_tables(("walk",), 1.0 / 30.0, 1.0)
+    cfg = TaskConfig(entry_clips=("walk",), entry_fraction=1.0)
+    venv = VecTrackingEnv(build_tables(("punch",), 1.0 / 30.0, 1.0), 6, config=cfg, threads=1, seed=3,
+                          entry_tables=walk)
+    assert np.all(venv.start < ENTRY_STEPS)  # the punch's reference starts at its beginning...
+    poses = walk[0].qpos[:, 7:]
+    for e in venv.envs:  # ...with the character in a walk pose (its joints are a walk frame)
+        assert np.abs(poses - e.data.qpos[7:]).max(axis=1).min() < 1e-9
+    plain = VecTrackingEnv(build_tables(("punch",), 1.0 / 30.0, 1.0), 32, threads=1, seed=3)
+    assert plain.start.max() >= ENTRY_STEPS  # without entries, starts anywhere in the clip
+    with pytest.raises(ValueError, match="entry_tables"):
+        VecTrackingEnv(walk, 2, config=cfg, threads=1)
+    with pytest.raises(ValueError, match="entry_clips"):
+        TaskConfig(entry_fraction=0.5)
+    # The run's config round-trips through a checkpoint's dict (lists back to tuples).
+    ecfg = ExpertConfig(clips=("punch",), task=cfg)
+    assert ExpertConfig.from_dict(ecfg.to_dict()) == ecfg

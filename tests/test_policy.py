@@ -260,8 +260,17 @@ def test_text_policy_rolls_out_per_prompt_and_embeds_each_prompt_once(tiny_datas
     assert actor.uses_prompt and actor.prompt == "a person walks"  # the first clip's caption by default
     actor.reset(1, 0)
     for _ in range(3):
-        actor.set_prompt("a person runs")
-    assert len(actor._embeddings) == 2  # the default prompt and "a person runs", each encoded once
+        actor.set_prompt("somebody is running fast")
+    # A paraphrase conditions the policy through its nearest training caption...
+    assert actor.taken_as == "a person runs" and actor.caption_for("a person strolls") == ("walk", "a person walks")
+    assert np.array_equal(actor.policy.text.numpy()[0], actor._encode("a person runs"))
+    # ...and every text is encoded once: the two captions and the two prompts.
+    assert len(actor._embeddings) == 4
+    free = load_actor(out, snap_prompts=False, steps=2, sampler="ddim")
+    free.reset(1, 0)
+    free.set_prompt("somebody is running fast")
+    assert free.taken_as == "somebody is running fast"
+    assert np.array_equal(free.policy.text.numpy()[0], free._encode("somebody is running fast"))
     r = evaluate_text(out, {"a person walks": "walk", "someone runs": "run"}, episodes=2, seconds=1.0, steps=2)
     assert set(r["prompts"]) == {"a person walks", "someone runs"}
     assert sum(sum(row.values()) for row in r["confusion"].values()) == 4

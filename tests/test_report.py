@@ -44,7 +44,7 @@ def test_report_on_the_tiny_config_writes_every_table_and_the_figure(tmp_path):
         assert title in page, title
     for row in ("| noisy | clean |", "| C-VAE | 0.001 |", "| C-VAE | 1 |", "| MLP | – |", "| PDP | – |",
                 "| 0.1 | 2 |", "| PDP | mirrored (held out): walk:mirrored |", "pdp train --dataset",
-                "| someone throws a punch * | punch |", "| 32, 1 + 1 |", "| 48, 1 + 1 |", "| prompted → judged |", "--transition-fraction 0.25"):
+                "| someone throws a punch * | someone throws punches in front of them | punch |", "| 32, 1 + 1 |", "| 48, 1 + 1 |", "| prompted → judged |", "--transition-fraction 0.25"):
         assert row in page, row
     assert (out / "foot_contacts.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     results = json.loads((out / "results.json").read_text())

@@ -140,10 +140,40 @@ def test_a_text_checkpoint_takes_the_prompt_and_embeds_it_once(text_checkpoint, 
         s.commands.put(cmd.Prompt("a person dances"))
         _run(s, 5)
         assert s.sim.controller.prompt == "a person dances" and s.snapshot()["prompt"] == "a person dances"
+        # The policy is conditioned on its nearest training caption, and the panel says which.
+        assert s.snapshot()["prompt_taken_as"] in MotionLibrary.default().captions("walk")
         embeddings = dict(s.sim.controller._embeddings)
         _run(s, 5)
         assert s.sim.controller._embeddings.keys() == embeddings.keys()  # not recomputed per step
         assert s.snapshot()["time"] > 0.3
+    finally:
+        s.stop()
+
+
+def test_a_one_shot_prompt_lasts_its_clip_then_walking_takes_over(tmp_path):
+    from pdp.data.collect import CollectConfig, collect
+    from pdp.eval.prompts import ONE_SHOT_MARGIN_S
+    from pdp.policy.train import BCTrainer, TrainConfig
+
+    collect([str(EXPERT), str(EXPERT.parent / "punch.pt")], tmp_path / "d.zarr",
+            CollectConfig(episodes=2, episode_seconds=0.5, num_envs=1), progress=False)
+    out = tmp_path / "text2.pt"
+    BCTrainer(TrainConfig(dataset=str(tmp_path / "d.zarr"), out=str(out), task="text", steps=2, batch=8, emb=32,
+                          encoder_layers=1, decoder_layers=1, threads=1)).run(progress=False)
+    lib = MotionLibrary.default()
+    s = Session("t", lib, checkpoint_names([str(out)]), RecordingStore(tmp_path))
+    try:
+        s.commands.put(cmd.Prompt("a person punches"))
+        _run(s, 1)
+        assert s.snapshot()["prompt"] == "a person punches"
+        lasts = int(round((lib.get("punch").duration + ONE_SHOT_MARGIN_S) * 30))
+        _run(s, lasts - 2)
+        assert s.snapshot()["prompt"] == "a person punches"
+        _run(s, 3)
+        assert s.snapshot()["prompt"] == "a person walks forward"  # the punch is done: walking again
+        s.commands.put(cmd.Prompt("a person walks"))  # a cyclic clip's prompt stays
+        _run(s, lasts + 5)
+        assert s.snapshot()["prompt"] == "a person walks"
     finally:
         s.stop()
 

@@ -24,7 +24,7 @@ import torch
 from pdp.data.dataset import LOOKAHEAD, DatasetWriter, Episode
 from pdp.expert.evaluate import load_expert
 from pdp.expert.train import build_tables
-from pdp.expert.vecenv import VecTrackingEnv
+from pdp.expert.vecenv import ENTRY_STEPS, VecTrackingEnv, start_from_pose
 from pdp.motion.library import MotionLibrary
 from pdp.motion.rotations import quat_mul, quat_to_mat
 
@@ -80,27 +80,6 @@ def _offset_root(env, rng, offset_m: float, yaw_deg: float) -> None:
     d.qvel[:3] = quat_to_mat(qz) @ d.qvel[:3]  # world linear velocity turns with the body
     import mujoco
 
-    mujoco.mj_forward(env.model, d)
-
-
-def _yaw(quat: np.ndarray) -> float:
-    m = quat_to_mat(quat)
-    return float(np.arctan2(m[1, 0], m[0, 0]))
-
-
-def _start_from_pose(env, qpos: np.ndarray, qvel: np.ndarray) -> None:
-    """Put the character in the pose ``qpos``/``qvel`` (another clip's), moved over the pelvis
-    the env stands at now and turned to face its way; the height is the pose's own."""
-    import mujoco
-
-    d = env.data
-    dyaw = _yaw(d.qpos[3:7]) - _yaw(qpos[3:7])
-    qz = np.array([np.cos(dyaw / 2), 0.0, 0.0, np.sin(dyaw / 2)])
-    q, v = qpos.copy(), qvel.copy()
-    q[:2] = d.qpos[:2]
-    q[3:7] = quat_mul(qz, qpos[3:7])
-    v[:3] = quat_to_mat(qz) @ qvel[:3]  # world linear velocity; the angular part is in the body frame
-    d.qpos[:], d.qvel[:] = q, v
     mujoco.mj_forward(env.model, d)
 
 
@@ -172,12 +151,17 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
     def begin(i: int) -> None:
         nonlocal started
         started += 1
-        venv.reset(np.eye(n, dtype=bool)[i])
-        venv.next_push[i] = np.inf if not ecfg.task.push.enabled else venv.next_push[i]
+        mask = np.eye(n, dtype=bool)[i]
+        venv.reset(mask)
         u = rng.uniform()
         kind[i] = 1 if u < cfg.recovery_fraction else 2 if u < cfg.recovery_fraction + cfg.transition_fraction else 0
         if kind[i] == 2 and not start_poses:
             kind[i] = 0
+        if kind[i] == 2 and not tables[venv.clip[i]].loop:
+            # A one-shot action is entered from its beginning, as when a prompt asks for it.
+            first = rng.integers(min(tables[venv.clip[i]].num_starts, ENTRY_STEPS), size=n)
+            venv.reset(mask, clip=venv.clip.copy(), start=first)
+        venv.next_push[i] = np.inf if not ecfg.task.push.enabled else venv.next_push[i]
         base = venv._max_steps[venv.clip[i]][venv.start[i]]
         seconds = {0: np.inf, 1: cfg.recovery_seconds, 2: cfg.transition_seconds}[int(kind[i])]
         limit[i] = min(base, int(round(seconds / venv.dt))) if kind[i] else base
@@ -186,7 +170,7 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
         elif kind[i] == 2:
             source = start_poses[int(rng.integers(len(start_poses)))]
             f = int(rng.integers(len(source.qpos) - 1))
-            _start_from_pose(venv.envs[i], source.qpos[f], source.qvel[f])
+            start_from_pose(venv.envs[i], source.qpos[f], source.qvel[f])
         venv.prev_com[i] = venv.envs[i].com()
 
     for i in range(n):

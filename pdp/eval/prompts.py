@@ -4,7 +4,9 @@ A prompt succeeds in an episode when the character does not fall (pelvis below 0
 judge (``pdp.eval.judge``: nearest library clip, with mirrors, under a time-warp-tolerant
 subsequence DTW on character-frame joint positions) names the clip the prompt asks for. Every
 episode starts at a random time of one cyclic clip of the policy's (walk, when it has it), so
-where the character starts does not give the answer away.
+where the character starts does not give the answer away; a one-shot clip's prompt (a kick) is
+judged over the clip's length plus a second. A prompt conditions the policy through the
+nearest of its training captions unless ``snap_prompts`` is off.
 """
 
 from __future__ import annotations
@@ -23,6 +25,10 @@ from pdp.expert.checkpoint import CheckpointError
 from pdp.expert.reference import ReferenceTable
 from pdp.expert.vecenv import VecTrackingEnv
 from pdp.motion.library import MotionLibrary
+
+
+ONE_SHOT_MARGIN_S = 1.0
+"""A one-shot clip's prompt is judged over the clip's length plus this (entering it from a walk)."""
 
 
 def read_prompts(path: str | Path) -> dict[str, str]:
@@ -55,11 +61,15 @@ def start_clip(clips: list[str], library: MotionLibrary) -> str:
 
 
 def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, episodes: int = 10,
-                  seconds: float = 6.0, seed: int = 0, progress: bool = False, **predict_kwargs) -> dict:
-    """Per prompt: success rate (no fall and recognised), what the judge saw; overall rate and
-    the confusion matrix (asked clip -> judged clip -> episodes)."""
+                  seconds: float = 6.0, seed: int = 0, progress: bool = False, snap_prompts: bool = True,
+                  **predict_kwargs) -> dict:
+    """Per prompt: success rate (no fall and recognised), what the judge saw, the training
+    caption the prompt was taken as (``snap_prompts``; else the prompt's own embedding
+    conditions the policy); overall rate and the confusion matrix (asked clip -> judged clip ->
+    episodes). A prompt for a one-shot clip (a kick) is judged over the clip's length plus
+    ONE_SHOT_MARGIN_S (at most ``seconds``): the action, entered from a walk, then done."""
     torch.set_num_threads(1)
-    actor = load_actor(path, **predict_kwargs)
+    actor = load_actor(path, snap_prompts=snap_prompts, **predict_kwargs)
     if not getattr(actor, "uses_prompt", False):
         raise CheckpointError(f"{path}: not a text policy; evaluate it with --task track or push")
     library = MotionLibrary.default()
@@ -70,10 +80,13 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
             raise ValueError(f"prompt {p!r} asks for clip {c!r}, which is not in the library")
     judge = Judge.from_library(library)
     table = ReferenceTable.build(library.get(start_clip(actor.clips, library)), 1.0 / 30.0, horizon_s=seconds + 1)
-    steps = int(round(seconds * 30))
+    def steps_for(clip: str) -> int:
+        c = library.get(clip)
+        return int(round(30 * (seconds if c.loop else min(seconds, c.duration + ONE_SHOT_MARGIN_S))))
+
     from tqdm import tqdm
 
-    bar = tqdm(total=steps * len(prompts), unit="step", desc=f"{len(prompts)} prompts x {episodes} episodes",
+    bar = tqdm(total=sum(steps_for(c) for c in prompts.values()), unit="step", desc=f"{len(prompts)} prompts x {episodes} episodes",
                disable=not progress, leave=False)
     per_prompt, confusion = {}, {}
     rng = np.random.default_rng(seed)
@@ -85,7 +98,7 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
         actor.reset(episodes, seed + k)
         actor.set_prompt(prompt)
         body, quat = [], []
-        for _ in range(steps):
+        for _ in range(steps_for(clip)):
             venv.step(actor.act(venv))
             bar.update(1)
             body.append(np.stack([e.data.xpos[e.ids.bodies] for e in venv.envs]))
@@ -96,11 +109,14 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
         judged = [judge.classify(motion_features(body[i], quat[i], 30.0)) for i in range(episodes)]
         ok = [(not f) and j == clip for f, j in zip(fell, judged)]
         per_prompt[prompt] = {"clip": clip, "success_rate": float(np.mean(ok)), "fall_rate": float(np.mean(fell)),
-                              "judged": {j: judged.count(j) for j in sorted(set(judged))}}
+                              "judged": {j: judged.count(j) for j in sorted(set(judged))},
+                              "seconds": steps_for(clip) / 30.0,
+                              "taken_as": actor.caption_for(prompt)[1] if snap_prompts else prompt}
         row = confusion.setdefault(clip, {})
         for j in judged:
             row[j] = row.get(j, 0) + 1
     bar.close()
     rates = [v["success_rate"] for v in per_prompt.values()]
     return {"success_rate": float(np.mean(rates)), "prompts": per_prompt, "confusion": confusion,
-            "episodes_per_prompt": episodes, "seconds": seconds, "seed": seed, "checkpoint": str(path)}
+            "episodes_per_prompt": episodes, "seconds": seconds, "snap_prompts": snap_prompts, "seed": seed,
+            "checkpoint": str(path)}

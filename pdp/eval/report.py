@@ -344,11 +344,13 @@ class Report:
         results = {label: self.text_evaluation(self.policy("text", kind)) for kind, label in
                    (("mlp", "MLP"), ("diffusion", "PDP"))}
         episodes, seconds = int(self.cfg.text.get("episodes", 10)), float(self.cfg.text.get("seconds", 6.0))
-        rows = [f"{episodes} episodes of {seconds:g} s per prompt, each from a random time of the walk clip; success = "
-                "no fall and the judge (nearest library clip under subsequence DTW of character-frame joint "
-                "positions) names the prompted clip. Prompts marked * are not among the training captions.", "",
-                "| Prompt | Clip | MLP success (%) ↑ | PDP success (%) ↑ | PDP falls (%) | PDP judged as |",
-                "|---|---|---|---|---|---|"]
+        rows = [f"{episodes} episodes of {seconds:g} s per prompt (a one-shot clip's prompt: the clip's length plus "
+                "1 s), each from a random time of the walk clip; success = no fall and the judge (nearest library "
+                "clip under subsequence DTW of character-frame joint positions) names the prompted clip. Prompts "
+                "marked * are not among the training captions; a prompt conditions the policies through its nearest "
+                "training caption (text-embedding cosine), shown as \"taken as\".", "",
+                "| Prompt | Taken as | Clip | MLP success (%) ↑ | PDP success (%) ↑ | PDP falls (%) | PDP judged as |",
+                "|---|---|---|---|---|---|---|"]
         from pdp.motion.library import MotionLibrary
 
         lib = MotionLibrary.default()
@@ -356,10 +358,11 @@ class Report:
         for prompt, r in pdp_r.items():
             seen = prompt in lib.captions(r["clip"]) if r["clip"] in lib else False
             judged = ", ".join(f"{c} {n}" for c, n in sorted(r["judged"].items(), key=lambda kv: -kv[1]))
-            rows.append(f"| {prompt}{'' if seen else ' *'} | {r['clip']} | "
+            taken = r.get("taken_as", prompt)
+            rows.append(f"| {prompt}{'' if seen else ' *'} | {'=' if taken == prompt else taken} | {r['clip']} | "
                         f"{_fmt(mlp_r.get(prompt, {}).get('success_rate'), pct=True)} | "
                         f"{_fmt(r['success_rate'], pct=True)} | {_fmt(r['fall_rate'], pct=True)} | {judged} |")
-        rows.append(f"| **all** | | {_fmt(results['MLP']['success_rate'], pct=True)} | "
+        rows.append(f"| **all** | | | {_fmt(results['MLP']['success_rate'], pct=True)} | "
                     f"{_fmt(results['PDP']['success_rate'], pct=True)} | | |")
         conf = results["PDP"]["confusion"]
         judged = sorted({j for row in conf.values() for j in row})

@@ -53,7 +53,7 @@ class PolicyActor:
     targets are turned into residuals around the reference. A text policy also takes a prompt
     (``set_prompt``), embedded once per distinct prompt with the checkpoint's text encoder."""
 
-    def __init__(self, path: str | Path, **predict_kwargs) -> None:
+    def __init__(self, path: str | Path, *, snap_prompts: bool = True, **predict_kwargs) -> None:
         from pdp.policy.checkpoint import load_policy
 
         self.model, ck = load_policy(path)
@@ -67,16 +67,19 @@ class PolicyActor:
         self.policy = None
         self.uses_prompt = self.task_name == "text"
         self.prompt, self._encoder, self._embeddings = "", None, {}
+        self.snap_prompts, self._caption_table = snap_prompts, None
         if self.uses_prompt:
             self.task = TaskConfig()
             self._encoder_info = ck["text_encoder"]
             self.prompt = self.default_prompt()
+            self.taken_as = self.prompt
+            """What conditions the policy: the training caption nearest to the prompt (or the prompt)."""
 
     def default_prompt(self) -> str:
         first = self.clips[0]
         return (self.captions.get(first) or [first.replace("_", " ")])[0]
 
-    def embed(self, prompt: str) -> np.ndarray:
+    def _encode(self, prompt: str) -> np.ndarray:
         from pdp.policy.text import check_encoder, text_encoder
 
         if self._encoder is None:
@@ -86,9 +89,28 @@ class PolicyActor:
             self._embeddings[prompt] = self._encoder.encode([prompt])[0]
         return self._embeddings[prompt]
 
+    def caption_for(self, prompt: str) -> tuple[str, str]:
+        """(clip, caption): the training caption whose text embedding is nearest (cosine) to the
+        prompt's. The prompt itself when it is one of them."""
+        if self._caption_table is None:
+            pairs = [(c, t) for c in self.clips for t in self.captions[c] or [c.replace("_", " ")]]
+            emb = np.stack([self._encode(t) for _, t in pairs])
+            self._caption_table = pairs, emb / np.linalg.norm(emb, axis=1, keepdims=True)
+        pairs, table = self._caption_table
+        e = self._encode(prompt)
+        return pairs[int(np.argmax(table @ (e / max(np.linalg.norm(e), 1e-12))))]
+
+    def embed(self, prompt: str) -> np.ndarray:
+        """The embedding the policy is conditioned on: with ``snap_prompts`` that of the nearest
+        training caption (the policy saw only those; a paraphrase's own embedding lies between
+        them, where it was never trained), else the prompt's own."""
+        return self._encode(self.caption_for(prompt)[1] if self.snap_prompts else prompt)
+
     def set_prompt(self, prompt: str) -> None:
         """Condition on ``prompt`` from the next step on ("" falls back to the first clip's caption)."""
         self.prompt = prompt or self.default_prompt()
+        if self.uses_prompt:
+            self.taken_as = self.caption_for(self.prompt)[1] if self.snap_prompts else self.prompt
         if self.policy is not None and self.uses_prompt:
             self.policy.set_text(self.embed(self.prompt))
 

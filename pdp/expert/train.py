@@ -67,6 +67,7 @@ class ExpertConfig:
         t["rewards"] = RewardWeights(**t["rewards"])
         p = dict(t["push"])
         t["push"] = PushConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in p.items()})
+        t["entry_clips"] = tuple(t.get("entry_clips", ()))
         d["task"] = TaskConfig(**t)
         d["clips"], d["hidden"] = tuple(d["clips"]), tuple(d["hidden"])
         return cls(**d)
@@ -125,7 +126,8 @@ class Trainer:
         self.out.mkdir(parents=True, exist_ok=True)
         torch.manual_seed(cfg.seed)
         self.venv = VecTrackingEnv(build_tables(cfg.clips, 1.0 / 30.0, cfg.task.horizon_s), cfg.num_envs,
-                                   config=cfg.task, threads=cfg.threads, seed=cfg.seed)
+                                   config=cfg.task, threads=cfg.threads, seed=cfg.seed,
+                                   entry_tables=build_tables(cfg.task.entry_clips, 1.0 / 30.0, 1.0))
         self.model = build_model(cfg, self.venv.obs_size)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.ppo.lr)
         self.generator = torch.Generator().manual_seed(cfg.seed)
@@ -153,7 +155,7 @@ class Trainer:
 
     def _load(self, path: Path) -> None:
         ck = load_checkpoint(path, expect="pdp-expert-run")
-        if ck["config"] != self.cfg.to_dict():
+        if ExpertConfig.from_dict(ck["config"]).to_dict() != self.cfg.to_dict():  # older runs: new fields default
             raise ValueError(f"{path}: the run was started with another configuration; use a new --out or the same flags")
         self.model.load_state_dict(ck["model"])
         self.optimizer.load_state_dict(ck["optimizer"])

@@ -16,6 +16,7 @@ import numpy as np
 from pdp.character import TOTAL_MASS
 from pdp.expert.reference import ReferenceTable
 from pdp.expert import task
+from pdp.motion.rotations import quat_mul, quat_to_mat
 from pdp.sim.env import GRAVITY, EnvConfig, HumanoidEnv
 
 
@@ -42,6 +43,43 @@ class TaskConfig:
     """End an episode when any body is this far (m) from its reference."""
     rewards: task.RewardWeights = task.RewardWeights()
     push: PushConfig = PushConfig()
+    entry_clips: tuple[str, ...] = ()
+    """Clips whose poses start ``entry_fraction`` of the episodes: the character, in a pose of
+    one of them (any frame, with its velocities), enters this expert's motion, as a text policy
+    does when the prompt changes; a one-shot clip's reference then starts at its beginning."""
+    entry_fraction: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.entry_fraction <= 1:
+            raise ValueError(f"entry_fraction must be in [0, 1], got {self.entry_fraction}")
+        if self.entry_fraction > 0 and not self.entry_clips:
+            raise ValueError("entry_fraction > 0 needs entry_clips to take the start poses from")
+
+
+ENTRY_STEPS = 8
+"""Episodes entering a one-shot clip start its reference within its first 8 steps."""
+
+
+def yaw_angle(quat: np.ndarray) -> float:
+    """Heading (rad about z) of a wxyz quaternion."""
+    m = quat_to_mat(quat)
+    return float(np.arctan2(m[1, 0], m[0, 0]))
+
+
+def start_from_pose(env: HumanoidEnv, qpos: np.ndarray, qvel: np.ndarray) -> None:
+    """Put the character in the pose ``qpos``/``qvel`` (another clip's), moved over the pelvis
+    the env stands at now and turned to face its way; the height is the pose's own."""
+    import mujoco
+
+    d = env.data
+    dyaw = yaw_angle(d.qpos[3:7]) - yaw_angle(qpos[3:7])
+    qz = np.array([np.cos(dyaw / 2), 0.0, 0.0, np.sin(dyaw / 2)])
+    q, v = qpos.copy(), qvel.copy()
+    q[:2] = d.qpos[:2]
+    q[3:7] = quat_mul(qz, qpos[3:7])
+    v[:3] = quat_to_mat(qz) @ qvel[:3]  # world linear velocity; the angular part is in the body frame
+    d.qpos[:], d.qvel[:] = q, v
+    mujoco.mj_forward(env.model, d)
 
 
 @dataclasses.dataclass
@@ -60,8 +98,14 @@ class VecTrackingEnv:
     """N environments tracking reference clips, with reference state initialization."""
 
     def __init__(self, tables: list[ReferenceTable], num_envs: int, *, config: TaskConfig = TaskConfig(),
-                 env_config: EnvConfig | None = None, threads: int = 2, seed: int = 0) -> None:
+                 env_config: EnvConfig | None = None, threads: int = 2, seed: int = 0,
+                 entry_tables: list[ReferenceTable] | None = None) -> None:
+        """``entry_tables``: the poses that ``config.entry_fraction`` of the random resets start
+        from (the reference tables of ``config.entry_clips``)."""
         self.tables = tables
+        self.entry_tables = entry_tables or []
+        if config.entry_fraction > 0 and not self.entry_tables:
+            raise ValueError("config.entry_fraction > 0: pass entry_tables (the poses to start from)")
         self.config = config
         self.envs = [HumanoidEnv(env_config) for _ in range(num_envs)]
         self.dt = self.envs[0].config.control_dt
@@ -102,9 +146,18 @@ class VecTrackingEnv:
         for i in np.flatnonzero(mask):
             c = int(self.rng.choice(len(self.tables), p=self._weights)) if clip is None else int(clip[i])
             table = self.tables[c]
-            j = int(self.rng.integers(table.num_starts)) if start is None else int(start[i])
+            enter = start is None and self.config.entry_fraction > 0 and self.rng.uniform() < self.config.entry_fraction
+            if start is not None:
+                j = int(start[i])
+            else:
+                j = int(self.rng.integers(table.num_starts if table.loop or not enter else
+                                          min(table.num_starts, ENTRY_STEPS)))
             self.clip[i], self.start[i], self.step_count[i] = c, j, 0
             self.envs[i].reset_to(table.qpos[j], table.qvel[j])
+            if enter:
+                source = self.entry_tables[int(self.rng.integers(len(self.entry_tables)))]
+                f = int(self.rng.integers(len(source.qpos) - 1))
+                start_from_pose(self.envs[i], source.qpos[f], source.qvel[f])
             self.prev_com[i] = self.envs[i].com()
             self.push_flag[i] = 0.0
             self.next_push[i] = self._draw_push_time() if self.config.push.enabled else np.inf

@@ -36,11 +36,15 @@ class TrainConfig:
     policy: str = "diffusion"
     task: str = "track"
     obs_horizon: int = 4
-    action_horizon: int | None = None
-    """Default by task: 1 for track and push, 12 for text (the paper's)."""
-    emb: int = 256
+    action_horizon: int = 1
+    """Actions predicted (and executed) per plan. The paper uses 12 for text; at our scale a
+    12-action text policy fell within 1-5 s in every episode where the same data at 1 walks
+    (README, "Text to motion"), as the paper's push ablation also finds longer horizons worse."""
+    emb: int = 128
+    """The shipped size (emb 128, 2 + 2 layers, 1.1 M parameters with the tracking observation);
+    the paper's is emb 256, 2 + 4 (6.4 M): see README, "Network size"."""
     encoder_layers: int = 2
-    decoder_layers: int = 4
+    decoder_layers: int = 2
     heads: int = 4
     batch: int = 256
     steps: int = 20_000
@@ -64,13 +68,9 @@ class TrainConfig:
             raise ValueError(f"policy must be diffusion, mlp or cvae, got {self.policy!r}")
         if self.policy == "cvae" and self.task == "text":
             raise ValueError("the C-VAE baseline is for the push and track tasks (its latent takes the text slot)")
-        for f in ("batch", "steps", "obs_horizon"):
+        for f in ("batch", "steps", "obs_horizon", "action_horizon"):
             if getattr(self, f) < 1:
                 raise ValueError(f"{f} must be >= 1, got {getattr(self, f)}")
-
-    @property
-    def horizon(self) -> int:
-        return self.action_horizon or (12 if self.task == "text" else 1)
 
 
 def _dist() -> tuple[int, int]:
@@ -92,14 +92,14 @@ class BCTrainer:
         rows = ds.load()
         self.obs = torch.from_numpy(observation(cfg.task, rows))
         self.actions = torch.from_numpy(rows["action"].astype(np.float32))
-        self.win = windows(ds.episode_starts, ds.episode_ends, cfg.obs_horizon, cfg.horizon)
+        self.win = windows(ds.episode_starts, ds.episode_ends, cfg.obs_horizon, cfg.action_horizon)
         self.next_row = windows(ds.episode_starts, ds.episode_ends, 1, 2).action_index[:, 1]  # t+1, held at the end
         self.dataset_meta = ds.meta
         self.text_info, self.text_table, self.text_of_row = None, None, None
         if cfg.task == "text":
             self._prepare_text(ds, rows)
         net = dict(obs_dim=self.obs.shape[1], action_dim=self.actions.shape[1], obs_horizon=cfg.obs_horizon,
-                   action_horizon=cfg.horizon, emb=cfg.emb, encoder_layers=cfg.encoder_layers,
+                   action_horizon=cfg.action_horizon, emb=cfg.emb, encoder_layers=cfg.encoder_layers,
                    decoder_layers=cfg.decoder_layers, heads=cfg.heads,
                    text_dim=self.text_info["dim"] if self.text_info else 0)
         diffusion = dataclasses.asdict(DiffusionConfig(train_steps=cfg.diffusion_steps,
