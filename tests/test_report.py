@@ -82,8 +82,13 @@ def test_a_changed_config_recollects_and_retrains_instead_of_reusing_stale_artif
     from pdp.data.dataset import Dataset
     from pdp.eval.report import Report, ReportConfig
 
+    import shutil
+
+    expert = tmp_path / "expert.pt"
+    shutil.copy(ROOT / "checkpoints/experts/walk.pt", expert)
+
     def report(episodes: int, steps: int) -> Report:
-        cfg = ReportConfig(work=str(tmp_path / "work"), experts={"track": [str(ROOT / "checkpoints/experts/walk.pt")]},
+        cfg = ReportConfig(work=str(tmp_path / "work"), experts={"track": [str(expert)]},
                            collect={"episodes": episodes, "episode_seconds": 0.5, "num_envs": 2},
                            train={"steps": steps, "emb": 16, "encoder_layers": 1, "decoder_layers": 1, "batch": 8,
                                   "threads": 1})
@@ -100,3 +105,7 @@ def test_a_changed_config_recollects_and_retrains_instead_of_reusing_stale_artif
     stamp = again.stat().st_mtime_ns
     last = report(3, 4).policy("track")  # more steps: trained again
     assert last.stat().st_mtime_ns != stamp and torch.load(last, weights_only=True)["train"]["step"] == 4
+    stamp = last.stat().st_mtime_ns
+    assert report(3, 4).policy("track").stat().st_mtime_ns == stamp
+    shutil.copy(ROOT / "checkpoints/experts/push.pt", expert)  # an expert retrained under the same name
+    assert report(3, 4).policy("track").stat().st_mtime_ns != stamp  # its data collected again, then trained

@@ -91,6 +91,19 @@ def _last_wall(log: Path) -> float:
     return total + prev
 
 
+def _digest(path: str | Path) -> str:
+    """A file's content, in short (an expert retrained under the same name is another expert)."""
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+def _stamp_holds(stamp: str, settings: str, older: str) -> bool:
+    """Whether an artifact stamped ``stamp`` was made with ``settings``. Stamps of older reports
+    are trusted once: empty ones, and ``older`` (the settings without the expert files' digests)."""
+    return stamp in ("", settings, older)
+
+
 def _key(*names: str, **kw) -> str:
     """An artifact's file name from its settings: ``_key("push", "mlp", n=0.1)`` is push-mlp-n0.1."""
     return "-".join([*names, *(f"{k}{v:g}" if isinstance(v, float) else f"{k}{v}" for k, v in kw.items()
@@ -130,9 +143,10 @@ class Report:
                              f"--noise {noise:g} --episodes {c.get('episodes', 100)}"
                              + (f" --transition-fraction {c['transition_fraction']:g}" if c.get("transition_fraction") else "")
                              + f" --out {path}")
-        settings = json.dumps({"experts": self.experts(task), **c}, sort_keys=True)
-        if done.exists() and done.read_text() not in ("", settings):  # an empty stamp: an older report's
-            done.unlink()  # the config changed since this dataset was collected: collect it again
+        base = {"experts": self.experts(task), **c}
+        settings = json.dumps({**base, "expert_files": {p: _digest(p) for p in self.experts(task)}}, sort_keys=True)
+        if done.exists() and not _stamp_holds(done.read_text(), settings, json.dumps(base, sort_keys=True)):
+            done.unlink()  # the config or an expert file changed since this dataset was collected: collect it again
         if not done.exists():
             if path.exists():
                 import shutil
