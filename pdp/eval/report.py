@@ -98,10 +98,24 @@ def _digest(path: str | Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
 
 
-def _stamp_holds(stamp: str, settings: str, older: str) -> bool:
-    """Whether an artifact stamped ``stamp`` was made with ``settings``. Stamps of older reports
-    are trusted once: empty ones, and ``older`` (the settings without the expert files' digests)."""
-    return stamp in ("", settings, older)
+def _same_settings(stamp: str, settings: str) -> bool:
+    """Whether an artifact stamped ``stamp`` was made with ``settings`` (JSON). Older reports'
+    stamps are read as what they meant: an empty one is trusted once, a dataset's without its
+    experts' digests trusts the files as they are, a policy's unset action horizon was the
+    task's (12 for text, else 1)."""
+    if stamp in ("", settings):
+        return True
+    try:
+        old, new = json.loads(stamp), json.loads(settings)
+    except json.JSONDecodeError:
+        return False
+    if "expert_files" in new:
+        old.setdefault("expert_files", new["expert_files"])
+    if old.get("action_horizon", 0) is None:
+        old["action_horizon"] = 12 if old.get("task") == "text" else 1
+    if "dataset_settings" in old and _same_settings(old["dataset_settings"], new.get("dataset_settings", "")):
+        old["dataset_settings"] = new["dataset_settings"]
+    return old == new
 
 
 def _key(*names: str, **kw) -> str:
@@ -143,9 +157,9 @@ class Report:
                              f"--noise {noise:g} --episodes {c.get('episodes', 100)}"
                              + (f" --transition-fraction {c['transition_fraction']:g}" if c.get("transition_fraction") else "")
                              + f" --out {path}")
-        base = {"experts": self.experts(task), **c}
-        settings = json.dumps({**base, "expert_files": {p: _digest(p) for p in self.experts(task)}}, sort_keys=True)
-        if done.exists() and not _stamp_holds(done.read_text(), settings, json.dumps(base, sort_keys=True)):
+        settings = json.dumps({"experts": self.experts(task), **c,
+                               "expert_files": {p: _digest(p) for p in self.experts(task)}}, sort_keys=True)
+        if done.exists() and not _same_settings(done.read_text(), settings):
             done.unlink()  # the config or an expert file changed since this dataset was collected: collect it again
         if not done.exists():
             if path.exists():
@@ -184,7 +198,7 @@ class Report:
         stamp = out.with_suffix(".settings.json")
         settings = json.dumps({"dataset": data.name, "dataset_settings": data.with_suffix(".done").read_text(),
                                **dataclasses.asdict(cfg)}, sort_keys=True)
-        if out.exists() and stamp.exists() and stamp.read_text() != settings:
+        if out.exists() and stamp.exists() and not _same_settings(stamp.read_text(), settings):
             out.unlink()  # trained on other data or settings: train it again
             out.with_suffix(".csv").unlink(missing_ok=True)
         stamp.write_text(settings)
