@@ -123,7 +123,8 @@ def cmd_eval_expert(args: argparse.Namespace) -> int:
     from pdp.expert.evaluate import evaluate_expert, format_result
 
     result = evaluate_expert(args.checkpoint, episodes=args.episodes, action_noise=args.action_noise,
-                             push_fraction=args.push_fraction, seed=args.seed, clips=args.clips)
+                             push_fraction=args.push_fraction, seed=args.seed, clips=args.clips,
+                             entry_from=args.entry_from)
     print(format_result(result))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))
@@ -286,6 +287,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--episodes", type=int, default=100)
     s.add_argument("--action-noise", type=float, default=0.0, help="Gaussian noise on the actions (action units)")
     s.add_argument("--push-fraction", type=float, default=0.0, help="one random push of F x body weight per episode")
+    s.add_argument("--entry-from", nargs="+", metavar="CLIP",
+                   help="start every episode in a pose of these clips (a one-shot clip's reference at its beginning)")
     s.add_argument("--clips", nargs="+", help="evaluate on these clips (default: the expert's)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--json", metavar="OUT", help="also write the result as JSON")

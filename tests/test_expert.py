@@ -226,3 +226,21 @@ def test_entry_episodes_start_in_another_clips_pose_at_the_one_shot_clips_beginn
     # The run's config round-trips through a checkpoint's dict (lists back to tuples).
     ecfg = ExpertConfig(clips=("punch",), task=cfg)
     assert ExpertConfig.from_dict(ecfg.to_dict()) == ecfg
+
+
+def test_eval_expert_can_start_every_episode_entering_from_another_clip():
+    from conftest import ROOT
+
+    KICK = ROOT / "checkpoints" / "experts" / "kick.pt"
+    from pdp.eval.runner import load_actor, run_episodes
+
+    def pose_gap(entry):
+        t = run_episodes(load_actor(KICK), clips=["kick"], episodes=8, seconds=0.2, seed=0,
+                         entry_from=entry)
+        rel = [(x.body_pos[0] - x.body_pos[0][:1]) - (x.ref_body_pos[0] - x.ref_body_pos[0][:1]) for x in t]
+        return np.array([np.linalg.norm(r, axis=-1).mean() for r in rel])
+
+    assert pose_gap(None).max() < 0.05  # on the reference (its pose after one step)
+    assert pose_gap(["walk"]).min() > 0.06  # in a walk pose while the kick's reference begins
+    r = evaluate_expert(KICK, episodes=2, entry_from=["walk"])
+    assert r["entry_from"] == ["walk"] and r["episodes"] == 2

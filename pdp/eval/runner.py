@@ -19,7 +19,7 @@ from pdp.character import TOTAL_MASS
 from pdp.eval import metrics
 from pdp.expert.checkpoint import CheckpointError, checkpoint_format
 from pdp.expert.train import build_tables
-from pdp.expert.vecenv import PushConfig, TaskConfig, VecTrackingEnv
+from pdp.expert.vecenv import ENTRY_STEPS, PushConfig, TaskConfig, VecTrackingEnv, start_from_pose
 from pdp.sim.env import GRAVITY
 
 PUSH_DURATION = 0.3
@@ -232,9 +232,11 @@ def push_plan(kind: str | None, episodes: int, limit: np.ndarray, rng: np.random
 
 def run_episodes(actor, *, clips: list[str], episodes: int, seconds: float = 10.0, seed: int = 0,
                  action_noise: float = 0.0, push_fraction: float = 0.0, pushes: str | None = None,
-                 progress: bool = False) -> list[Trajectory]:
+                 entry_from: list[str] | None = None, progress: bool = False) -> list[Trajectory]:
     """Roll ``actor`` out in ``episodes`` envs stepped together (MuJoCo on both cores, one
-    batched policy forward per step); ``progress`` shows a bar over the control steps."""
+    batched policy forward per step); ``progress`` shows a bar over the control steps.
+    ``entry_from``: every episode starts in a pose of one of these clips (a random frame, with
+    its velocities), a one-shot clip's reference at its beginning: entering the motion."""
     from tqdm import tqdm
 
     torch.set_num_threads(1)
@@ -246,7 +248,18 @@ def run_episodes(actor, *, clips: list[str], episodes: int, seconds: float = 10.
     starts = np.array([rng.integers(tables[c].num_starts) for c in clip_idx])
     if pushes == "id":
         starts[:] = 0  # one gait phase
+    if entry_from:
+        for i, c in enumerate(clip_idx):
+            if not tables[c].loop:
+                starts[i] = rng.integers(min(tables[c].num_starts, ENTRY_STEPS))
     venv.reset(np.ones(episodes, dtype=bool), clip=clip_idx, start=starts)
+    if entry_from:
+        sources = build_tables(tuple(entry_from), 1.0 / 30.0, 1.0)
+        for i, env in enumerate(venv.envs):
+            source = sources[int(rng.integers(len(sources)))]
+            f = int(rng.integers(len(source.qpos) - 1))
+            start_from_pose(env, source.qpos[f], source.qvel[f])
+            venv.prev_com[i] = env.com()
     venv.next_push[:] = np.inf
     actor.reset(episodes, seed)
     limit = np.array([tables[c].max_steps[j] for c, j in zip(clip_idx, starts)])
@@ -322,7 +335,7 @@ def score(trajectories: list[Trajectory], dt: float = 1.0 / 30.0) -> dict:
 def evaluate(path: str | Path, *, episodes: int = 100, seconds: float = 10.0, seed: int = 0,
              action_noise: float = 0.0, push_fraction: float = 0.0, pushes: str | None = None,
              clips: list[str] | None = None, fpc_truth: dict | None = None, progress: bool = False,
-             **predict_kwargs) -> dict:
+             entry_from: list[str] | None = None, **predict_kwargs) -> dict:
     """Evaluate an expert or a policy; ``pushes`` "id" / "ood" for the perturbation task;
     ``fpc_truth`` (from ``ground_truth_touchdowns``) adds FPC for id pushes."""
     actor = load_actor(path, **predict_kwargs)
@@ -330,9 +343,10 @@ def evaluate(path: str | Path, *, episodes: int = 100, seconds: float = 10.0, se
         raise CheckpointError(f"{path}: a text policy; evaluate it with --task text (and --prompts FILE)")
     clips = list(clips or actor.clips)
     traj = run_episodes(actor, clips=clips, episodes=episodes, seconds=seconds, seed=seed,
-                        action_noise=action_noise, push_fraction=push_fraction, pushes=pushes, progress=progress)
+                        action_noise=action_noise, push_fraction=push_fraction, pushes=pushes, progress=progress,
+                        entry_from=entry_from)
     out = {**score(traj), "clips": clips, "action_noise": action_noise, "push_fraction": push_fraction,
-           "pushes": pushes, "seed": seed, "checkpoint": str(path)}
+           "pushes": pushes, "entry_from": list(entry_from or []), "seed": seed, "checkpoint": str(path)}
     if fpc_truth is not None and pushes == "id":
         out["fpc_mm"] = fpc(traj, fpc_truth)
     if pushes == "id":

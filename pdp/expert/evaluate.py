@@ -36,12 +36,13 @@ def load_expert(path: str | Path):
 
 
 def evaluate_expert(path: str | Path, *, episodes: int = 100, action_noise: float = 0.0, push_fraction: float = 0.0,
-                    seed: int = 0, clips: list[str] | None = None) -> dict:
-    """``pdp eval-expert``: success rate, survival and tracking errors (see ``pdp.eval.runner``)."""
+                    seed: int = 0, clips: list[str] | None = None, entry_from: list[str] | None = None) -> dict:
+    """``pdp eval-expert``: success rate, survival and tracking errors (see ``pdp.eval.runner``);
+    ``entry_from``: every episode starts in a pose of these clips (entering the expert's motion)."""
     from pdp.eval.runner import evaluate
 
     return evaluate(path, episodes=episodes, seed=seed, action_noise=action_noise, push_fraction=push_fraction,
-                    clips=clips)
+                    clips=clips, entry_from=entry_from)
 
 
 def format_result(r: dict) -> str:
@@ -49,4 +50,5 @@ def format_result(r: dict) -> str:
             f"(survival {100 * r['survival_rate']:.1f} %), "
             f"MPJPE {r['mpjpe_mm']:.1f} mm (global {r['g_mpjpe_mm']:.1f} mm), "
             f"mean episode {r['episode_length_s']:.2f} s "
-            f"(action noise {r['action_noise']}, push {r['push_fraction']})")
+            f"(action noise {r['action_noise']}, push {r['push_fraction']}"
+            + (f", entering from {', '.join(r['entry_from'])}" if r.get("entry_from") else "") + ")")
