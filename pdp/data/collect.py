@@ -24,7 +24,7 @@ import torch
 from pdp.data.dataset import LOOKAHEAD, DatasetWriter, Episode
 from pdp.expert.evaluate import load_expert
 from pdp.expert.train import build_tables
-from pdp.expert.vecenv import ENTRY_STEPS, VecTrackingEnv, start_from_pose
+from pdp.expert.vecenv import VecTrackingEnv, enter_from, entry_start
 from pdp.motion.library import MotionLibrary
 from pdp.motion.rotations import quat_mul, quat_to_mat
 
@@ -157,10 +157,8 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
         kind[i] = 1 if u < cfg.recovery_fraction else 2 if u < cfg.recovery_fraction + cfg.transition_fraction else 0
         if kind[i] == 2 and not start_poses:
             kind[i] = 0
-        if kind[i] == 2 and not tables[venv.clip[i]].loop:
-            # A one-shot action is entered from its beginning, as when a prompt asks for it.
-            first = rng.integers(min(tables[venv.clip[i]].num_starts, ENTRY_STEPS), size=n)
-            venv.reset(mask, clip=venv.clip.copy(), start=first)
+        if kind[i] == 2:  # a one-shot action is entered from its beginning, as when a prompt asks for it
+            venv.reset(mask, clip=venv.clip.copy(), start=np.full(n, entry_start(tables[venv.clip[i]], rng)))
         venv.next_push[i] = np.inf if not ecfg.task.push.enabled else venv.next_push[i]
         base = venv._max_steps[venv.clip[i]][venv.start[i]]
         seconds = {0: np.inf, 1: cfg.recovery_seconds, 2: cfg.transition_seconds}[int(kind[i])]
@@ -168,9 +166,7 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
         if kind[i] == 1:
             _offset_root(venv.envs[i], rng, cfg.recovery_offset_m, cfg.recovery_yaw_deg)
         elif kind[i] == 2:
-            source = start_poses[int(rng.integers(len(start_poses)))]
-            f = int(rng.integers(len(source.qpos) - 1))
-            start_from_pose(venv.envs[i], source.qpos[f], source.qvel[f])
+            enter_from(venv.envs[i], start_poses, rng)
         venv.prev_com[i] = venv.envs[i].com()
 
     for i in range(n):

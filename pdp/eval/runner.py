@@ -19,7 +19,7 @@ from pdp.character import TOTAL_MASS
 from pdp.eval import metrics
 from pdp.expert.checkpoint import CheckpointError, checkpoint_format
 from pdp.expert.train import build_tables
-from pdp.expert.vecenv import ENTRY_STEPS, PushConfig, TaskConfig, VecTrackingEnv, start_from_pose
+from pdp.expert.vecenv import PushConfig, TaskConfig, VecTrackingEnv, enter_from, entry_start
 from pdp.sim.env import GRAVITY
 
 PUSH_DURATION = 0.3
@@ -249,16 +249,12 @@ def run_episodes(actor, *, clips: list[str], episodes: int, seconds: float = 10.
     if pushes == "id":
         starts[:] = 0  # one gait phase
     if entry_from:
-        for i, c in enumerate(clip_idx):
-            if not tables[c].loop:
-                starts[i] = rng.integers(min(tables[c].num_starts, ENTRY_STEPS))
+        starts = np.array([entry_start(tables[c], rng) for c in clip_idx])
     venv.reset(np.ones(episodes, dtype=bool), clip=clip_idx, start=starts)
     if entry_from:
         sources = build_tables(tuple(entry_from), 1.0 / 30.0, 1.0)
         for i, env in enumerate(venv.envs):
-            source = sources[int(rng.integers(len(sources)))]
-            f = int(rng.integers(len(source.qpos) - 1))
-            start_from_pose(env, source.qpos[f], source.qvel[f])
+            enter_from(env, sources, rng)
             venv.prev_com[i] = env.com()
     venv.next_push[:] = np.inf
     actor.reset(episodes, seed)

@@ -82,6 +82,19 @@ def start_from_pose(env: HumanoidEnv, qpos: np.ndarray, qvel: np.ndarray) -> Non
     mujoco.mj_forward(env.model, d)
 
 
+def enter_from(env: HumanoidEnv, sources: list[ReferenceTable], rng: np.random.Generator) -> None:
+    """``start_from_pose`` with a random frame of a random one of ``sources``."""
+    source = sources[int(rng.integers(len(sources)))]
+    f = int(rng.integers(len(source.qpos) - 1))
+    start_from_pose(env, source.qpos[f], source.qvel[f])
+
+
+def entry_start(table: ReferenceTable, rng: np.random.Generator) -> int:
+    """Where an episode entering ``table``'s clip starts it: a one-shot clip at its beginning
+    (within ENTRY_STEPS), a cyclic one anywhere."""
+    return int(rng.integers(table.num_starts if table.loop else min(table.num_starts, ENTRY_STEPS)))
+
+
 @dataclasses.dataclass
 class StepResult:
     obs: np.ndarray  # (N, D) observation after the step (after resets for envs that ended)
@@ -150,14 +163,11 @@ class VecTrackingEnv:
             if start is not None:
                 j = int(start[i])
             else:
-                j = int(self.rng.integers(table.num_starts if table.loop or not enter else
-                                          min(table.num_starts, ENTRY_STEPS)))
+                j = entry_start(table, self.rng) if enter else int(self.rng.integers(table.num_starts))
             self.clip[i], self.start[i], self.step_count[i] = c, j, 0
             self.envs[i].reset_to(table.qpos[j], table.qvel[j])
             if enter:
-                source = self.entry_tables[int(self.rng.integers(len(self.entry_tables)))]
-                f = int(self.rng.integers(len(source.qpos) - 1))
-                start_from_pose(self.envs[i], source.qpos[f], source.qvel[f])
+                enter_from(self.envs[i], self.entry_tables, self.rng)
             self.prev_com[i] = self.envs[i].com()
             self.push_flag[i] = 0.0
             self.next_push[i] = self._draw_push_time() if self.config.push.enabled else np.inf
