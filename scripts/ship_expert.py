@@ -1,9 +1,10 @@
 """Copy a trained expert into checkpoints/experts/ with a card of its measured numbers.
 
-    python scripts/ship_expert.py runs/walk walk [--episodes 100] [--noise 0.1] [--push 0.15]
+    python scripts/ship_expert.py runs/walk walk [--episodes 100] [--noise 0.1] [--push 0.15] [--entry-from walk]
 
 Runs `pdp eval-expert` clean and with the collection's action noise (and a push test for a
-push expert), then writes checkpoints/experts/NAME.pt and NAME.md.
+push expert, an entry test for an expert a text policy switches into), then writes
+checkpoints/experts/NAME.pt and NAME.md.
 """
 
 from __future__ import annotations
@@ -29,6 +30,8 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--noise", type=float, default=0.1, help="collection action noise (action units)")
     p.add_argument("--push", type=float, default=0.0, help="also test one push of this body-weight fraction")
+    p.add_argument("--entry-from", nargs="+", default=[], metavar="CLIP",
+                   help="also test entering the motion from poses of these clips, under the noise")
     p.add_argument("--note", default="", help="a line for the card (e.g. what the run was warm-started from)")
     args = p.parse_args()
     expert = args.run / "expert.pt"
@@ -37,6 +40,9 @@ def main() -> None:
             f"noise {args.noise}": evaluate_expert(expert, episodes=args.episodes, action_noise=args.noise, seed=1)}
     if args.push:
         runs[f"push {args.push:.0%}"] = evaluate_expert(expert, episodes=args.episodes, push_fraction=args.push, seed=2)
+    if args.entry_from:
+        runs[f"noise {args.noise}, entering from {', '.join(args.entry_from)}"] = evaluate_expert(
+            expert, episodes=args.episodes, action_noise=args.noise, entry_from=args.entry_from, seed=3)
     out = ROOT / "checkpoints" / "experts"
     out.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(expert, out / f"{args.name}.pt")
@@ -47,7 +53,7 @@ def main() -> None:
         for k, r in runs.items())
     card = f"""# Expert: {args.name}
 
-- Clips: {', '.join(ck['clips'])}; pushes in training: {cfg['task']['push']['enabled']}
+- Clips: {', '.join(ck['clips'])}; pushes in training: {cfg['task']['push']['enabled']}; episodes entering from other clips' poses: {', '.join(cfg['task'].get('entry_clips', [])) or 'none'} ({100 * cfg['task'].get('entry_fraction', 0):.0f} %)
 - Training: {stats['samples']:,} samples, {stats['wall_s'] / 60:.1f} min of wall time on {os.cpu_count()} cores ({platform.machine()})
 {('- ' + args.note) if args.note else ''}
 - Network: actor and critic MLPs {cfg['hidden']}, observation {ck['obs_size']} values, action = reference + {cfg['task']['action_scale']} x output (rad); exploration noise floor {cfg['min_std']}

@@ -223,9 +223,15 @@ def test_entry_episodes_start_in_another_clips_pose_at_the_one_shot_clips_beginn
         VecTrackingEnv(walk, 2, config=cfg, threads=1)
     with pytest.raises(ValueError, match="entry_clips"):
         TaskConfig(entry_fraction=0.5)
-    # The run's config round-trips through a checkpoint's dict (lists back to tuples).
-    ecfg = ExpertConfig(clips=("punch",), task=cfg)
-    assert ExpertConfig.from_dict(ecfg.to_dict()) == ecfg
+    # An expert trained with entries saves and reloads its config, and whoever drives it
+    # afterwards (evaluation, collection) chooses the starts itself.
+    from pdp.data.collect import CollectConfig, collect
+
+    run = tmp_path / "run"
+    Trainer(ExpertConfig(**{**SMALL, "task": cfg}), run).run(progress=False)
+    assert load_expert(run)[1].task == cfg
+    assert evaluate_expert(run, episodes=2)["episodes"] == 2
+    collect([run], tmp_path / "d.zarr", CollectConfig(episodes=2, episode_seconds=0.3, num_envs=2), progress=False)
 
 
 def test_eval_expert_can_start_every_episode_entering_from_another_clip():

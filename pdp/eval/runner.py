@@ -33,7 +33,8 @@ class ExpertActor:
         from pdp.expert.evaluate import load_expert
 
         self.model, cfg = load_expert(path)
-        self.clips, self.task = list(cfg.clips), cfg.task
+        # Its task without the training's entry starts: whoever drives it chooses the starts.
+        self.clips, self.task = list(cfg.clips), dataclasses.replace(cfg.task, entry_clips=(), entry_fraction=0.0)
 
     def reset(self, n: int, seed: int) -> None:
         pass
