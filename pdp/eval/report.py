@@ -98,6 +98,13 @@ def _digest(path: str | Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
 
 
+def _trained_steps(path: Path) -> int:
+    from pdp.expert.checkpoint import load_checkpoint
+    from pdp.policy.checkpoint import FORMAT
+
+    return int(load_checkpoint(path, expect=FORMAT)["train"]["step"])
+
+
 def _same_settings(stamp: str, settings: str) -> bool:
     """Whether an artifact stamped ``stamp`` was made with ``settings`` (JSON). Older reports'
     stamps are read as what they meant: an empty one is trusted once, a dataset's without its
@@ -202,6 +209,8 @@ class Report:
             out.unlink()  # trained on other data or settings: train it again
             out.with_suffix(".csv").unlink(missing_ok=True)
         stamp.write_text(settings)
+        if out.exists() and _trained_steps(out) >= cfg.steps:
+            return out
         trainer = BCTrainer(cfg, resume=out.exists())
         if trainer.step < cfg.steps:
             trainer.run(progress=self.progress)

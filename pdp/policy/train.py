@@ -166,7 +166,10 @@ class BCTrainer:
     def _load(self) -> None:
         ck = load_checkpoint(self.out, expect=FORMAT)
         t = ck["train"]
-        if t["config"] != dataclasses.asdict(self.cfg):
+        old = dict(t["config"])
+        if old.get("action_horizon", 0) is None:  # older runs left it to the task
+            old["action_horizon"] = 12 if old.get("task") == "text" else 1
+        if old != dataclasses.asdict(self.cfg):
             raise ValueError(f"{self.out}: trained with another configuration; use a new --out or the same flags")
         self.model.load_state_dict(ck["model"])
         self.ema.load_state_dict(t["ema_full"])
