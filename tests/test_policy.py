@@ -173,7 +173,15 @@ def test_cvae_trains_on_a_dataset_with_its_beta(tiny_dataset, tmp_path):
 
 def test_text_policy_records_its_encoder(tiny_dataset, tmp_path):
     out = tmp_path / "t.pt"
-    BCTrainer(dataclass_replace(_cfg(tiny_dataset, out), task="text", action_horizon=4)).run(progress=False)
+    trainer = BCTrainer(dataclass_replace(_cfg(tiny_dataset, out), task="text", action_horizon=4))
+    # Each sample is conditioned on a caption of its own clip.
+    trainer.gen.manual_seed(5)
+    idx = torch.randint(0, len(trainer.win.obs_index), (trainer.cfg.batch,), generator=trainer.gen).numpy()
+    trainer.gen.manual_seed(5)
+    text = trainer.batch()[2]
+    clip = trainer.text_of_row[trainer.win.obs_index[idx, -1]]
+    assert len(set(clip.tolist())) == 2 and torch.equal(text, trainer.text_table[clip])  # one caption per clip here
+    trainer.run(progress=False)
     _, ck = load_policy(out)
     assert ck["text_encoder"]["name"] == "minilm" and ck["text_encoder"]["dim"] == 384
     assert ck["net"]["text_dim"] == 384 and ck["net"]["action_horizon"] == 4

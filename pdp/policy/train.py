@@ -132,8 +132,10 @@ class BCTrainer:
         emb = enc.encode([t for _, t in captions])
         self.text_info = {**enc.describe(), "spec": self.cfg.text_encoder}
         self.text_table = torch.from_numpy(emb)
-        # For each clip, the rows of its captions in the table: a random one per sample.
-        self.caption_rows = [torch.tensor([i for i, (c, _) in enumerate(captions) if c == clip]) for clip in clips]
+        # Each clip's captions are consecutive rows of the table: a random one per sample.
+        counts = [sum(c == clip for c, _ in captions) for clip in clips]
+        self.caption_count = torch.tensor(counts)
+        self.caption_first = torch.tensor(np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64))
         self.text_of_row = torch.from_numpy(rows["clip"].astype(np.int64))
 
     # ----------------------------------------------------------------------------- batches
@@ -145,9 +147,9 @@ class BCTrainer:
         text = None
         if self.text_table is not None:
             clip = self.text_of_row[self.win.obs_index[idx, -1]]
-            pick = [self.caption_rows[int(c)][torch.randint(len(self.caption_rows[int(c)]), (1,), generator=self.gen)]
-                    for c in clip]
-            text = self.text_table[torch.cat(pick)]
+            u = torch.rand(len(clip), generator=self.gen)
+            pick = self.caption_first[clip] + (u * self.caption_count[clip]).long().clamp(max=self.caption_count[clip] - 1)
+            text = self.text_table[pick]
         return obs, act, text, valid, self.obs[self.next_row[self.win.obs_index[idx, -1]]]
 
     # ----------------------------------------------------------------------------- state
