@@ -243,11 +243,13 @@ def test_without_flags_the_shipped_checkpoints_load(tmp_path):
     box = Sandbox(recordings=tmp_path)
     try:
         health = box.api.get("/api/health").json()
-        assert health["mode"] == "physics" and health["checkpoints"][:3] == ["track_walk", "push", "walk"]
+        assert health["mode"] == "physics" and health["checkpoints"] == ["text", "track_walk", "push", "walk"]
         sid = box.api.post("/api/sessions").json()["session"]
         s = box.wait_for(lambda: (lambda s: s if s["time"] > 0.5 else None)(
-            box.api.get("/api/state", params={"session": sid}).json()), what="the diffusion policy to step")
-        assert s["checkpoint"] == "track_walk" and not s["fallen"]
+            box.api.get("/api/state", params={"session": sid}).json()), what="the text policy to step")
+        # It opens on the text policy, walking under its walking caption.
+        assert s["checkpoint"] == "text" and s["uses_prompt"] and s["prompt"] == "a person walks forward"
+        assert not s["fallen"]
     finally:
         box.close()
 

@@ -162,7 +162,10 @@ class Report:
              "strategy": strategy, "noise": noise, "seed": self.cfg.seed}
         self.commands.append(f"pdp collect --experts {' '.join(self.experts(task))} --strategy {strategy} "
                              f"--noise {noise:g} --episodes {c.get('episodes', 100)}"
-                             + (f" --transition-fraction {c['transition_fraction']:g}" if c.get("transition_fraction") else "")
+                             + "".join(f" --{flag} {c[key]:g}" for key, flag in (
+                                 ("episode_seconds", "episode-seconds"), ("recovery_fraction", "recovery-fraction"),
+                                 ("transition_fraction", "transition-fraction")) if key in c)
+                             + (f" --envs {c['num_envs']}" if "num_envs" in c else "") + f" --seed {c['seed']}"
                              + f" --out {path}")
         settings = json.dumps({"experts": self.experts(task), **c,
                                "expert_files": {p: _digest(p) for p in self.experts(task)}}, sort_keys=True)
