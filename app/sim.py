@@ -171,7 +171,7 @@ class PhysicsSim:
         if self.uses_prompt:
             self.controller.set_prompt(text)
             self._one_shot_steps = None
-            clip = self.controller.caption_for(self.controller.prompt)[0]
+            clip = self.controller.prompt_clip
             if clip in self.library and not self.library.get(clip).loop:
                 from pdp.eval.prompts import ONE_SHOT_MARGIN_S
 

@@ -109,3 +109,21 @@ def test_a_changed_config_recollects_and_retrains_instead_of_reusing_stale_artif
     assert report(3, 4).policy("track").stat().st_mtime_ns == stamp
     shutil.copy(ROOT / "checkpoints/experts/push.pt", expert)  # an expert retrained under the same name
     assert report(3, 4).policy("track").stat().st_mtime_ns != stamp  # its data collected again, then trained
+
+
+def test_older_stamps_are_read_as_what_they_meant():
+    import json
+
+    from pdp.eval.report import _same_settings
+
+    data = {"experts": ["walk.pt"], "episodes": 3}
+    new_data = json.dumps({**data, "expert_files": {"walk.pt": "ab"}}, sort_keys=True)
+    assert _same_settings("", new_data)  # an unstamped artifact is trusted once
+    assert _same_settings(json.dumps(data, sort_keys=True), new_data)  # no digests yet: the files as they are
+    assert not _same_settings(json.dumps({**data, "expert_files": {"walk.pt": "cd"}}), new_data)  # retrained
+    assert not _same_settings(json.dumps({**data, "episodes": 4}), new_data)
+    policy = {"task": "track", "action_horizon": 1, "dataset_settings": new_data}
+    old_policy = {**policy, "action_horizon": None, "dataset_settings": json.dumps(data, sort_keys=True)}
+    assert _same_settings(json.dumps(old_policy), json.dumps(policy, sort_keys=True))
+    text = {**policy, "task": "text"}
+    assert not _same_settings(json.dumps({**old_policy, "task": "text"}), json.dumps(text))  # it planned 12

@@ -73,21 +73,21 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
     if not getattr(actor, "uses_prompt", False):
         raise CheckpointError(f"{path}: not a text policy; evaluate it with --task track or push")
     library = MotionLibrary.default()
-    prompts = prompts or {actor.default_prompt() if c == actor.clips[0] else (actor.captions.get(c) or [c])[0]: c
-                          for c in actor.clips}
+    prompts = prompts or {next(t for c, t in actor.caption_pairs if c == clip): clip for clip in actor.clips}
     for p, c in prompts.items():
         if c not in library:
             raise ValueError(f"prompt {p!r} asks for clip {c!r}, which is not in the library")
     judge = Judge.from_library(library)
     table = ReferenceTable.build(library.get(start_clip(actor.clips, library)), 1.0 / 30.0, horizon_s=seconds + 1)
+
     def steps_for(clip: str) -> int:
         c = library.get(clip)
         return int(round(30 * (seconds if c.loop else min(seconds, c.duration + ONE_SHOT_MARGIN_S))))
 
     from tqdm import tqdm
 
-    bar = tqdm(total=sum(steps_for(c) for c in prompts.values()), unit="step", desc=f"{len(prompts)} prompts x {episodes} episodes",
-               disable=not progress, leave=False)
+    bar = tqdm(total=sum(steps_for(c) for c in prompts.values()), unit="step",
+               desc=f"{len(prompts)} prompts x {episodes} episodes", disable=not progress, leave=False)
     per_prompt, confusion = {}, {}
     rng = np.random.default_rng(seed)
     for k, (prompt, clip) in enumerate(prompts.items()):
@@ -111,7 +111,7 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
         per_prompt[prompt] = {"clip": clip, "success_rate": float(np.mean(ok)), "fall_rate": float(np.mean(fell)),
                               "judged": {j: judged.count(j) for j in sorted(set(judged))},
                               "seconds": steps_for(clip) / 30.0,
-                              "taken_as": actor.caption_for(prompt)[1] if snap_prompts else prompt}
+                              "taken_as": actor.taken_as}
         row = confusion.setdefault(clip, {})
         for j in judged:
             row[j] = row.get(j, 0) + 1

@@ -108,8 +108,10 @@ def _trained_steps(path: Path) -> int:
 def _same_settings(stamp: str, settings: str) -> bool:
     """Whether an artifact stamped ``stamp`` was made with ``settings`` (JSON). Older reports'
     stamps are read as what they meant: an empty one is trusted once, a dataset's without its
-    experts' digests trusts the files as they are, a policy's unset action horizon was the
-    task's (12 for text, else 1)."""
+    experts' digests trusts the files as they are, a policy's training config is upgraded as a
+    resumed run's is (``upgrade_config``)."""
+    from pdp.policy.train import upgrade_config
+
     if stamp in ("", settings):
         return True
     try:
@@ -118,8 +120,8 @@ def _same_settings(stamp: str, settings: str) -> bool:
         return False
     if "expert_files" in new:
         old.setdefault("expert_files", new["expert_files"])
-    if old.get("action_horizon", 0) is None:
-        old["action_horizon"] = 12 if old.get("task") == "text" else 1
+    if "task" in old:
+        old = upgrade_config(old)
     if "dataset_settings" in old and _same_settings(old["dataset_settings"], new.get("dataset_settings", "")):
         old["dataset_settings"] = new["dataset_settings"]
     return old == new

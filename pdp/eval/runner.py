@@ -70,15 +70,18 @@ class PolicyActor:
         self.prompt, self._encoder, self._embeddings = "", None, {}
         self.snap_prompts, self._caption_table = snap_prompts, None
         if self.uses_prompt:
+            from pdp.policy.text import caption_pairs
+
             self.task = TaskConfig()
             self._encoder_info = ck["text_encoder"]
+            self.caption_pairs = caption_pairs(self.clips, self.captions)
             self.prompt = self.default_prompt()
-            self.taken_as = self.prompt
-            """What conditions the policy: the training caption nearest to the prompt (or the prompt)."""
+            self.prompt_clip, self.taken_as = self.caption_pairs[0]
+            """The clip and the text that condition the policy: the training caption nearest to
+            the prompt, or with ``snap_prompts`` off the prompt itself."""
 
     def default_prompt(self) -> str:
-        first = self.clips[0]
-        return (self.captions.get(first) or [first.replace("_", " ")])[0]
+        return self.caption_pairs[0][1]
 
     def _encode(self, prompt: str) -> np.ndarray:
         from pdp.policy.text import check_encoder, text_encoder
@@ -94,33 +97,28 @@ class PolicyActor:
         """(clip, caption): the training caption whose text embedding is nearest (cosine) to the
         prompt's. The prompt itself when it is one of them."""
         if self._caption_table is None:
-            pairs = [(c, t) for c in self.clips for t in self.captions[c] or [c.replace("_", " ")]]
-            emb = np.stack([self._encode(t) for _, t in pairs])
-            self._caption_table = pairs, emb / np.linalg.norm(emb, axis=1, keepdims=True)
-        pairs, table = self._caption_table
+            emb = np.stack([self._encode(t) for _, t in self.caption_pairs])
+            self._caption_table = emb / np.linalg.norm(emb, axis=1, keepdims=True)
         e = self._encode(prompt)
-        return pairs[int(np.argmax(table @ (e / max(np.linalg.norm(e), 1e-12))))]
-
-    def embed(self, prompt: str) -> np.ndarray:
-        """The embedding the policy is conditioned on: with ``snap_prompts`` that of the nearest
-        training caption (the policy saw only those; a paraphrase's own embedding lies between
-        them, where it was never trained), else the prompt's own."""
-        return self._encode(self.caption_for(prompt)[1] if self.snap_prompts else prompt)
+        return self.caption_pairs[int(np.argmax(self._caption_table @ (e / max(np.linalg.norm(e), 1e-12))))]
 
     def set_prompt(self, prompt: str) -> None:
-        """Condition on ``prompt`` from the next step on ("" falls back to the first clip's caption)."""
+        """Condition on ``prompt`` from the next step on ("" falls back to the first clip's
+        caption): with ``snap_prompts`` through its nearest training caption (the policy saw only
+        those; a paraphrase's own embedding lies between them, where it was never trained)."""
         self.prompt = prompt or self.default_prompt()
         if self.uses_prompt:
-            self.taken_as = self.caption_for(self.prompt)[1] if self.snap_prompts else self.prompt
-        if self.policy is not None and self.uses_prompt:
-            self.policy.set_text(self.embed(self.prompt))
+            self.prompt_clip, caption = self.caption_for(self.prompt)
+            self.taken_as = caption if self.snap_prompts else self.prompt
+            if self.policy is not None:
+                self.policy.set_text(self._encode(self.taken_as))
 
     def reset(self, n: int, seed: int) -> None:
         from pdp.policy.policy import SequencePolicy
 
         self.policy = SequencePolicy(self.model, seed=seed, **self.predict_kwargs)  # all n envs in one batch
         if self.uses_prompt:
-            self.policy.set_text(self.embed(self.prompt))
+            self.policy.set_text(self._encode(self.taken_as))
 
     def observe(self, venv: VecTrackingEnv) -> np.ndarray:
         from pdp.data.collect import state_rows

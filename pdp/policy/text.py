@@ -13,6 +13,12 @@ import functools
 import numpy as np
 
 
+def caption_pairs(clips: list[str], captions: dict[str, list[str]]) -> list[tuple[str, str]]:
+    """(clip, caption) for every caption of every clip, in clip order; a clip without captions
+    is described by its name ("spin_kick" -> "spin kick")."""
+    return [(c, t) for c in clips for t in captions.get(c) or [c.replace("_", " ")]]
+
+
 class TextEncoder(abc.ABC):
     name = "base"
     dim = 0

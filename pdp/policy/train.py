@@ -73,6 +73,15 @@ class TrainConfig:
                 raise ValueError(f"{f} must be >= 1, got {getattr(self, f)}")
 
 
+def upgrade_config(d: dict) -> dict:
+    """A ``TrainConfig`` dict of an older run as today's fields read it: an unset action
+    horizon was the task's (12 for text, else 1)."""
+    d = dict(d)
+    if d.get("action_horizon", 0) is None:
+        d["action_horizon"] = 12 if d.get("task") == "text" else 1
+    return d
+
+
 def _dist() -> tuple[int, int]:
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world > 1 and not torch.distributed.is_initialized():
@@ -124,11 +133,11 @@ class BCTrainer:
             self._load()
 
     def _prepare_text(self, ds: Dataset, rows) -> None:
-        from pdp.policy.text import text_encoder
+        from pdp.policy.text import caption_pairs, text_encoder
 
         enc = text_encoder(self.cfg.text_encoder)
         clips = ds.meta["clips"]
-        captions = [(c, t) for c in clips for t in ds.meta.get("captions", {}).get(c, [c.replace("_", " ")])]
+        captions = caption_pairs(clips, ds.meta.get("captions", {}))
         emb = enc.encode([t for _, t in captions])
         self.text_info = {**enc.describe(), "spec": self.cfg.text_encoder}
         self.text_table = torch.from_numpy(emb)
@@ -168,10 +177,7 @@ class BCTrainer:
     def _load(self) -> None:
         ck = load_checkpoint(self.out, expect=FORMAT)
         t = ck["train"]
-        old = dict(t["config"])
-        if old.get("action_horizon", 0) is None:  # older runs left it to the task
-            old["action_horizon"] = 12 if old.get("task") == "text" else 1
-        if old != dataclasses.asdict(self.cfg):
+        if upgrade_config(t["config"]) != dataclasses.asdict(self.cfg):
             raise ValueError(f"{self.out}: trained with another configuration; use a new --out or the same flags")
         self.model.load_state_dict(ck["model"])
         self.ema.load_state_dict(t["ema_full"])
