@@ -166,16 +166,14 @@ class PhysicsSim:
 
     def set_prompt(self, text: str) -> None:
         """A text policy's prompt (embedded once per distinct prompt); others ignore it. A prompt
-        for a one-shot clip (a kick) lasts the clip's length plus ONE_SHOT_MARGIN_S, as in the
-        evaluation; then the policy's first clip's caption (walking) takes over again."""
+        for a one-shot clip (a kick) lasts the clip's length, as in the evaluation; then the
+        policy's first clip's caption (walking) takes over again."""
         if self.uses_prompt:
-            self.controller.set_prompt(text)
-            self._one_shot_steps = None
-            clip = self.controller.prompt_clip
-            if clip in self.library and not self.library.get(clip).loop:
-                from pdp.eval.prompts import ONE_SHOT_MARGIN_S
+            from pdp.eval.prompts import prompt_steps
 
-                self._one_shot_steps = int(round((self.library.get(clip).duration + ONE_SHOT_MARGIN_S) / self.dt))
+            self.controller.set_prompt(text)
+            clip = self.controller.prompt_clip
+            self._one_shot_steps = prompt_steps(self.library.get(clip), self.dt) if clip in self.library else None
 
     @property
     def prompt(self) -> str:

@@ -158,7 +158,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                       encoder_layers=args.encoder_layers, decoder_layers=args.decoder_layers, batch=args.batch,
                       steps=args.steps, lr=args.lr, text_encoder=args.text_encoder, seed=args.seed,
                       diffusion_steps=args.diffusion_steps, checkpoint_every_s=args.checkpoint_every, beta=args.beta,
-                      threads=args.threads)
+                      threads=args.threads, precision=args.precision)
     trainer = BCTrainer(cfg, resume=args.resume)
     r = trainer.run(progress=not args.quiet, max_seconds=args.max_minutes * 60 if args.max_minutes else None)
     if trainer.rank == 0:
@@ -334,6 +334,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--checkpoint-every", type=float, default=120.0, help="seconds")
     s.add_argument("--max-minutes", type=float)
     s.add_argument("--threads", type=int, default=0, help="torch threads (0: cores / processes)")
+    s.add_argument("--precision", default="fp32", choices=("fp32", "bf16"),
+                   help="bf16: forward pass under bfloat16 autocast (faster on CPUs with bf16 units)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_train)
 

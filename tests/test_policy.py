@@ -12,7 +12,7 @@ from pdp.policy.checkpoint import load_policy
 from pdp.policy.models import CVAEModel, DiffusionConfig, DiffusionModel, MLPModel
 from pdp.policy.normalizer import RangeNormalizer
 from pdp.policy.policy import SequencePolicy
-from pdp.policy.train import BCTrainer, TrainConfig
+from pdp.policy.train import BCTrainer, TrainConfig, autocast
 from pdp.policy.transformer import DiffusionTransformer, TransformerConfig
 
 SMALL = dict(obs_dim=6, action_dim=3, obs_horizon=2, action_horizon=3, emb=32, encoder_layers=1, decoder_layers=2)
@@ -71,8 +71,9 @@ def _linear_task(n=512):
     return obs, act
 
 
-@pytest.mark.parametrize("kind", ["diffusion", "mlp", "cvae"])
-def test_models_learn_a_simple_mapping(kind):
+@pytest.mark.parametrize("kind,precision", [("diffusion", "fp32"), ("mlp", "fp32"), ("cvae", "fp32"),
+                                            ("diffusion", "bf16")])
+def test_models_learn_a_simple_mapping(kind, precision):
     torch.set_num_threads(1)
     torch.manual_seed(0)
     cfg = TransformerConfig(**{**SMALL, "attn_dropout": 0.0})
@@ -84,7 +85,8 @@ def test_models_learn_a_simple_mapping(kind):
     g = torch.Generator().manual_seed(0)
     for _ in range(300):
         idx = torch.randint(0, len(obs), (64,), generator=g)
-        loss = model.loss(obs[idx], act[idx], generator=g, next_obs=obs[idx, -1])
+        with autocast(precision):  # bf16: as `pdp train --precision bf16` runs the forward pass
+            loss = model.loss(obs[idx], act[idx], generator=g, next_obs=obs[idx, -1])
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -207,6 +209,27 @@ def test_resume_matches_an_uninterrupted_run(tiny_dataset, tmp_path):
         assert torch.equal(p, q)
 
 
+def test_bf16_training_runs_under_autocast_and_older_runs_resume(tiny_dataset, tmp_path):
+    losses = {}
+    for name, precision in (("fp32", "fp32"), ("again", "fp32"), ("bf16", "bf16")):
+        trainer = BCTrainer(_cfg(tiny_dataset, tmp_path / f"{name}.pt", precision=precision))
+        torch.manual_seed(0)  # the same dropout: only the precision differs
+        losses[name] = trainer.train_step()
+        if name == "fp32":
+            fp32 = trainer
+    assert losses["fp32"] == losses["again"] and losses["bf16"] != losses["fp32"] and np.isfinite(losses["bf16"])
+    bf16 = trainer
+    assert all(p.dtype == torch.float32 for p in bf16.model.parameters())
+    # A checkpoint written before the precision option existed resumes as fp32.
+    fp32.save()
+    ck = torch.load(tmp_path / "fp32.pt", weights_only=True)
+    del ck["train"]["config"]["precision"]
+    torch.save(ck, tmp_path / "fp32.pt")
+    assert BCTrainer(_cfg(tiny_dataset, tmp_path / "fp32.pt"), resume=True).step == 1
+    with pytest.raises(ValueError, match="precision"):
+        _cfg(tiny_dataset, tmp_path / "c.pt", precision="fp16")
+
+
 def test_torchrun_two_cpu_ranks_end_identical(tiny_dataset, tmp_path):
     worker = Path(__file__).with_name("ddp_worker.py")
     r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port",
@@ -258,7 +281,7 @@ def test_bench_policy_cli(tiny_dataset, tmp_path, capsys):
     assert r["train_samples_per_s"] > 0 and "ms/action" in capsys.readouterr().out
 
 
-def test_text_policy_rolls_out_per_prompt_and_embeds_each_prompt_once(tiny_dataset, tmp_path):
+def test_text_policy_rolls_out_per_prompt_and_embeds_each_prompt_once(tiny_dataset, tmp_path, monkeypatch):
     from pdp.eval.prompts import evaluate_text, read_prompts
     from pdp.eval.runner import load_actor
 
@@ -279,10 +302,19 @@ def test_text_policy_rolls_out_per_prompt_and_embeds_each_prompt_once(tiny_datas
     free.set_prompt("somebody is running fast")
     assert free.taken_as == "somebody is running fast"
     assert np.array_equal(free.policy.text.numpy()[0], free._encode("somebody is running fast"))
-    r = evaluate_text(out, {"a person walks": "walk", "someone runs": "run"}, episodes=2, seconds=1.0, steps=2)
-    assert set(r["prompts"]) == {"a person walks", "someone runs"}
-    assert sum(sum(row.values()) for row in r["confusion"].values()) == 4
+    from pdp.eval.runner import PolicyActor
+
+    asked = []
+    monkeypatch.setattr(PolicyActor, "set_prompt", lambda self, p, _f=PolicyActor.set_prompt: (asked.append(p), _f(self, p)))
+    r = evaluate_text(out, {"a person walks": "walk", "someone runs": "run", "a person kicks": "kick"}, episodes=2,
+                      seconds=3.0, steps=2)
+    assert set(r["prompts"]) == {"a person walks", "someone runs", "a person kicks"}
+    assert sum(sum(row.values()) for row in r["confusion"].values()) == 6
     assert 0.0 <= r["success_rate"] <= 1.0
+    # A one-shot prompt lasts its clip (1.53 s), then the walking caption has the last second.
+    kick = r["prompts"]["a person kicks"]
+    assert (kick["prompt_seconds"], kick["seconds"]) == (46 / 30, 76 / 30) and r["prompts"]["someone runs"]["seconds"] == 3
+    assert asked == ["a person walks", "someone runs", "a person kicks", ""]
     (tmp_path / "p.json").write_text('{"a person dances": "dance_a"}')
     (tmp_path / "p.txt").write_text("# clip<TAB>prompt\nkick\ta person kicks\n")
     assert read_prompts(tmp_path / "p.json") == {"a person dances": "dance_a"}

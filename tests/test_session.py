@@ -152,7 +152,6 @@ def test_a_text_checkpoint_takes_the_prompt_and_embeds_it_once(text_checkpoint, 
 
 def test_a_one_shot_prompt_lasts_its_clip_then_walking_takes_over(tmp_path):
     from pdp.data.collect import CollectConfig, collect
-    from pdp.eval.prompts import ONE_SHOT_MARGIN_S
     from pdp.policy.train import BCTrainer, TrainConfig
 
     collect([str(EXPERT), str(EXPERT.parent / "punch.pt")], tmp_path / "d.zarr",
@@ -166,7 +165,7 @@ def test_a_one_shot_prompt_lasts_its_clip_then_walking_takes_over(tmp_path):
         s.commands.put(cmd.Prompt("a person punches"))
         _run(s, 1)
         assert s.snapshot()["prompt"] == "a person punches"
-        lasts = int(round((lib.get("punch").duration + ONE_SHOT_MARGIN_S) * 30))
+        lasts = int(round(lib.get("punch").duration * 30))
         _run(s, lasts - 2)
         assert s.snapshot()["prompt"] == "a person punches"
         _run(s, 3)

@@ -4,9 +4,10 @@ A prompt succeeds in an episode when the character does not fall (pelvis below 0
 judge (``pdp.eval.judge``: nearest library clip, with mirrors, under a time-warp-tolerant
 subsequence DTW on character-frame joint positions) names the clip the prompt asks for. Every
 episode starts at a random time of one cyclic clip of the policy's (walk, when it has it), so
-where the character starts does not give the answer away; a one-shot clip's prompt (a kick) is
-judged over the clip's length plus a second. A prompt conditions the policy through the
-nearest of its training captions unless ``snap_prompts`` is off.
+where the character starts does not give the answer away. A one-shot clip's prompt (a kick)
+lasts the clip's length and is judged over it; then the walking caption takes over, as in the
+sandbox, and the character must stay up for one more second. A prompt conditions the policy
+through the nearest of its training captions unless ``snap_prompts`` is off.
 """
 
 from __future__ import annotations
@@ -24,11 +25,18 @@ from pdp.eval.runner import FALL_HEIGHT, load_actor
 from pdp.expert.checkpoint import CheckpointError
 from pdp.expert.reference import ReferenceTable
 from pdp.expert.vecenv import VecTrackingEnv
+from pdp.motion.clip import MotionClip
 from pdp.motion.library import MotionLibrary
 
 
 ONE_SHOT_MARGIN_S = 1.0
-"""A one-shot clip's prompt is judged over the clip's length plus this (entering it from a walk)."""
+"""After a one-shot clip's prompt has lasted the clip, the episode walks on this long (no fall)."""
+
+
+def prompt_steps(clip: MotionClip, dt: float) -> int | None:
+    """Control steps a prompt for ``clip`` lasts before the walking caption takes over: a
+    one-shot clip's length (its action done once); None for a cyclic clip (until changed)."""
+    return None if clip.loop else max(1, int(round(clip.duration / dt)))
 
 
 def read_prompts(path: str | Path) -> dict[str, str]:
@@ -66,8 +74,9 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
     """Per prompt: success rate (no fall and recognised), what the judge saw, the training
     caption the prompt was taken as (``snap_prompts``; else the prompt's own embedding
     conditions the policy); overall rate and the confusion matrix (asked clip -> judged clip ->
-    episodes). A prompt for a one-shot clip (a kick) is judged over the clip's length plus
-    ONE_SHOT_MARGIN_S (at most ``seconds``): the action, entered from a walk, then done."""
+    episodes). A prompt for a one-shot clip (a kick) lasts the clip's length and is judged over
+    it (entered from a walk); then the policy walks on (its walking caption) for
+    ONE_SHOT_MARGIN_S, during which it must not fall either (all within ``seconds``)."""
     torch.set_num_threads(1)
     actor = load_actor(path, snap_prompts=snap_prompts, **predict_kwargs)
     if not getattr(actor, "uses_prompt", False):
@@ -80,13 +89,17 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
     judge = Judge.from_library(library)
     table = ReferenceTable.build(library.get(start_clip(actor.clips, library)), 1.0 / 30.0, horizon_s=seconds + 1)
 
-    def steps_for(clip: str) -> int:
-        c = library.get(clip)
-        return int(round(30 * (seconds if c.loop else min(seconds, c.duration + ONE_SHOT_MARGIN_S))))
+    def steps_for(clip: str) -> tuple[int, int]:
+        """(steps under the prompt, steps in all) of an episode for ``clip``."""
+        total = int(round(30 * seconds))
+        action = prompt_steps(library.get(clip), 1.0 / 30.0)
+        if action is None:
+            return total, total
+        return min(action, total), min(action + int(round(30 * ONE_SHOT_MARGIN_S)), total)
 
     from tqdm import tqdm
 
-    bar = tqdm(total=sum(steps_for(c) for c in prompts.values()), unit="step",
+    bar = tqdm(total=sum(steps_for(c)[1] for c in prompts.values()), unit="step",
                desc=f"{len(prompts)} prompts x {episodes} episodes", disable=not progress, leave=False)
     per_prompt, confusion = {}, {}
     rng = np.random.default_rng(seed)
@@ -97,8 +110,12 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
                    start=rng.integers(table.num_starts, size=episodes))
         actor.reset(episodes, seed + k)
         actor.set_prompt(prompt)
+        taken_as = actor.taken_as
         body, quat = [], []
-        for _ in range(steps_for(clip)):
+        action_steps, total_steps = steps_for(clip)
+        for t in range(total_steps):
+            if t == action_steps:  # a one-shot action is done: walk on
+                actor.set_prompt("")
             venv.step(actor.act(venv))
             bar.update(1)
             body.append(np.stack([e.data.xpos[e.ids.bodies] for e in venv.envs]))
@@ -106,12 +123,13 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
         venv.close()
         body, quat = np.stack(body, 1), np.stack(quat, 1)  # (N, T, ...)
         fell = (body[:, :, 0, 2] < FALL_HEIGHT).any(axis=1)
-        judged = [judge.classify(motion_features(body[i], quat[i], 30.0)) for i in range(episodes)]
+        judged = [judge.classify(motion_features(body[i, :action_steps], quat[i, :action_steps], 30.0))
+                  for i in range(episodes)]
         ok = [(not f) and j == clip for f, j in zip(fell, judged)]
         per_prompt[prompt] = {"clip": clip, "success_rate": float(np.mean(ok)), "fall_rate": float(np.mean(fell)),
                               "judged": {j: judged.count(j) for j in sorted(set(judged))},
-                              "seconds": steps_for(clip) / 30.0,
-                              "taken_as": actor.taken_as}
+                              "seconds": total_steps / 30.0, "prompt_seconds": action_steps / 30.0,
+                              "taken_as": taken_as}
         row = confusion.setdefault(clip, {})
         for j in judged:
             row[j] = row.get(j, 0) + 1

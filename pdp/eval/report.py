@@ -386,9 +386,10 @@ class Report:
         results = {label: self.text_evaluation(self.policy("text", kind)) for kind, label in
                    (("mlp", "MLP"), ("diffusion", "PDP"))}
         episodes, seconds = int(self.cfg.text.get("episodes", 10)), float(self.cfg.text.get("seconds", 6.0))
-        rows = [f"{episodes} episodes of {seconds:g} s per prompt (a one-shot clip's prompt: the clip's length plus "
-                "1 s), each from a random time of the walk clip; success = no fall and the judge (nearest library "
-                "clip under subsequence DTW of character-frame joint positions) names the prompted clip. Prompts "
+        rows = [f"{episodes} episodes of {seconds:g} s per prompt (a one-shot clip's prompt lasts the clip's length, "
+                "then the walking caption 1 s more), each from a random time of the walk clip; success = no fall and "
+                "the judge (nearest library clip under subsequence DTW of character-frame joint positions) names the "
+                "prompted clip (judged while the prompt lasts). Prompts "
                 "marked * are not among the training captions; a prompt conditions the policies through its nearest "
                 "training caption (text-embedding cosine), shown as \"taken as\".", "",
                 "| Prompt | Taken as | Clip | MLP success (%) ↑ | PDP success (%) ↑ | PDP falls (%) | PDP judged as |",

@@ -9,6 +9,7 @@ import time
 import torch
 
 from pdp.policy.checkpoint import load_policy
+from pdp.policy.train import PRECISIONS, autocast
 
 STEPS = (1, 2, 5, 10, 100)
 
@@ -22,7 +23,7 @@ def _time(fn, repeat: int) -> float:
 
 
 @torch.no_grad()
-def bench_policy(path: str, *, repeat: int = 20, train_steps: int = 10, batch: int = 256) -> dict:
+def bench_policy(path: str, *, repeat: int = 20, train_steps: int = 40, batch: int = 256) -> dict:
     model, ck = load_policy(path)
     cfg = model.net_cfg
     torch.set_num_threads(1)
@@ -41,6 +42,16 @@ def bench_policy(path: str, *, repeat: int = 20, train_steps: int = 10, batch: i
             rows.append({"sampler": sampler, "steps": steps, "ms_per_prediction": 1000 * sec,
                          "ms_per_action": 1000 * sec / cfg.action_horizon})
     torch.set_num_threads(min(2, os.cpu_count() or 1))
+    training = [{"precision": p, "samples_per_s": _train_rate(model, cfg, p, batch, train_steps)} for p in PRECISIONS]
+    return {"checkpoint": str(path), "policy": model.kind, "task": ck["task"],
+            "parameters": sum(p.numel() for p in model.parameters()), "net": ck["net"], "rows": rows,
+            "training": training, "train_samples_per_s": training[0]["samples_per_s"],
+            "train_threads": torch.get_num_threads(),
+            "machine": f"{platform.machine()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}"}
+
+
+def _train_rate(model, cfg, precision: str, batch: int, steps: int) -> float:
+    """Training samples per second of ``model`` on random batches (``pdp train``'s step)."""
     with torch.enable_grad():
         model.train()
         opt = torch.optim.AdamW(model.parameters(), lr=1e-5)
@@ -50,16 +61,13 @@ def bench_policy(path: str, *, repeat: int = 20, train_steps: int = 10, batch: i
         nxt = torch.randn(batch, cfg.obs_dim)
 
         def step():
-            loss = model.loss(o, a, t, next_obs=nxt)
+            with autocast(precision):
+                loss = model.loss(o, a, t, next_obs=nxt)
             opt.zero_grad()
             loss.backward()
             opt.step()
 
-        sec = _time(step, max(3, train_steps))
-    return {"checkpoint": str(path), "policy": model.kind, "task": ck["task"],
-            "parameters": sum(p.numel() for p in model.parameters()), "net": ck["net"], "rows": rows,
-            "train_samples_per_s": batch / sec, "train_threads": torch.get_num_threads(),
-            "machine": f"{platform.machine()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}"}
+        return batch / _time(step, max(3, steps))
 
 
 def format_table(r: dict) -> str:
@@ -69,5 +77,6 @@ def format_table(r: dict) -> str:
     for row in r["rows"]:
         ms = "n/a (" + row["note"] + ")" if row["ms_per_action"] is None else f"{row['ms_per_action']:.2f}"
         lines.append(f"{row['sampler']:<8} {row['steps']:>5} {ms:>20}")
-    lines.append(f"training: {r['train_samples_per_s']:,.0f} samples/s on {r['train_threads']} threads ({r['machine']})")
+    rates = ", ".join(f"{t['samples_per_s']:,.0f} samples/s in {t['precision']}" for t in r["training"])
+    lines.append(f"training: {rates} on {r['train_threads']} threads ({r['machine']})")
     return "\n".join(lines)

@@ -27,6 +27,14 @@ from pdp.policy.checkpoint import FORMAT, build_model, policy_payload, save_atom
 from pdp.policy.models import DiffusionConfig
 
 
+PRECISIONS = ("fp32", "bf16")
+
+
+def autocast(precision: str):
+    """The context a training forward pass runs in for ``precision`` (one of PRECISIONS)."""
+    return torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16")
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """Behaviour cloning of one policy."""
@@ -60,6 +68,9 @@ class TrainConfig:
     checkpoint_every_s: float = 120.0
     threads: int = 0
     """Torch threads per process (0: the cores divided by the processes)."""
+    precision: str = "fp32"
+    """"bf16": the forward pass under bfloat16 autocast (weights, optimizer and EMA stay fp32);
+    faster on CPUs with bf16 units (AMX, AVX512-BF16), see README "Training speed"."""
 
     def __post_init__(self) -> None:
         if self.task not in ("track", "push", "text"):
@@ -68,6 +79,8 @@ class TrainConfig:
             raise ValueError(f"policy must be diffusion, mlp or cvae, got {self.policy!r}")
         if self.policy == "cvae" and self.task == "text":
             raise ValueError("the C-VAE baseline is for the push and track tasks (its latent takes the text slot)")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
         for f in ("batch", "steps", "obs_horizon", "action_horizon"):
             if getattr(self, f) < 1:
                 raise ValueError(f"{f} must be >= 1, got {getattr(self, f)}")
@@ -75,8 +88,11 @@ class TrainConfig:
 
 def upgrade_config(d: dict) -> dict:
     """A ``TrainConfig`` dict of an older run as today's fields read it: an unset action
-    horizon was the task's (12 for text, else 1)."""
+    horizon was the task's (12 for text, else 1); a field added since takes its default."""
     d = dict(d)
+    for f in dataclasses.fields(TrainConfig):
+        if f.name not in d and f.default is not dataclasses.MISSING:
+            d[f.name] = f.default
     if d.get("action_horizon", 0) is None:
         d["action_horizon"] = 12 if d.get("task") == "text" else 1
     return d
@@ -191,7 +207,8 @@ class BCTrainer:
     def train_step(self) -> float:
         self.model.train()
         obs, act, text, valid, next_obs = self.batch()
-        loss = self.net(obs, act, text, valid, self.gen, next_obs)  # through DDP's forward when distributed
+        with autocast(self.cfg.precision):
+            loss = self.net(obs, act, text, valid, self.gen, next_obs)  # through DDP's forward when distributed
         self.opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
