@@ -110,7 +110,8 @@ def cmd_train_expert(args: argparse.Namespace) -> int:
         min_std=args.min_std, seed=args.seed, threads=args.threads, checkpoint_every_s=args.checkpoint_every,
         ppo=dataclasses.replace(base.ppo, epochs=args.epochs, minibatch=args.minibatch),
         task=TaskConfig(push=PushConfig(enabled=args.push), entry_clips=tuple(args.entry_from),
-                        entry_fraction=args.entry_fraction if args.entry_from else 0.0),
+                        entry_fraction=args.entry_fraction if args.entry_from else 0.0,
+                        terminate_distance=args.terminate_distance, terminate_on=args.terminate_on),
     )
     trainer = Trainer(cfg, args.out, resume=args.resume, init=args.init)
     row = trainer.run(max_seconds=args.max_minutes * 60 if args.max_minutes else None, progress=not args.quiet)
@@ -276,6 +277,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start --entry-fraction of the episodes in poses of these clips (a one-shot clip's reference "
                         "then starts at its beginning): the expert learns to enter its motion from theirs")
     s.add_argument("--entry-fraction", type=float, default=0.3)
+    s.add_argument("--terminate-distance", type=float, default=0.5, help="metres from the reference that end an episode")
+    s.add_argument("--terminate-on", default="max", choices=("max", "mean"),
+                   help="max: any body that far; mean: the bodies' mean distance (lets hard motions train past a slip)")
     s.add_argument("--threads", type=int, default=2, help="threads stepping the envs")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--checkpoint-every", type=float, default=180.0, help="seconds between checkpoints")

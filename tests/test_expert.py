@@ -234,6 +234,24 @@ def test_entry_episodes_start_in_another_clips_pose_at_the_one_shot_clips_beginn
     collect([run], tmp_path / "d.zarr", CollectConfig(episodes=2, episode_seconds=0.3, num_envs=2), progress=False)
 
 
+def test_episodes_end_on_the_farthest_body_or_on_the_mean_distance():
+    from pdp.expert.train import build_tables
+    from pdp.expert.vecenv import TaskConfig, VecTrackingEnv
+
+    tables = build_tables(("walk",), 1.0 / 30.0, 1.0)
+    ended = {}
+    for on in ("max", "mean"):
+        venv = VecTrackingEnv(tables, 1, config=TaskConfig(terminate_distance=0.3, terminate_on=on), threads=1)
+        venv.reset(np.ones(1, dtype=bool), clip=np.zeros(1, dtype=int), start=np.zeros(1, dtype=int))
+        q = tables[0].qpos[0].copy()
+        q[venv.envs[0].model.joint("right_shoulder_x").qposadr[0]] -= 2.5  # the right arm swung up
+        venv.envs[0].reset_to(q, tables[0].qvel[0])
+        ended[on] = bool(venv.step(np.zeros((1, 28))).terminated[0])
+    assert ended == {"max": True, "mean": False}  # the wrist 0.95 m off; the 15 bodies 0.11 m on average
+    with pytest.raises(ValueError, match="terminate_on"):
+        TaskConfig(terminate_on="min")
+
+
 def test_eval_expert_can_start_every_episode_entering_from_another_clip():
     from conftest import ROOT
 

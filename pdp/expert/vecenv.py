@@ -40,7 +40,11 @@ class TaskConfig:
     horizon_s: float = 10.0
     """Episode length for cyclic clips (s); one-shot clips end with the clip."""
     terminate_distance: float = 0.5
-    """End an episode when any body is this far (m) from its reference."""
+    """End an episode when a body is this far (m) from its reference (see ``terminate_on``)."""
+    terminate_on: str = "max"
+    """"max": when any body is that far; "mean": when the bodies are that far on average (the
+    evaluation's success criterion), which lets a hard motion's training run past the moment
+    where a limb slips off the reference and learn to catch it up."""
     rewards: task.RewardWeights = task.RewardWeights()
     push: PushConfig = PushConfig()
     entry_clips: tuple[str, ...] = ()
@@ -50,6 +54,8 @@ class TaskConfig:
     entry_fraction: float = 0.0
 
     def __post_init__(self) -> None:
+        if self.terminate_on not in ("max", "mean"):
+            raise ValueError(f"terminate_on must be 'max' or 'mean', got {self.terminate_on!r}")
         if not 0 <= self.entry_fraction <= 1:
             raise ValueError(f"entry_fraction must be in [0, 1], got {self.entry_fraction}")
         if self.entry_fraction > 0 and not self.entry_clips:
@@ -229,8 +235,8 @@ class VecTrackingEnv:
         reward, terms = task.tracking_reward(self.config.rewards, qpos, qvel, body, com_vel, self._ref("qpos"),
                                              self._ref("qvel"), self._ref("body_pos"), self._ref("com_vel"))
         ref_body = self._ref("body_pos")
-        _, max_dist = task.body_distance(body, ref_body)
-        terminated = max_dist > self.config.terminate_distance
+        mean_dist, max_dist = task.body_distance(body, ref_body)
+        terminated = (max_dist if self.config.terminate_on == "max" else mean_dist) > self.config.terminate_distance
         limit = np.array([self._max_steps[c][j] for c, j in zip(self.clip, self.start)])
         truncated = ~terminated & (self.step_count >= limit)
         done = terminated | truncated
