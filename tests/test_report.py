@@ -51,11 +51,15 @@ def test_report_on_the_tiny_config_writes_every_table_and_the_figure(tmp_path):
     assert len(results["datasets"]) == 7  # 3 strategies x 2 tasks, and the text data
     evals = list((work / "evals").glob("push-*-id.json"))
     assert evals and all(np.isfinite(json.loads(e.read_text())["fpc_mm"]) for e in evals)
-    # A second run reuses every artifact: nothing is trained again.
+    # A second run reuses every artifact: nothing is trained again; a text evaluation made
+    # under an older protocol of the prompt evaluation is made again.
     policies = {p: p.stat().st_mtime for p in (work / "policies").glob("*.pt")}
     assert len(policies) == 14  # 11 for pushes and tracking, a larger tracking net, MLP and PDP for text
+    older = sorted((work / "evals").glob("*-prompts.json"))[0]
+    older.write_text(json.dumps({**json.loads(older.read_text()), "protocol": 1}))
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert r.returncode == 0 and {p: p.stat().st_mtime for p in policies} == policies
+    assert json.loads(older.read_text())["protocol"] == 2
 
 
 def test_a_bad_config_is_one_clear_error(tmp_path):

@@ -29,6 +29,10 @@ from pdp.motion.clip import MotionClip
 from pdp.motion.library import MotionLibrary
 
 
+PROTOCOL = 2
+"""Version of this evaluation, in its results; 2: a one-shot prompt lasts its clip, then the
+walking caption (1: the prompt held for the clip and a second more)."""
+
 ONE_SHOT_MARGIN_S = 1.0
 """After a one-shot clip's prompt has lasted the clip, the episode walks on this long (no fall)."""
 
@@ -137,4 +141,5 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
     rates = [v["success_rate"] for v in per_prompt.values()]
     return {"success_rate": float(np.mean(rates)), "prompts": per_prompt, "confusion": confusion,
             "episodes_per_prompt": episodes, "seconds": seconds, "snap_prompts": snap_prompts, "seed": seed,
+            "protocol": PROTOCOL,
             "checkpoint": str(path)}

@@ -246,12 +246,13 @@ class Report:
             fpc_truth=self.truth() if fpc else None, steps=self.ev["sampling_steps"], sampler=self.ev["sampler"],
             execute=1))
 
-    def _cached(self, path: Path, ckpt: Path, compute) -> dict:
-        """An evaluation of ``ckpt`` stored at ``path``, reused only for the very file it evaluated."""
+    def _cached(self, path: Path, ckpt: Path, compute, protocol: int | None = None) -> dict:
+        """An evaluation of ``ckpt`` stored at ``path``, reused only for the very file it evaluated
+        under the same ``protocol`` (the evaluation's own version, when it has one)."""
         stamp = ckpt.stat().st_mtime_ns
         if path.exists():
             cached = json.loads(path.read_text())
-            if cached.get("checkpoint_mtime_ns") == stamp:
+            if cached.get("checkpoint_mtime_ns") == stamp and cached.get("protocol") == protocol:
                 return cached
         r = compute()
         r["checkpoint_mtime_ns"] = stamp
@@ -271,7 +272,7 @@ class Report:
         raise ReportError("[text] prompts must be a prompts file or a table {prompt = clip}")
 
     def text_evaluation(self, ckpt: Path) -> dict:
-        from pdp.eval.prompts import evaluate_text
+        from pdp.eval.prompts import PROTOCOL, evaluate_text
 
         episodes, seconds = int(self.cfg.text.get("episodes", 10)), float(self.cfg.text.get("seconds", 6.0))
         path = self.work / "evals" / f"{ckpt.stem}-prompts.json"
@@ -280,7 +281,7 @@ class Report:
                              f"--seed {self.cfg.seed}{' --prompts ' + src if isinstance(src, str) else ''} --json {path}")
         return self._cached(path, ckpt, lambda: evaluate_text(
             ckpt, self.prompts(), episodes=episodes, seconds=seconds, seed=self.cfg.seed,
-            steps=self.ev["sampling_steps"], sampler=self.ev["sampler"]))
+            steps=self.ev["sampling_steps"], sampler=self.ev["sampler"]), protocol=PROTOCOL)
 
     def truth(self) -> dict:
         """The ground-truth landings of the id push conditions (the push expert under collection noise)."""

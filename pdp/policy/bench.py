@@ -9,7 +9,7 @@ import time
 import torch
 
 from pdp.policy.checkpoint import load_policy
-from pdp.policy.train import PRECISIONS, autocast
+from pdp.policy.train import PRECISIONS, autocast, make_optimizer
 
 STEPS = (1, 2, 5, 10, 100)
 
@@ -51,10 +51,11 @@ def bench_policy(path: str, *, repeat: int = 20, train_steps: int = 40, batch: i
 
 
 def _train_rate(model, cfg, precision: str, batch: int, steps: int) -> float:
-    """Training samples per second of ``model`` on random batches (``pdp train``'s step)."""
+    """Training samples per second of ``model`` on random batches (``pdp train``'s step but
+    for drawing the batch and the EMA update, ~2.5 ms of ~90 together)."""
     with torch.enable_grad():
         model.train()
-        opt = torch.optim.AdamW(model.parameters(), lr=1e-5)
+        opt = make_optimizer(model, 1e-5, 1e-3)
         o = torch.randn(batch, cfg.obs_horizon, cfg.obs_dim)
         a = torch.randn(batch, cfg.action_horizon, cfg.action_dim)
         t = torch.randn(batch, cfg.text_dim) if cfg.text_dim else None
@@ -65,6 +66,7 @@ def _train_rate(model, cfg, precision: str, batch: int, steps: int) -> float:
                 loss = model.loss(o, a, t, next_obs=nxt)
             opt.zero_grad()
             loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
             opt.step()
 
         return batch / _time(step, max(3, steps))
