@@ -120,8 +120,8 @@ def _same_settings(stamp: str, settings: str) -> bool:
         return False
     if "expert_files" in new:
         old.setdefault("expert_files", new["expert_files"])
-    if "task" in old:
-        old = upgrade_config(old)
+    if "task" in old:  # both sides: fields added since are their defaults in either
+        old, new = upgrade_config(old), upgrade_config(new)
     if "dataset_settings" in old and _same_settings(old["dataset_settings"], new.get("dataset_settings", "")):
         old["dataset_settings"] = new["dataset_settings"]
     return old == new
