@@ -4,7 +4,8 @@
 
 Runs `pdp eval-expert` clean and with the collection's action noise (and a push test for a
 push expert, an entry test for an expert a text policy switches into), then writes
-checkpoints/experts/NAME.pt and NAME.md.
+checkpoints/experts/NAME.pt and NAME.md; an expert below --min-success (clean, default 50 %)
+is not shipped and its card stays in the run folder.
 """
 
 from __future__ import annotations
@@ -33,6 +34,8 @@ def main() -> None:
     p.add_argument("--entry-from", nargs="+", default=[], metavar="CLIP",
                    help="also test entering the motion from poses of these clips, under the noise")
     p.add_argument("--note", default="", help="a line for the card (e.g. what the run was warm-started from)")
+    p.add_argument("--min-success", type=float, default=0.5,
+                   help="ship only when the clean success rate reaches this; else the card stays in the run folder")
     args = p.parse_args()
     expert = args.run / "expert.pt"
     ck = load_checkpoint(expert, expect=EXPERT_FORMAT)
@@ -43,9 +46,11 @@ def main() -> None:
     if args.entry_from:
         runs[f"noise {args.noise}, entering from {', '.join(args.entry_from)}"] = evaluate_expert(
             expert, episodes=args.episodes, action_noise=args.noise, entry_from=args.entry_from, seed=3)
-    out = ROOT / "checkpoints" / "experts"
+    ship = runs["clean"]["success_rate"] >= args.min_success
+    out = ROOT / "checkpoints" / "experts" if ship else args.run
     out.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(expert, out / f"{args.name}.pt")
+    if ship:
+        shutil.copyfile(expert, out / f"{args.name}.pt")
     stats, cfg = ck["stats"], ck["config"]
     rows = "\n".join(
         f"| {k} | {100 * r['success_rate']:.0f} % | {100 * r['survival_rate']:.0f} % | {r['mpjpe_mm']:.1f} | "
@@ -68,6 +73,9 @@ def main() -> None:
     card = card.replace("\n\n- Network", "\n- Network")
     print(card)
     print(f"machine load during evaluation: {os.getloadavg()[0]:.2f}")
+    if not ship:
+        print(f"not shipped: clean success {100 * runs['clean']['success_rate']:.0f} % is below --min-success "
+              f"{100 * args.min_success:.0f} %; the card is in {out} (train on: scripts/train_experts.sh MINUTES {args.name})")
 
 
 if __name__ == "__main__":
