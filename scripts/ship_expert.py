@@ -75,7 +75,7 @@ def main() -> None:
     print(f"machine load during evaluation: {os.getloadavg()[0]:.2f}")
     if not ship:
         print(f"not shipped: clean success {100 * runs['clean']['success_rate']:.0f} % is below --min-success "
-              f"{100 * args.min_success:.0f} %; the card is in {out} (train on: scripts/train_experts.sh MINUTES {args.name})")
+              f"{100 * args.min_success:.0f} %; the card is in {out} (train it on with --resume --out {out})")
 
 
 if __name__ == "__main__":
