@@ -52,7 +52,7 @@ def bench_policy(path: str, *, repeat: int = 20, train_steps: int = 40, batch: i
 
 def _train_rate(model, cfg, precision: str, batch: int, steps: int) -> float:
     """Training samples per second of ``model`` on random batches (``pdp train``'s step but
-    for drawing the batch and the EMA update, ~2.5 ms of ~90 together)."""
+    for drawing the batch and the EMA update, ~3.5 ms of ~100 together on the text policy)."""
     with torch.enable_grad():
         model.train()
         opt = make_optimizer(model, 1e-5, 1e-3)
