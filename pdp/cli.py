@@ -111,6 +111,7 @@ def cmd_train_expert(args: argparse.Namespace) -> int:
         ppo=dataclasses.replace(base.ppo, epochs=args.epochs, minibatch=args.minibatch),
         task=TaskConfig(push=PushConfig(enabled=args.push), entry_clips=tuple(args.entry_from),
                         entry_fraction=args.entry_fraction if args.entry_from else 0.0,
+                        entry_anchor_s=args.entry_anchor if args.entry_from else 0.0,
                         terminate_distance=args.terminate_distance, terminate_on=args.terminate_on),
     )
     trainer = Trainer(cfg, args.out, resume=args.resume, init=args.init)
@@ -159,7 +160,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                       encoder_layers=args.encoder_layers, decoder_layers=args.decoder_layers, batch=args.batch,
                       steps=args.steps, lr=args.lr, text_encoder=args.text_encoder, seed=args.seed,
                       diffusion_steps=args.diffusion_steps, checkpoint_every_s=args.checkpoint_every, beta=args.beta,
-                      threads=args.threads, precision=args.precision)
+                      threads=args.threads, precision=args.precision, dropout=args.dropout)
     trainer = BCTrainer(cfg, resume=args.resume)
     r = trainer.run(progress=not args.quiet, max_seconds=args.max_minutes * 60 if args.max_minutes else None)
     if trainer.rank == 0:
@@ -277,6 +278,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start --entry-fraction of the episodes in poses of these clips (a one-shot clip's reference "
                         "then starts at its beginning): the expert learns to enter its motion from theirs")
     s.add_argument("--entry-fraction", type=float, default=0.3)
+    s.add_argument("--entry-anchor", type=float, default=0.0, metavar="S",
+                   help="for S seconds after an entry the reference's pelvis follows the character's in x, y "
+                        "(a faster motion entered from a slower one)")
     s.add_argument("--terminate-distance", type=float, default=0.5, help="metres from the reference that end an episode")
     s.add_argument("--terminate-on", default="max", choices=("max", "mean"),
                    help="max: any body that far; mean: the bodies' mean distance (lets hard motions train past a slip)")
@@ -329,6 +333,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--emb", type=int, default=128)
     s.add_argument("--encoder-layers", type=int, default=2)
     s.add_argument("--decoder-layers", type=int, default=2)
+    s.add_argument("--dropout", type=float, default=0.1, help="transformer dropout (attention, feed-forward)")
     s.add_argument("--batch", type=int, default=256)
     s.add_argument("--steps", type=int, default=20000)
     s.add_argument("--lr", type=float, default=1e-4)

@@ -234,6 +234,35 @@ def test_entry_episodes_start_in_another_clips_pose_at_the_one_shot_clips_beginn
     collect([run], tmp_path / "d.zarr", CollectConfig(episodes=2, episode_seconds=0.3, num_envs=2), progress=False)
 
 
+def test_an_entry_anchor_keeps_the_reference_pelvis_under_the_character_then_lets_go():
+    from pdp.expert.train import build_tables
+    from pdp.expert.vecenv import TaskConfig, VecTrackingEnv
+
+    walk, run = build_tables(("walk",), 1.0 / 30.0, 1.0), build_tables(("run",), 1.0 / 30.0, 2.0)
+    gaps = {}
+    for anchor_s in (0.0, 0.3):
+        cfg = TaskConfig(entry_clips=("walk",), entry_fraction=1.0, entry_anchor_s=anchor_s, terminate_distance=9.0)
+        venv = VecTrackingEnv(run, 4, config=cfg, threads=1, seed=5, entry_tables=walk)
+        assert venv.entering.all()
+        gap = []
+        for k in range(20):
+            if k == 12:  # a snapshot inside the window carries the anchors
+                state = venv.get_state()
+                anchors = venv.anchor.copy()
+            r = venv.step(np.zeros((4, 28)))
+            gap.append(np.linalg.norm(r.body_pos[:, 0, :2] - r.ref_body_pos[:, 0, :2], axis=-1).max())
+        gaps[anchor_s] = np.array(gap)
+    assert gaps[0.0][5] > 0.05  # the run's reference leaves the walking character behind...
+    assert gaps[0.3][:9].max() < 1e-9  # ...unless, for 0.3 s (9 steps), it follows the pelvis
+    assert gaps[0.3][-1] > 0.02  # then it goes its own way again
+    venv.set_state(state)
+    assert np.array_equal(venv.anchor, anchors) and venv.entering.all()
+    venv.reset(np.ones(4, dtype=bool), clip=np.zeros(4, dtype=int), start=np.zeros(4, dtype=int))
+    assert not venv.entering.any() and not venv.anchor.any()  # a plain start has no anchor
+    with pytest.raises(ValueError, match="entry_anchor_s"):
+        TaskConfig(entry_anchor_s=-1.0)
+
+
 def test_episodes_end_on_the_farthest_body_or_on_the_mean_distance():
     from pdp.expert.train import build_tables
     from pdp.expert.vecenv import TaskConfig, VecTrackingEnv

@@ -230,6 +230,26 @@ def test_bf16_training_runs_under_autocast_and_older_runs_resume(tiny_dataset, t
         _cfg(tiny_dataset, tmp_path / "c.pt", precision="fp16")
 
 
+def test_dropout_reaches_the_network_and_older_runs_keep_theirs(tiny_dataset, tmp_path):
+    """Dropout draws from torch's global generator, the diffusion noise from the trainer's:
+    with dropout 0 two different global seeds give the same loss, with 0.1 they do not."""
+    losses = {}
+    for drop in (0.0, 0.1):
+        for seed in (1, 2):
+            trainer = BCTrainer(_cfg(tiny_dataset, tmp_path / f"d{drop}-{seed}.pt", dropout=drop))
+            torch.manual_seed(seed)
+            losses[drop, seed] = trainer.train_step()
+    assert losses[0.0, 1] == losses[0.0, 2] and losses[0.1, 1] != losses[0.1, 2]
+    trainer.save()
+    ck = torch.load(tmp_path / "d0.1-2.pt", weights_only=True)
+    assert ck["net"]["attn_dropout"] == 0.1
+    del ck["train"]["config"]["dropout"]  # a run from before the option: it had 0.1 and resumes so
+    torch.save(ck, tmp_path / "d0.1-2.pt")
+    assert BCTrainer(_cfg(tiny_dataset, tmp_path / "d0.1-2.pt"), resume=True).step == 1
+    with pytest.raises(ValueError, match="dropout"):
+        _cfg(tiny_dataset, tmp_path / "c.pt", dropout=1.0)
+
+
 def test_torchrun_two_cpu_ranks_end_identical(tiny_dataset, tmp_path):
     worker = Path(__file__).with_name("ddp_worker.py")
     r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port",
@@ -278,7 +298,9 @@ def test_bench_policy_cli(tiny_dataset, tmp_path, capsys):
     rows = {(row["sampler"], row["steps"]): row for row in r["rows"]}
     assert rows[("ddim", 2)]["ms_per_action"] > 0 and rows[("ddpm", 10)]["ms_per_action"] > 0
     assert rows[("ddpm", 100)]["ms_per_action"] is None  # beyond the 10 training steps
-    assert r["train_samples_per_s"] > 0 and "ms/action" in capsys.readouterr().out
+    assert {(t["precision"], t["threads"]) for t in r["training"]} >= {("fp32", 1), ("bf16", 1)}
+    assert r["train_samples_per_s"] == max(t["samples_per_s"] for t in r["training"]) > 0
+    assert "ms/action" in capsys.readouterr().out
 
 
 def test_text_policy_rolls_out_per_prompt_and_embeds_each_prompt_once(tiny_dataset, tmp_path, monkeypatch):

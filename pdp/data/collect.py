@@ -24,7 +24,7 @@ import torch
 from pdp.data.dataset import LOOKAHEAD, DatasetWriter, Episode
 from pdp.expert.evaluate import load_expert
 from pdp.expert.train import build_tables
-from pdp.expert.vecenv import VecTrackingEnv, enter_from, entry_start
+from pdp.expert.vecenv import VecTrackingEnv, entry_start
 from pdp.motion.library import MotionLibrary
 from pdp.motion.rotations import quat_mul, quat_to_mat
 
@@ -167,7 +167,7 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
         if kind[i] == 1:
             _offset_root(venv.envs[i], rng, cfg.recovery_offset_m, cfg.recovery_yaw_deg)
         elif kind[i] == 2:
-            enter_from(venv.envs[i], start_poses, rng)
+            venv.enter(i, start_poses, rng)
         venv.prev_com[i] = venv.envs[i].com()
 
     for i in range(n):

@@ -19,7 +19,7 @@ from pdp.character import TOTAL_MASS
 from pdp.eval import metrics
 from pdp.expert.checkpoint import CheckpointError, checkpoint_format
 from pdp.expert.train import build_tables
-from pdp.expert.vecenv import PushConfig, TaskConfig, VecTrackingEnv, enter_from, entry_start
+from pdp.expert.vecenv import PushConfig, TaskConfig, VecTrackingEnv, entry_start
 from pdp.sim.env import GRAVITY
 
 PUSH_DURATION = 0.3
@@ -252,9 +252,8 @@ def run_episodes(actor, *, clips: list[str], episodes: int, seconds: float = 10.
     venv.reset(np.ones(episodes, dtype=bool), clip=clip_idx, start=starts)
     if entry_from:
         sources = build_tables(tuple(entry_from), 1.0 / 30.0, 1.0)
-        for i, env in enumerate(venv.envs):
-            enter_from(env, sources, rng)
-            venv.prev_com[i] = env.com()
+        for i in range(episodes):
+            venv.enter(i, sources, rng)
     venv.next_push[:] = np.inf
     actor.reset(episodes, seed)
     limit = np.array([tables[c].max_steps[j] for c, j in zip(clip_idx, starts)])

@@ -52,12 +52,19 @@ class TaskConfig:
     one of them (any frame, with its velocities), enters this expert's motion, as a text policy
     does when the prompt changes; a one-shot clip's reference then starts at its beginning."""
     entry_fraction: float = 0.0
+    entry_anchor_s: float = 0.0
+    """For this long after an episode enters its motion from another clip's pose, the
+    reference's pelvis is moved (in x and y) under the character's at every step; then it stays
+    where it got to. The expert is asked for the motion's poses and speed, not to catch up with
+    a reference that runs off (a 3.2 m/s run entered from a 1.2 m/s walk)."""
 
     def __post_init__(self) -> None:
         if self.terminate_on not in ("max", "mean"):
             raise ValueError(f"terminate_on must be 'max' or 'mean', got {self.terminate_on!r}")
         if not 0 <= self.entry_fraction <= 1:
             raise ValueError(f"entry_fraction must be in [0, 1], got {self.entry_fraction}")
+        if self.entry_anchor_s < 0:
+            raise ValueError(f"entry_anchor_s must be >= 0, got {self.entry_anchor_s}")
         if self.entry_fraction > 0 and not self.entry_clips:
             raise ValueError("entry_fraction > 0 needs entry_clips to take the start poses from")
 
@@ -140,6 +147,8 @@ class VecTrackingEnv:
         self.push_flag = np.zeros(num_envs)
         self.next_push = np.full(num_envs, np.inf)
         self.prev_com = np.zeros((num_envs, 3))
+        self.entering = np.zeros(num_envs, dtype=bool)  # started in another clip's pose
+        self.anchor = np.zeros((num_envs, 2))  # x, y added to the reference (entry_anchor_s)
         # All tables end to end, so a batch of reference frames is one fancy index.
         self._offset = np.cumsum([0] + [len(t.qpos) for t in tables[:-1]])
         self._cat = {f: np.concatenate([getattr(t, f) for t in tables])
@@ -172,19 +181,33 @@ class VecTrackingEnv:
                 j = entry_start(table, self.rng) if enter else int(self.rng.integers(table.num_starts))
             self.clip[i], self.start[i], self.step_count[i] = c, j, 0
             self.envs[i].reset_to(table.qpos[j], table.qvel[j])
+            self.entering[i], self.anchor[i] = False, 0.0
             if enter:
-                enter_from(self.envs[i], self.entry_tables, self.rng)
+                self.enter(i, self.entry_tables, self.rng)
             self.prev_com[i] = self.envs[i].com()
             self.push_flag[i] = 0.0
             self.next_push[i] = self._draw_push_time() if self.config.push.enabled else np.inf
+
+    def enter(self, i: int, sources: list[ReferenceTable], rng: np.random.Generator) -> None:
+        """Env ``i`` (just reset) enters its motion from a random pose of ``sources``."""
+        enter_from(self.envs[i], sources, rng)
+        self.entering[i] = True
+        self.prev_com[i] = self.envs[i].com()
 
     def _draw_push_time(self) -> float:
         return float(self.rng.uniform(*self.config.push.interval))
 
     # ----------------------------------------------------------------------------- state
     def _ref(self, field: str, offset: int = 0) -> np.ndarray:
-        """The reference ``field`` of every env at ``offset`` steps from now."""
-        return self._cat[field][self._offset[self.clip] + self.start + self.step_count + offset]
+        """The reference ``field`` of every env at ``offset`` steps from now (moved by the anchor)."""
+        value = self._cat[field][self._offset[self.clip] + self.start + self.step_count + offset]
+        if field == "qpos" and self.entering.any():
+            value = value.copy()
+            value[:, :2] += self.anchor
+        elif field == "body_pos" and self.entering.any():
+            value = value.copy()
+            value[..., :2] += self.anchor[:, None]
+        return value
 
     def _sim(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         qpos = np.stack([e.data.qpos for e in self.envs])
@@ -229,6 +252,9 @@ class VecTrackingEnv:
         pushing = np.array([e.pushing for e in self.envs])
         self.push_flag = np.where(pushing, 1.0, self.push_flag * task.PUSH_DECAY)
         qpos, qvel, body = self._sim()
+        anchoring = self.entering & (self.step_count * self.dt <= self.config.entry_anchor_s)
+        if anchoring.any():
+            self.anchor[anchoring] += (qpos[:, :2] - self._ref("qpos")[:, :2])[anchoring]
         com = np.stack([e.data.subtree_com[e.ids.root] for e in self.envs])
         com_vel = (com - self.prev_com) / self.dt
         self.prev_com = com
@@ -258,6 +284,7 @@ class VecTrackingEnv:
             "envs": {k: np.stack([np.asarray(s[k]) for s in envs]) for k in envs[0]},
             "clip": self.clip.copy(), "start": self.start.copy(), "step_count": self.step_count.copy(),
             "push_flag": self.push_flag.copy(), "next_push": self.next_push.copy(), "prev_com": self.prev_com.copy(),
+            "entering": self.entering.copy(), "anchor": self.anchor.copy(),
             "rng": json.dumps(self.rng.bit_generator.state),
         }
 
@@ -275,4 +302,7 @@ class VecTrackingEnv:
             e.data.qacc_warmstart[:] = s["warm"]
         for k in ("clip", "start", "step_count", "push_flag", "next_push", "prev_com"):
             setattr(self, k, np.array(state[k]))
+        # States saved before entry anchors: no env was anchored.
+        self.entering = np.array(state.get("entering", np.zeros(self.n, dtype=bool)))
+        self.anchor = np.array(state.get("anchor", np.zeros((self.n, 2))))
         self.rng.bit_generator.state = json.loads(state["rng"])

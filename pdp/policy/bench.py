@@ -41,12 +41,18 @@ def bench_policy(path: str, *, repeat: int = 20, train_steps: int = 40, batch: i
             sec = _time(lambda: model.predict(obs, text, **kw), repeat)
             rows.append({"sampler": sampler, "steps": steps, "ms_per_prediction": 1000 * sec,
                          "ms_per_action": 1000 * sec / cfg.action_horizon})
-    torch.set_num_threads(min(2, os.cpu_count() or 1))
-    training = [{"precision": p, "samples_per_s": _train_rate(model, cfg, p, batch, train_steps)} for p in PRECISIONS]
+    # One and all (up to 2) threads: at the shipped size a second intra-op thread buys little.
+    threads = sorted({1, min(2, os.cpu_count() or 1)})
+    training = []
+    for p in PRECISIONS:
+        for n in threads:
+            torch.set_num_threads(n)
+            training.append({"precision": p, "threads": n, "samples_per_s": _train_rate(model, cfg, p, batch, train_steps)})
+    best = max(training, key=lambda t: t["samples_per_s"])
     return {"checkpoint": str(path), "policy": model.kind, "task": ck["task"],
             "parameters": sum(p.numel() for p in model.parameters()), "net": ck["net"], "rows": rows,
-            "training": training, "train_samples_per_s": training[0]["samples_per_s"],
-            "train_threads": torch.get_num_threads(),
+            "training": training, "train_samples_per_s": best["samples_per_s"],
+            "train_batch": batch, "train_best": {"precision": best["precision"], "threads": best["threads"]},
             "machine": f"{platform.machine()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}"}
 
 
@@ -79,6 +85,9 @@ def format_table(r: dict) -> str:
     for row in r["rows"]:
         ms = "n/a (" + row["note"] + ")" if row["ms_per_action"] is None else f"{row['ms_per_action']:.2f}"
         lines.append(f"{row['sampler']:<8} {row['steps']:>5} {ms:>20}")
-    rates = ", ".join(f"{t['samples_per_s']:,.0f} samples/s in {t['precision']}" for t in r["training"])
-    lines.append(f"training: {rates} on {r['train_threads']} threads ({r['machine']})")
+    drop = r["net"].get("attn_dropout", 0.1)
+    lines.append(f"training, batch {r['train_batch']}, dropout {drop:g} ({r['machine']}):")
+    for t in r["training"]:
+        lines.append(f"  {t['precision']:<5} {t['threads']} thread{'s' if t['threads'] > 1 else ' '} "
+                     f"{t['samples_per_s']:>8,.0f} samples/s")
     return "\n".join(lines)

@@ -60,6 +60,9 @@ class TrainConfig:
     encoder_layers: int = 2
     decoder_layers: int = 2
     heads: int = 4
+    dropout: float = 0.1
+    """Dropout in the transformer's attention and feed-forward blocks. On CPUs its random
+    masks cost a fifth of a training step of the shipped text policy (README "Training speed")."""
     batch: int = 256
     steps: int = 20_000
     lr: float = 1e-4
@@ -85,6 +88,8 @@ class TrainConfig:
             raise ValueError(f"policy must be diffusion, mlp or cvae, got {self.policy!r}")
         if self.policy == "cvae" and self.task == "text":
             raise ValueError("the C-VAE baseline is for the push and track tasks (its latent takes the text slot)")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
         if self.precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
         for f in ("batch", "steps", "obs_horizon", "action_horizon"):
@@ -131,7 +136,7 @@ class BCTrainer:
             self._prepare_text(ds, rows)
         net = dict(obs_dim=self.obs.shape[1], action_dim=self.actions.shape[1], obs_horizon=cfg.obs_horizon,
                    action_horizon=cfg.action_horizon, emb=cfg.emb, encoder_layers=cfg.encoder_layers,
-                   decoder_layers=cfg.decoder_layers, heads=cfg.heads,
+                   decoder_layers=cfg.decoder_layers, heads=cfg.heads, attn_dropout=cfg.dropout,
                    text_dim=self.text_info["dim"] if self.text_info else 0)
         diffusion = dataclasses.asdict(DiffusionConfig(train_steps=cfg.diffusion_steps,
                                                        inference_steps=cfg.diffusion_steps))
