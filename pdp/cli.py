@@ -333,7 +333,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--emb", type=int, default=128)
     s.add_argument("--encoder-layers", type=int, default=2)
     s.add_argument("--decoder-layers", type=int, default=2)
-    s.add_argument("--dropout", type=float, default=0.1, help="transformer dropout (attention, feed-forward)")
+    s.add_argument("--dropout", type=float, default=0.0,
+                   help="transformer dropout (attention, feed-forward); runs before this option had 0.1")
     s.add_argument("--batch", type=int, default=256)
     s.add_argument("--steps", type=int, default=20000)
     s.add_argument("--lr", type=float, default=1e-4)

@@ -50,7 +50,7 @@ def motion_table(dst: str, results: list[dict]) -> str:
 def text_table(dst: str, results: list[dict]) -> str:
     out = []
     for r in results:
-        out.append(f"""- Evaluated with `pdp eval --checkpoint {dst} --task text --episodes {r['episodes_per_prompt']} --seconds {r['seconds']:g} --prompts configs/prompts_text.txt` ({r['episodes_per_prompt']} episodes per prompt from random times of the walk clip, {r['seconds']:g} s, or a one-shot clip's length under the prompt and 1 s of walking after it; success: no fall and the judge names the prompted clip; each prompt conditions the policy through its nearest training caption): {100 * r['success_rate']:.1f} % over all prompts
+        out.append(f"""- Evaluated with `pdp eval --checkpoint {dst} --task text --episodes {r['episodes_per_prompt']} --seed {r.get('seed', 0)} --seconds {r['seconds']:g} --prompts configs/prompts_text.txt` ({r['episodes_per_prompt']} episodes per prompt from random times of the walk clip, {r['seconds']:g} s, or a one-shot clip's length under the prompt and 1 s of walking after it; success: no fall and the judge names the prompted clip; each prompt conditions the policy through its nearest training caption): {100 * r['success_rate']:.1f} % over all prompts
 
 | prompt | taken as | clip | seconds | success | falls | judged as |
 |---|---|---|---|---|---|---|
@@ -60,6 +60,7 @@ def text_table(dst: str, results: list[dict]) -> str:
             taken = v.get("taken_as", prompt)
             out.append(f"| {prompt} | {'=' if taken == prompt else taken} | {v['clip']} | {v.get('seconds', r['seconds']):.1f} | "
                        f"{100 * v['success_rate']:.0f} % | {100 * v['fall_rate']:.0f} % | {judged} |\n")
+        out.append("\n")
     return "".join(out)
 
 

@@ -245,7 +245,9 @@ def test_dropout_reaches_the_network_and_older_runs_keep_theirs(tiny_dataset, tm
     assert ck["net"]["attn_dropout"] == 0.1
     del ck["train"]["config"]["dropout"]  # a run from before the option: it had 0.1 and resumes so
     torch.save(ck, tmp_path / "d0.1-2.pt")
-    assert BCTrainer(_cfg(tiny_dataset, tmp_path / "d0.1-2.pt"), resume=True).step == 1
+    assert BCTrainer(_cfg(tiny_dataset, tmp_path / "d0.1-2.pt", dropout=0.1), resume=True).step == 1
+    with pytest.raises(ValueError, match=r"dropout 0\.1 \(now 0\.0\)"):  # not with today's default
+        BCTrainer(_cfg(tiny_dataset, tmp_path / "d0.1-2.pt"), resume=True)
     with pytest.raises(ValueError, match="dropout"):
         _cfg(tiny_dataset, tmp_path / "c.pt", dropout=1.0)
 

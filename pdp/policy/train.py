@@ -60,9 +60,11 @@ class TrainConfig:
     encoder_layers: int = 2
     decoder_layers: int = 2
     heads: int = 4
-    dropout: float = 0.1
-    """Dropout in the transformer's attention and feed-forward blocks. On CPUs its random
-    masks cost a fifth of a training step of the shipped text policy (README "Training speed")."""
+    dropout: float = 0.0
+    """Dropout in the transformer's attention and feed-forward blocks (runs before this option
+    had 0.1). At 0 the text policy trains 1.5x faster on a CPU (its random masks were a fifth
+    of a step) and succeeded in 74 instead of 48 % of the prompted episodes (README "Training
+    speed")."""
     batch: int = 256
     steps: int = 20_000
     lr: float = 1e-4
@@ -99,8 +101,10 @@ class TrainConfig:
 
 def upgrade_config(d: dict) -> dict:
     """A ``TrainConfig`` dict of an older run as today's fields read it: an unset action
-    horizon was the task's (12 for text, else 1); a field added since takes its default."""
+    horizon was the task's (12 for text, else 1), the dropout 0.1; a field added since takes its
+    default."""
     d = dict(d)
+    d.setdefault("dropout", 0.1)  # what every run had before the option
     for f in dataclasses.fields(TrainConfig):
         if f.name not in d and f.default is not dataclasses.MISSING:
             d[f.name] = f.default
@@ -203,8 +207,11 @@ class BCTrainer:
     def _load(self) -> None:
         ck = load_checkpoint(self.out, expect=FORMAT)
         t = ck["train"]
-        if upgrade_config(t["config"]) != dataclasses.asdict(self.cfg):
-            raise ValueError(f"{self.out}: trained with another configuration; use a new --out or the same flags")
+        old, new = upgrade_config(t["config"]), dataclasses.asdict(self.cfg)
+        if old != new:
+            diff = ", ".join(f"{k} {old.get(k)!r} (now {new.get(k)!r})" for k in sorted(set(old) | set(new))
+                             if old.get(k) != new.get(k))
+            raise ValueError(f"{self.out}: trained with another configuration ({diff}); use a new --out or the same flags")
         self.model.load_state_dict(ck["model"])
         self.ema.load_state_dict(t["ema_full"])
         self.opt.load_state_dict(t["optimizer"])
