@@ -11,7 +11,7 @@ import torch
 from pdp.policy.checkpoint import load_policy
 from pdp.policy.train import PRECISIONS, autocast, make_optimizer
 
-STEPS = (1, 2, 5, 10, 100)
+STEPS = (1, 2, 3, 5, 10, 100)  # 3: the DDIM steps the sandbox acts with
 
 
 def _time(fn, repeat: int) -> float:
