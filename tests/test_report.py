@@ -131,3 +131,6 @@ def test_older_stamps_are_read_as_what_they_meant():
     assert _same_settings(json.dumps(old_policy), json.dumps(policy, sort_keys=True))
     text = {**policy, "task": "text"}
     assert not _same_settings(json.dumps({**old_policy, "task": "text"}), json.dumps(text))  # it planned 12
+    # Before the dropout option every policy trained with 0.1: so does a stamp without it.
+    assert _same_settings(json.dumps(old_policy), json.dumps({**policy, "dropout": 0.1}, sort_keys=True))
+    assert not _same_settings(json.dumps(old_policy), json.dumps({**policy, "dropout": 0.0}, sort_keys=True))
