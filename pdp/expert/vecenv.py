@@ -201,12 +201,12 @@ class VecTrackingEnv:
     def _ref(self, field: str, offset: int = 0) -> np.ndarray:
         """The reference ``field`` of every env at ``offset`` steps from now (moved by the anchor)."""
         value = self._cat[field][self._offset[self.clip] + self.start + self.step_count + offset]
-        if field == "qpos" and self.entering.any():
+        if field in ("qpos", "body_pos") and self.entering.any():
             value = value.copy()
-            value[:, :2] += self.anchor
-        elif field == "body_pos" and self.entering.any():
-            value = value.copy()
-            value[..., :2] += self.anchor[:, None]
+            if field == "qpos":
+                value[:, :2] += self.anchor
+            else:
+                value[..., :2] += self.anchor[:, None]
         return value
 
     def _sim(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -252,7 +252,7 @@ class VecTrackingEnv:
         pushing = np.array([e.pushing for e in self.envs])
         self.push_flag = np.where(pushing, 1.0, self.push_flag * task.PUSH_DECAY)
         qpos, qvel, body = self._sim()
-        anchoring = self.entering & (self.step_count * self.dt <= self.config.entry_anchor_s)
+        anchoring = self.entering & (self.step_count <= round(self.config.entry_anchor_s / self.dt))
         if anchoring.any():
             self.anchor[anchoring] += (qpos[:, :2] - self._ref("qpos")[:, :2])[anchoring]
         com = np.stack([e.data.subtree_com[e.ids.root] for e in self.envs])

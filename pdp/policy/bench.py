@@ -41,7 +41,7 @@ def bench_policy(path: str, *, repeat: int = 20, train_steps: int = 40, batch: i
             sec = _time(lambda: model.predict(obs, text, **kw), repeat)
             rows.append({"sampler": sampler, "steps": steps, "ms_per_prediction": 1000 * sec,
                          "ms_per_action": 1000 * sec / cfg.action_horizon})
-    # One and all (up to 2) threads: at the shipped size a second intra-op thread buys little.
+    # One thread and all (up to 2): what a second intra-op thread buys at this network's size.
     threads = sorted({1, min(2, os.cpu_count() or 1)})
     training = []
     for p in PRECISIONS:
