@@ -200,9 +200,8 @@ class VecTrackingEnv:
     # ----------------------------------------------------------------------------- state
     def _ref(self, field: str, offset: int = 0) -> np.ndarray:
         """The reference ``field`` of every env at ``offset`` steps from now (moved by the anchor)."""
-        value = self._cat[field][self._offset[self.clip] + self.start + self.step_count + offset]
-        if field in ("qpos", "body_pos") and self.entering.any():
-            value = value.copy()
+        value = self._cat[field][self._offset[self.clip] + self.start + self.step_count + offset]  # a fresh array
+        if field in ("qpos", "body_pos") and self.config.entry_anchor_s > 0:
             if field == "qpos":
                 value[:, :2] += self.anchor
             else:
