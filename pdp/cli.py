@@ -108,7 +108,7 @@ def cmd_train_expert(args: argparse.Namespace) -> int:
     cfg = ExpertConfig(
         clips=tuple(args.clips), num_envs=args.envs, steps_per_iter=args.steps, total_samples=int(args.samples),
         min_std=args.min_std, seed=args.seed, threads=args.threads, checkpoint_every_s=args.checkpoint_every,
-        ppo=dataclasses.replace(base.ppo, epochs=args.epochs, minibatch=args.minibatch),
+        ppo=dataclasses.replace(base.ppo, epochs=args.epochs, minibatch=args.minibatch, gamma=args.gamma),
         task=TaskConfig(push=PushConfig(enabled=args.push), entry_clips=tuple(args.entry_from),
                         entry_fraction=args.entry_fraction if args.entry_from else 0.0,
                         entry_anchor_s=args.entry_anchor if args.entry_from else 0.0,
@@ -273,6 +273,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--epochs", type=int, default=5, help="PPO epochs per iteration")
     s.add_argument("--minibatch", type=int, default=1024, help="PPO minibatch size")
     s.add_argument("--min-std", type=float, default=0.2, help="floor of the exploration noise (action units)")
+    s.add_argument("--gamma", type=float, default=0.95,
+                   help="discount per control step (0.99 weighs a fall or a drift seconds ahead)")
     s.add_argument("--push", action="store_true", help="random pelvis pushes (the perturbation expert)")
     s.add_argument("--entry-from", nargs="+", default=[], metavar="CLIP",
                    help="start --entry-fraction of the episodes in poses of these clips (a one-shot clip's reference "

@@ -147,13 +147,14 @@ def test_resume_continues_exactly(tmp_path):
         interrupted.iterate()
     interrupted.save()  # what a periodic checkpoint leaves before a kill
     interrupted.venv.close()
-    resumed = Trainer(cfg, tmp_path / "b", resume=True)
+    # The next sitting may step the envs in another number of threads: the result is the same.
+    resumed = Trainer(ExpertConfig(**{**SMALL, "threads": 1}), tmp_path / "b", resume=True)
     assert resumed.iteration == 2
     resumed.run(progress=False)
     assert resumed.samples == straight.samples
     assert torch.equal(_params(resumed.model), _params(straight.model))
-    with pytest.raises(ValueError, match="another configuration"):
-        Trainer(ExpertConfig(**{**SMALL, "seed": 4}), tmp_path / "b", resume=True)
+    with pytest.raises(ValueError, match=r"another configuration \(ppo.gamma 0.95 \(now 0.99\); seed 3 \(now 4\)\)"):
+        Trainer(ExpertConfig(**{**SMALL, "seed": 4, "ppo": ppo.PPOConfig(gamma=0.99)}), tmp_path / "b", resume=True)
 
 
 def test_bad_checkpoints_give_clear_errors(tmp_path):

@@ -84,6 +84,24 @@ def library_clip(name: str, lib: MotionLibrary | None = None):
     return lib.get(name)
 
 
+RESUME_FREE = ("threads", "checkpoint_every_s", "total_samples")
+"""Fields a resumed run may change: how many threads step the envs (each env steps alone, so
+the result is the same), how often it saves, and how long it runs."""
+
+
+def config_differences(saved: ExpertConfig, now: ExpertConfig) -> list[str]:
+    """'field saved (now new)' for each setting that a resume of ``saved`` cannot change."""
+    def flat(d: dict, prefix: str = "") -> dict:
+        out = {}
+        for k, v in d.items():
+            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+        return out
+
+    a, b = flat(saved.to_dict()), flat(now.to_dict())
+    return [f"{k} {a.get(k)} (now {b.get(k)})" for k in sorted(set(a) | set(b))
+            if k not in RESUME_FREE and a.get(k) != b.get(k)]
+
+
 def build_tables(clips: tuple[str, ...], dt: float, horizon_s: float) -> list[ReferenceTable]:
     lib = MotionLibrary.default()
     return [ReferenceTable.build(library_clip(c, lib), dt, horizon_s=horizon_s) for c in clips]
@@ -155,8 +173,10 @@ class Trainer:
 
     def _load(self, path: Path) -> None:
         ck = load_checkpoint(path, expect="pdp-expert-run")
-        if ExpertConfig.from_dict(ck["config"]).to_dict() != self.cfg.to_dict():  # older runs: new fields default
-            raise ValueError(f"{path}: the run was started with another configuration; use a new --out or the same flags")
+        differ = config_differences(ExpertConfig.from_dict(ck["config"]), self.cfg)  # older runs: new fields default
+        if differ:
+            raise ValueError(f"{path}: the run was started with another configuration ({'; '.join(differ)}); "
+                             "use a new --out or the same flags")
         self.model.load_state_dict(ck["model"])
         self.optimizer.load_state_dict(ck["optimizer"])
         self.generator.set_state(ck["generator"])
