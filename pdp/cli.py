@@ -93,20 +93,16 @@ def cmd_bench_sandbox(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_train_expert(args: argparse.Namespace) -> int:
+def _expert_config(args: argparse.Namespace, clips: tuple[str, ...]):
+    """The ExpertConfig that ``pdp train-expert``'s flags describe."""
     import dataclasses
 
-    from pdp.expert.train import ExpertConfig, Trainer, library_clip, reference_problems
+    from pdp.expert.train import ExpertConfig
     from pdp.expert.vecenv import PushConfig, TaskConfig
-    from pdp.motion.library import MotionLibrary
 
-    lib = MotionLibrary.default()
-    for c in args.clips:
-        for problem in reference_problems(library_clip(c, lib)):  # also a clear error for an unknown name
-            print(f"pdp train-expert: warning: {problem}", file=sys.stderr)
-    base = ExpertConfig()
-    cfg = ExpertConfig(
-        clips=tuple(args.clips), num_envs=args.envs, steps_per_iter=args.steps, total_samples=int(args.samples),
+    base = ExpertConfig(clips=clips)
+    return ExpertConfig(
+        clips=clips, num_envs=args.envs, steps_per_iter=args.steps, total_samples=int(args.samples),
         min_std=args.min_std, seed=args.seed, threads=args.threads, checkpoint_every_s=args.checkpoint_every,
         ppo=dataclasses.replace(base.ppo, epochs=args.epochs, minibatch=args.minibatch, gamma=args.gamma),
         task=TaskConfig(push=PushConfig(enabled=args.push), entry_clips=tuple(args.entry_from),
@@ -114,6 +110,45 @@ def cmd_train_expert(args: argparse.Namespace) -> int:
                         entry_anchor_s=args.entry_anchor if args.entry_from else 0.0,
                         terminate_distance=args.terminate_distance, terminate_on=args.terminate_on),
     )
+
+
+def resumed_expert_config(args: argparse.Namespace):
+    """``--resume``: the run's own settings, so a later sitting needs only ``--out DIR --resume``.
+    --threads, --samples and --checkpoint-every apply to the new sitting; any other flag set to
+    a value other than its default and the run's is an error that names it."""
+    import dataclasses
+
+    from pdp.expert.checkpoint import load_checkpoint
+    from pdp.expert.train import RESUME_FREE, ExpertConfig, config_differences, describe_differences
+
+    path = Path(args.out) / "checkpoint.pt"
+    if not path.exists():
+        raise CheckpointError(f"{path}: no run to resume here (start it without --resume)")
+    saved = ExpertConfig.from_dict(load_checkpoint(path, expect="pdp-expert-run")["config"])
+    clips = tuple(args.clips) if args.clips else saved.clips
+    given = _expert_config(args, clips)
+    flagged = config_differences(_expert_config(args.defaults, clips), given)  # the flags set on this line
+    conflicts = {k: v for k, v in config_differences(saved, given).items() if k in flagged or k == "clips"}
+    if conflicts:
+        raise CheckpointError(f"{path}: the run was started with other settings ({describe_differences(conflicts)}); "
+                         "drop those flags to continue it, or start a new --out")
+    return dataclasses.replace(saved, **{f: getattr(given, f) for f in RESUME_FREE})
+
+
+def cmd_train_expert(args: argparse.Namespace) -> int:
+    from pdp.expert.train import Trainer, library_clip, reference_problems
+    from pdp.motion.library import MotionLibrary
+
+    if args.resume:
+        cfg = resumed_expert_config(args)
+    elif not args.clips:
+        raise ClipError("name the --clips to train (or --resume the run in --out)")
+    else:
+        cfg = _expert_config(args, tuple(args.clips))
+    lib = MotionLibrary.default()
+    for c in cfg.clips:
+        for problem in reference_problems(library_clip(c, lib)):  # also a clear error for an unknown name
+            print(f"pdp train-expert: warning: {problem}", file=sys.stderr)
     trainer = Trainer(cfg, args.out, resume=args.resume, init=args.init)
     row = trainer.run(max_seconds=args.max_minutes * 60 if args.max_minutes else None, progress=not args.quiet)
     print(f"{args.out}: {trainer.samples:,} samples in {trainer.wall / 60:.1f} min, "
@@ -262,9 +297,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_export)
 
     s = sub.add_parser("train-expert", help="train a tracking expert with PPO (resumable)")
-    s.add_argument("--clips", nargs="+", required=True, help="library clips the expert tracks")
+    s.add_argument("--clips", nargs="+", help="library clips the expert tracks (a --resume takes the run's)")
     s.add_argument("--out", required=True, help="run folder (checkpoint.pt, expert.pt, log.csv)")
-    s.add_argument("--resume", action="store_true", help="continue the run in --out exactly where it stopped")
+    s.add_argument("--resume", action="store_true",
+                   help="continue the run in --out exactly where it stopped, with its own settings "
+                        "(--threads, --samples, --max-minutes and --checkpoint-every may change)")
     s.add_argument("--init", help="start from this expert's weights (e.g. the walk expert for the push expert)")
     s.add_argument("--samples", type=float, default=20e6, help="total environment steps")
     s.add_argument("--max-minutes", type=float, help="stop this sitting after this long (resume later)")
@@ -290,7 +327,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--checkpoint-every", type=float, default=180.0, help="seconds between checkpoints")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
-    s.set_defaults(func=cmd_train_expert)
+    s.set_defaults(func=cmd_train_expert, defaults=s.parse_args(["--out", "-"]))
 
     s = sub.add_parser("eval-expert", help="success rate and tracking errors of an expert")
     s.add_argument("checkpoint", help="expert.pt (or a run folder)")

@@ -89,8 +89,9 @@ RESUME_FREE = ("threads", "checkpoint_every_s", "total_samples")
 the result is the same), how often it saves, and how long it runs."""
 
 
-def config_differences(saved: ExpertConfig, now: ExpertConfig) -> list[str]:
-    """'field saved (now new)' for each setting that a resume of ``saved`` cannot change."""
+def config_differences(saved: ExpertConfig, now: ExpertConfig, *, free: tuple[str, ...] = RESUME_FREE) -> dict:
+    """{field: (saved value, new value)} for each setting (dotted, e.g. ``ppo.gamma``) that
+    differs, leaving out the ``free`` ones."""
     def flat(d: dict, prefix: str = "") -> dict:
         out = {}
         for k, v in d.items():
@@ -98,8 +99,11 @@ def config_differences(saved: ExpertConfig, now: ExpertConfig) -> list[str]:
         return out
 
     a, b = flat(saved.to_dict()), flat(now.to_dict())
-    return [f"{k} {a.get(k)} (now {b.get(k)})" for k in sorted(set(a) | set(b))
-            if k not in RESUME_FREE and a.get(k) != b.get(k)]
+    return {k: (a.get(k), b.get(k)) for k in sorted(set(a) | set(b)) if k not in free and a.get(k) != b.get(k)}
+
+
+def describe_differences(differ: dict) -> str:
+    return "; ".join(f"{k} {was} (now {now})" for k, (was, now) in differ.items())
 
 
 def build_tables(clips: tuple[str, ...], dt: float, horizon_s: float) -> list[ReferenceTable]:
@@ -175,7 +179,7 @@ class Trainer:
         ck = load_checkpoint(path, expect="pdp-expert-run")
         differ = config_differences(ExpertConfig.from_dict(ck["config"]), self.cfg)  # older runs: new fields default
         if differ:
-            raise ValueError(f"{path}: the run was started with another configuration ({'; '.join(differ)}); "
+            raise ValueError(f"{path}: the run was started with another configuration ({describe_differences(differ)}); "
                              "use a new --out or the same flags")
         self.model.load_state_dict(ck["model"])
         self.optimizer.load_state_dict(ck["optimizer"])
