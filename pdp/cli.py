@@ -119,7 +119,8 @@ def resumed_expert_config(args: argparse.Namespace):
     import dataclasses
 
     from pdp.expert.checkpoint import load_checkpoint
-    from pdp.expert.train import RESUME_FREE, ExpertConfig, config_differences, describe_differences
+    from pdp.expert.train import RESUME_FREE, ExpertConfig, config_differences
+    from pdp.runs import describe_differences
 
     path = Path(args.out) / "checkpoint.pt"
     if not path.exists():
@@ -131,7 +132,7 @@ def resumed_expert_config(args: argparse.Namespace):
     conflicts = {k: v for k, v in config_differences(saved, given).items() if k in flagged or k == "clips"}
     if conflicts:
         raise CheckpointError(f"{path}: the run was started with other settings ({describe_differences(conflicts)}); "
-                         "drop those flags to continue it, or start a new --out")
+                              "drop those flags to continue it, or start a new --out")
     return dataclasses.replace(saved, **{f: getattr(given, f) for f in RESUME_FREE})
 
 

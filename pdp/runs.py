@@ -1,4 +1,5 @@
-"""What long runs share: CSV logs flushed as they are written, and a clean stop on a signal."""
+"""What long runs share: CSV logs flushed as they are written, a clean stop on a signal, and
+the settings a resume compares."""
 
 from __future__ import annotations
 
@@ -19,6 +20,24 @@ def append_row(path: Path, row: dict) -> None:
         w.writerow(row)
         f.flush()
         os.fsync(f.fileno())
+
+
+def setting_differences(saved: dict, now: dict, *, free: tuple[str, ...] = ()) -> dict:
+    """{setting: (saved, now)} for each setting (nested dicts flattened to ``a.b``) that differs
+    between two configurations, leaving out the ``free`` ones."""
+    def flat(d: dict, prefix: str = "") -> dict:
+        out = {}
+        for k, v in d.items():
+            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+        return out
+
+    a, b = flat(saved), flat(now)
+    return {k: (a.get(k), b.get(k)) for k in sorted(set(a) | set(b)) if k not in free and a.get(k) != b.get(k)}
+
+
+def describe_differences(differ: dict) -> str:
+    """'name saved (now new); ...' of ``setting_differences``."""
+    return "; ".join(f"{k} {was!r} (now {now!r})" for k, (was, now) in differ.items())
 
 
 class StopFlag:

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from pdp.character import NUM_JOINTS
-from pdp.runs import StopFlag, append_row
+from pdp.runs import StopFlag, append_row, describe_differences, setting_differences
 from pdp.expert import ppo
 from pdp.expert.checkpoint import expert_payload, load_checkpoint, save_atomic
 from pdp.expert.reference import ReferenceTable
@@ -92,18 +92,7 @@ the result is the same), how often it saves, and how long it runs."""
 def config_differences(saved: ExpertConfig, now: ExpertConfig, *, free: tuple[str, ...] = RESUME_FREE) -> dict:
     """{field: (saved value, new value)} for each setting (dotted, e.g. ``ppo.gamma``) that
     differs, leaving out the ``free`` ones."""
-    def flat(d: dict, prefix: str = "") -> dict:
-        out = {}
-        for k, v in d.items():
-            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
-        return out
-
-    a, b = flat(saved.to_dict()), flat(now.to_dict())
-    return {k: (a.get(k), b.get(k)) for k in sorted(set(a) | set(b)) if k not in free and a.get(k) != b.get(k)}
-
-
-def describe_differences(differ: dict) -> str:
-    return "; ".join(f"{k} {was} (now {now})" for k, (was, now) in differ.items())
+    return setting_differences(saved.to_dict(), now.to_dict(), free=free)
 
 
 def build_tables(clips: tuple[str, ...], dt: float, horizon_s: float) -> list[ReferenceTable]:

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
-from pdp.runs import StopFlag, append_row
+from pdp.runs import StopFlag, append_row, describe_differences, setting_differences
 from pdp.data.dataset import Dataset
 from pdp.data.observations import observation
 from pdp.data.sampler import windows
@@ -209,8 +209,7 @@ class BCTrainer:
         t = ck["train"]
         old, new = upgrade_config(t["config"]), dataclasses.asdict(self.cfg)
         if old != new:
-            diff = ", ".join(f"{k} {old.get(k)!r} (now {new.get(k)!r})" for k in sorted(set(old) | set(new))
-                             if old.get(k) != new.get(k))
+            diff = describe_differences(setting_differences(old, new))
             raise ValueError(f"{self.out}: trained with another configuration ({diff}); use a new --out or the same flags")
         self.model.load_state_dict(ck["model"])
         self.ema.load_state_dict(t["ema_full"])
