@@ -2,6 +2,7 @@
 # Train and ship library experts one after another, each warm-started from the walk expert.
 #
 #   scripts/train_experts.sh MINUTES CLIP [CLIP ...]
+#   TRAIN_FLAGS="--gamma 0.99" scripts/train_experts.sh 60 spin    # flags for pdp train-expert
 #
 # Each clip trains for MINUTES of wall time in runs/CLIP (rerunning resumes the run there; on
 # a fresh clone it starts from the shipped checkpoints/experts/CLIP.pt, else from walk), then
@@ -19,8 +20,9 @@ for clip in "$@"; do
     start=(--init "$init")
     mkdir -p "runs/$clip" && echo "$init" > "runs/$clip/origin.txt"
   fi
+  # shellcheck disable=SC2086  # TRAIN_FLAGS splits into words on purpose
   "$py" -m pdp.cli train-expert --clips "$clip" --out "runs/$clip" "${start[@]}" \
-      --max-minutes "$minutes" --quiet
+      --max-minutes "$minutes" --quiet ${TRAIN_FLAGS:-}
   "$py" scripts/ship_expert.py "runs/$clip" "$clip" --episodes 100 \
       --note "This run warm-started from $(cat "runs/$clip/origin.txt" 2>/dev/null || echo walk.pt)"
 done
