@@ -95,16 +95,14 @@ def cmd_bench_sandbox(args: argparse.Namespace) -> int:
 
 def _expert_config(args: argparse.Namespace, clips: tuple[str, ...]):
     """The ExpertConfig that ``pdp train-expert``'s flags describe."""
-    import dataclasses
-
+    from pdp.expert.ppo import PPOConfig
     from pdp.expert.train import ExpertConfig
     from pdp.expert.vecenv import PushConfig, TaskConfig
 
-    base = ExpertConfig(clips=clips)
     return ExpertConfig(
         clips=clips, num_envs=args.envs, steps_per_iter=args.steps, total_samples=int(args.samples),
         min_std=args.min_std, seed=args.seed, threads=args.threads, checkpoint_every_s=args.checkpoint_every,
-        ppo=dataclasses.replace(base.ppo, epochs=args.epochs, minibatch=args.minibatch, gamma=args.gamma),
+        ppo=PPOConfig(epochs=args.epochs, minibatch=args.minibatch, gamma=args.gamma),
         task=TaskConfig(push=PushConfig(enabled=args.push), entry_clips=tuple(args.entry_from),
                         entry_fraction=args.entry_fraction if args.entry_from else 0.0,
                         entry_anchor_s=args.entry_anchor if args.entry_from else 0.0,
