@@ -196,13 +196,19 @@ def test_warm_start_adds_the_push_flag_without_changing_the_actions(tmp_path):
 
 
 def test_reference_problems_name_the_joints_the_character_cannot_follow():
+    import dataclasses
+
+    from pdp.character import JOINT_NAMES
     from pdp.expert.train import library_clip, reference_problems
 
-    assert reference_problems(library_clip("walk")) == []
-    # dance_a's right arm windmills a full turn per cycle: past the shoulder's hinge ranges, and
-    # a 360 deg jump from the loop's last frame to its first.
-    problems = reference_problems(library_clip("dance_a"))
-    assert len(problems) == 2 and all("right_shoulder_x" in p for p in problems)
+    walk = library_clip("walk")
+    assert reference_problems(walk) == []
+    # A walk whose right knee winds a full turn per cycle: past the knee's range, and a 360 deg
+    # jump from the loop's last frame to its first.
+    joints = walk.joints.copy()
+    joints[:, JOINT_NAMES.index("right_knee")] -= np.linspace(0.0, 2 * np.pi, walk.num_frames)
+    problems = reference_problems(dataclasses.replace(walk, joints=joints))
+    assert len(problems) == 2 and all("right_knee" in p for p in problems)
     assert "joint ranges" in problems[0] and "360 deg" in problems[1]
 
 

@@ -17,6 +17,7 @@ from scipy.spatial.transform import Rotation
 
 from pdp.character import JOINT_NAMES, NUM_JOINTS
 from pdp.motion.kinematics import ForwardKinematics
+from pdp.motion.loops import close_winding_joints
 from pdp.motion.rotations import (
     MIRROR,
     continuous,
@@ -270,11 +271,14 @@ class MotionClip:
     def looped_seamlessly(self) -> "MotionClip":
         """A cyclic version whose last frame is exactly the first moved by the cycle's heading
         change: joint angles, root height and root tilt errors at the seam are spread
-        linearly over the clip (the heading change and horizontal travel are kept)."""
+        linearly over the clip (the heading change and horizontal travel are kept). A ball
+        joint that winds a full turn per cycle gets hinge angles that come back round
+        (``loops.close_winding_joints``)."""
         n = self.num_frames - 1
         w = (np.arange(self.num_frames) / n)[:, None]
-        d_joints = wrap_angle(self.joints[0] - self.joints[-1])
-        joints = self.joints + w * d_joints
+        joints = self.joints + w * wrap_angle(self.joints[0] - self.joints[-1])
+        joints, _ = close_winding_joints(joints)
+        joints = joints + w * wrap_angle(joints[0] - joints[-1])  # what the closed paths leave
         pos = self.root_pos.copy()
         pos[:, 2] += w[:, 0] * (self.root_pos[0, 2] - self.root_pos[-1, 2])
         heading = yaw_rotation(yaw(self.root_quat))
