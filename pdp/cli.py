@@ -106,7 +106,8 @@ def _expert_config(args: argparse.Namespace, clips: tuple[str, ...]):
         task=TaskConfig(push=PushConfig(enabled=args.push), entry_clips=tuple(args.entry_from),
                         entry_fraction=args.entry_fraction if args.entry_from else 0.0,
                         entry_anchor_s=args.entry_anchor if args.entry_from else 0.0,
-                        terminate_distance=args.terminate_distance, terminate_on=args.terminate_on),
+                        terminate_distance=args.terminate_distance, terminate_on=args.terminate_on,
+                        heading=args.heading),
     )
 
 
@@ -322,6 +323,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--terminate-distance", type=float, default=0.5, help="metres from the reference that end an episode")
     s.add_argument("--terminate-on", default="max", choices=("max", "mean"),
                    help="max: any body that far; mean: the bodies' mean distance (lets hard motions train past a slip)")
+    s.add_argument("--heading", default="forward", choices=("forward", "twist"),
+                   help="character frame: the pelvis x axis's heading, or its twist about the vertical "
+                        "(defined when the pelvis pitches through 90 deg: getups, rolls, spin)")
     s.add_argument("--threads", type=int, default=2, help="threads stepping the envs")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--checkpoint-every", type=float, default=180.0, help="seconds between checkpoints")

@@ -60,13 +60,14 @@ def test_train_expert_resumes_with_the_runs_own_settings(tmp_path, capsys):
     run = tmp_path / "run"
     small = ["--envs", "4", "--steps", "8", "--checkpoint-every", "1e9", "--threads", "1", "--quiet"]
     assert main(["train-expert", "--clips", "kick", "--out", str(run), "--samples", "32", "--gamma", "0.99",
-                 "--terminate-on", "mean", *small]) == 0
-    # A later sitting names only the folder: the run's clips, gamma and termination carry on.
+                 "--terminate-on", "mean", "--heading", "twist", *small]) == 0
+    # A later sitting names only the folder: the run's clips, gamma, termination and frame carry on.
     assert main(["train-expert", "--out", str(run), "--resume", "--samples", "64", "--threads", "2", "--quiet"]) == 0
     ck = load_checkpoint(run / "checkpoint.pt", expect="pdp-expert-run")
     assert ck["samples"] == 64 and ck["iteration"] == 2
     cfg = ck["config"]
     assert tuple(cfg["clips"]) == ("kick",) and cfg["ppo"]["gamma"] == 0.99 and cfg["task"]["terminate_on"] == "mean"
+    assert cfg["task"]["heading"] == "twist"
     assert cfg["num_envs"] == 4 and cfg["threads"] == 2
     capsys.readouterr()
     assert main(["train-expert", "--out", str(run), "--resume", "--gamma", "0.9", "--samples", "96"]) == 2

@@ -85,13 +85,14 @@ def _world_state(rng, n=3):
     return qpos, rng.normal(size=(n, 34)), rng.normal(size=(n, 15, 3))
 
 
-def test_observation_is_invariant_to_moving_the_whole_scene_about_z():
+@pytest.mark.parametrize("heading", sorted(task.HEADINGS))
+def test_observation_is_invariant_to_moving_the_whole_scene_about_z(heading):
     rng = np.random.default_rng(0)
     qpos, qvel, body = _world_state(rng)
     ref_q = np.stack([_world_state(rng)[0] for _ in task.LOOKAHEAD], 1)
     ref_b = np.stack([_world_state(rng)[2] for _ in task.LOOKAHEAD], 1)
     phase = np.array([0.1, 0.5, 0.9])
-    obs = task.observation(qpos, qvel, body, ref_q, ref_b, phase)
+    obs = task.observation(qpos, qvel, body, ref_q, ref_b, phase, heading=heading)
     assert obs.shape == (3, task.observation_size())
     yaw, shift = 1.1, np.array([3.0, -2.0, 0.0])
     rz = quat_to_mat(np.array([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]))
@@ -110,8 +111,33 @@ def test_observation_is_invariant_to_moving_the_whole_scene_about_z():
     qvel2 = qvel.copy()
     qvel2[:, :3] = qvel[:, :3] @ rz.T  # world linear velocity turns; local angular velocity does not
     ref_q2, ref_b2 = move(ref_q, ref_b)
-    obs2 = task.observation(qpos2, qvel2, body2, ref_q2, ref_b2, phase)
+    obs2 = task.observation(qpos2, qvel2, body2, ref_q2, ref_b2, phase, heading=heading)
     assert np.allclose(obs, obs2, atol=1e-5)
+
+
+def test_the_twist_frame_stays_put_where_the_pelvis_pitches_through_90_deg():
+    from scipy.spatial.transform import Rotation
+
+    from pdp.expert.vecenv import TaskConfig
+    from pdp.motion.rotations import heading_mat, twist_heading_mat
+
+    yaw = 0.7
+    def quats(pitch_deg, roll_deg=0.0):  # wxyz of yaw, then pitch about the pelvis' y, then roll
+        r = Rotation.from_euler("ZYX", np.stack([np.full_like(pitch_deg, np.degrees(yaw)), pitch_deg,
+                                                 np.full_like(pitch_deg, roll_deg)], -1), degrees=True)
+        return r.as_quat()[:, [3, 0, 1, 2]]
+
+    upright = quats(np.array([-30.0, 0.0, 30.0]))
+    np.testing.assert_allclose(twist_heading_mat(upright), heading_mat(upright), atol=1e-12)
+    # Bent forward through 90 deg with a little roll, as spin's airborne turn: the x axis points
+    # down and its heading swings round, while the twist's barely moves.
+    through = quats(np.linspace(80.0, 100.0, 41), roll_deg=10.0)
+    def turn_deg(m):
+        return np.degrees(np.abs(np.diff(np.unwrap(np.arctan2(m[:, 1, 0], m[:, 0, 0])))).max())
+    assert turn_deg(heading_mat(through)) > 60.0
+    assert turn_deg(twist_heading_mat(through)) < 1.0
+    with pytest.raises(ValueError, match="heading"):
+        TaskConfig(heading="pelvis")
 
 
 # ----------------------------------------------------------------------------- training

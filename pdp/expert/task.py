@@ -13,10 +13,11 @@ import numpy as np
 
 from pdp.character import NUM_JOINTS
 from pdp.expert.reference import EE_INDEX
-from pdp.motion.rotations import heading_mat, quat_to_mat
+from pdp.motion.rotations import heading_mat, quat_to_mat, twist_heading_mat
 
 LOOKAHEAD = (1, 3)  # reference frames shown to the policy: next step and 3 steps ahead
 PUSH_DECAY = 0.85  # the push flag decays by this per control step after a push
+HEADINGS = {"forward": heading_mat, "twist": twist_heading_mat}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,26 +43,21 @@ def to_heading(vectors: np.ndarray, heading: np.ndarray) -> np.ndarray:
     return np.einsum("nji,n...j->n...i", heading, vectors)
 
 
-def local_body_pos(body_pos: np.ndarray, root_quat: np.ndarray) -> np.ndarray:
+def local_body_pos(body_pos: np.ndarray, root_quat: np.ndarray, heading: str = "forward") -> np.ndarray:
     """(N, 15, 3) body positions relative to the pelvis, in the heading frame."""
-    return to_heading(body_pos - body_pos[:, :1], heading_mat(root_quat))
+    return to_heading(body_pos - body_pos[:, :1], HEADINGS[heading](root_quat))
 
 
-def tilt_6d(root_quat: np.ndarray) -> np.ndarray:
-    """(N, 6) pelvis orientation relative to its heading: first two matrix columns."""
-    rel = np.einsum("nji,njk->nik", heading_mat(root_quat), quat_to_mat(root_quat))
-    return rel[:, :, :2].reshape(len(root_quat), 6)
-
-
-def relative_rot_6d(quat: np.ndarray, ref_quat: np.ndarray) -> np.ndarray:
-    """(N, 6) reference pelvis orientation in the current heading frame."""
-    rel = np.einsum("nji,njk->nik", heading_mat(quat), quat_to_mat(ref_quat))
+def relative_rot_6d(quat: np.ndarray, ref_quat: np.ndarray, heading: str = "forward") -> np.ndarray:
+    """(N, 6) pelvis orientation ``ref_quat`` in the heading frame of ``quat``: first two matrix
+    columns (``quat`` itself gives the pelvis' tilt)."""
+    rel = np.einsum("nji,njk->nik", HEADINGS[heading](quat), quat_to_mat(ref_quat))
     return rel[:, :, :2].reshape(len(quat), 6)
 
 
 # ----------------------------------------------------------------------------- observation
-def observation(qpos, qvel, body_pos, ref_qpos, ref_body_pos, phase, push_flag=None) -> np.ndarray:
-    """(N, D) tracking observation.
+def observation(qpos, qvel, body_pos, ref_qpos, ref_body_pos, phase, push_flag=None, heading="forward") -> np.ndarray:
+    """(N, D) tracking observation in the character frame of ``heading`` (a ``HEADINGS`` name).
 
     Args:
         ref_qpos: (N, L, 35) reference qpos at the look-ahead frames.
@@ -71,22 +67,22 @@ def observation(qpos, qvel, body_pos, ref_qpos, ref_body_pos, phase, push_flag=N
     """
     n = len(qpos)
     quat = qpos[:, 3:7]
-    heading = heading_mat(quat)
+    frame = HEADINGS[heading](quat)
     root_rot = quat_to_mat(quat)
-    lin_vel = to_heading(qvel[:, :3], heading)
-    ang_vel = to_heading(np.einsum("nij,nj->ni", root_rot, qvel[:, 3:6]), heading)  # local -> world -> heading
+    lin_vel = to_heading(qvel[:, :3], frame)
+    ang_vel = to_heading(np.einsum("nij,nj->ni", root_rot, qvel[:, 3:6]), frame)  # local -> world -> heading
     parts = [
-        qpos[:, 2:3], tilt_6d(quat), lin_vel, ang_vel, qpos[:, 7:], 0.1 * qvel[:, 6:],
-        local_body_pos(body_pos, quat)[:, 1:].reshape(n, -1),
+        qpos[:, 2:3], relative_rot_6d(quat, quat, heading), lin_vel, ang_vel, qpos[:, 7:], 0.1 * qvel[:, 6:],
+        local_body_pos(body_pos, quat, heading)[:, 1:].reshape(n, -1),
         np.stack([np.sin(2 * np.pi * phase), np.cos(2 * np.pi * phase)], axis=1),
     ]
     for k in range(ref_qpos.shape[1]):
         rq, rb = ref_qpos[:, k], ref_body_pos[:, k]
         parts += [
             rq[:, 7:] - qpos[:, 7:],
-            to_heading(rq[:, :3] - qpos[:, :3], heading),
-            relative_rot_6d(quat, rq[:, 3:7]),
-            to_heading(rb - body_pos, heading).reshape(n, -1),
+            to_heading(rq[:, :3] - qpos[:, :3], frame),
+            relative_rot_6d(quat, rq[:, 3:7], heading),
+            to_heading(rb - body_pos, frame).reshape(n, -1),
         ]
     if push_flag is not None:
         parts.append(push_flag[:, None])
@@ -127,10 +123,10 @@ def com_reward(com_vel, ref_com_vel, k):
 
 
 def tracking_reward(w: RewardWeights, qpos, qvel, body_pos, com_vel, ref_qpos, ref_qvel, ref_body_pos,
-                    ref_com_vel) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+                    ref_com_vel, heading: str = "forward") -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """(N,) weighted reward and each term (N,) by name."""
-    ee = local_body_pos(body_pos, qpos[:, 3:7])[:, EE_INDEX]
-    ref_ee = local_body_pos(ref_body_pos, ref_qpos[:, 3:7])[:, EE_INDEX]
+    ee = local_body_pos(body_pos, qpos[:, 3:7], heading)[:, EE_INDEX]
+    ref_ee = local_body_pos(ref_body_pos, ref_qpos[:, 3:7], heading)[:, EE_INDEX]
     terms = {
         "pose": pose_reward(qpos[:, 7:], ref_qpos[:, 7:], w.k_pose),
         "velocity": velocity_reward(qvel[:, 6:], ref_qvel[:, 6:], w.k_velocity),

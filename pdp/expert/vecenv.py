@@ -45,6 +45,10 @@ class TaskConfig:
     """"max": when any body is that far; "mean": when the bodies are that far on average (the
     evaluation's success criterion), which lets a hard motion's training run past the moment
     where a limb slips off the reference and learn to catch it up."""
+    heading: str = "forward"
+    """The character frame of the observation and the end-effector reward (``task.HEADINGS``):
+    "forward" (the pelvis x axis, what the shipped experts use) or "twist", which stays defined
+    when the pelvis pitches through 90 deg (the getups, rolls, spin's airborne turn)."""
     rewards: task.RewardWeights = task.RewardWeights()
     push: PushConfig = PushConfig()
     entry_clips: tuple[str, ...] = ()
@@ -61,6 +65,8 @@ class TaskConfig:
     def __post_init__(self) -> None:
         if self.terminate_on not in ("max", "mean"):
             raise ValueError(f"terminate_on must be 'max' or 'mean', got {self.terminate_on!r}")
+        if self.heading not in task.HEADINGS:
+            raise ValueError(f"heading must be one of {sorted(task.HEADINGS)}, got {self.heading!r}")
         if not 0 <= self.entry_fraction <= 1:
             raise ValueError(f"entry_fraction must be in [0, 1], got {self.entry_fraction}")
         if self.entry_anchor_s < 0:
@@ -220,7 +226,7 @@ class VecTrackingEnv:
         ref_b = np.stack([self._ref("body_pos", k) for k in task.LOOKAHEAD], axis=1)
         phase = self._ref("phase")
         flag = self.push_flag if self.config.push.enabled else None
-        return task.observation(qpos, qvel, body, ref_q, ref_b, phase, flag)
+        return task.observation(qpos, qvel, body, ref_q, ref_b, phase, flag, self.config.heading)
 
     # ----------------------------------------------------------------------------- step
     def _step_chunk(self, idx: np.ndarray, targets: np.ndarray) -> None:
@@ -258,7 +264,8 @@ class VecTrackingEnv:
         com_vel = (com - self.prev_com) / self.dt
         self.prev_com = com
         reward, terms = task.tracking_reward(self.config.rewards, qpos, qvel, body, com_vel, self._ref("qpos"),
-                                             self._ref("qvel"), self._ref("body_pos"), self._ref("com_vel"))
+                                             self._ref("qvel"), self._ref("body_pos"), self._ref("com_vel"),
+                                             self.config.heading)
         ref_body = self._ref("body_pos")
         mean_dist, max_dist = task.body_distance(body, ref_body)
         terminated = (max_dist if self.config.terminate_on == "max" else mean_dist) > self.config.terminate_distance

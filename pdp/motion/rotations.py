@@ -87,13 +87,25 @@ def quat_to_mat(q: np.ndarray) -> np.ndarray:
     ], -2)
 
 
-def heading_mat(q: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) rotation about z by the heading (yaw of the body x axis) of (..., 4) wxyz."""
-    r = quat_to_mat(q)
-    yaw_ = np.arctan2(r[..., 1, 0], r[..., 0, 0])
-    c, s = np.cos(yaw_), np.sin(yaw_)
+def _z_rotations(angle: np.ndarray) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
     zero, one = np.zeros_like(c), np.ones_like(c)
     return np.stack([np.stack([c, -s, zero], -1), np.stack([s, c, zero], -1), np.stack([zero, zero, one], -1)], -2)
+
+
+def heading_mat(q: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotation about z by the heading (yaw of the body x axis) of (..., 4) wxyz.
+    Undefined where the x axis points straight up or down (the pelvis pitched 90 deg)."""
+    r = quat_to_mat(q)
+    return _z_rotations(np.arctan2(r[..., 1, 0], r[..., 0, 0]))
+
+
+def twist_heading_mat(q: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotation about z by the twist of (..., 4) wxyz about the world z axis: q is
+    that twist followed (in the world frame: q = twist * swing) by a swing about a horizontal axis,
+    and the twist angle is 2 atan2(q_z, q_w). It equals ``heading_mat`` for a pelvis that only
+    pitches or only rolls, and stays defined at every tilt short of upside down."""
+    return _z_rotations(2.0 * np.arctan2(q[..., 3], q[..., 0]))
 
 
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
