@@ -4,8 +4,9 @@
 
 Runs `pdp eval-expert` clean and with the collection's action noise (and a push test for a
 push expert, an entry test for an expert a text policy switches into), then writes
-checkpoints/experts/NAME.pt and NAME.md; an expert below --min-success (clean, default 50 %)
-is not shipped and its card stays in the run folder.
+checkpoints/experts/NAME.pt and NAME.md; an expert below --min-success (clean, default 50 %),
+or not above the clean success of the expert of that name already shipped, is not shipped and
+its card stays in the run folder.
 """
 
 from __future__ import annotations
@@ -36,6 +37,9 @@ def main() -> None:
     p.add_argument("--note", default="", help="a line for the card (e.g. what the run was warm-started from)")
     p.add_argument("--min-success", type=float, default=0.5,
                    help="ship only when the clean success rate reaches this; else the card stays in the run folder")
+    p.add_argument("--dest", type=Path, default=ROOT / "checkpoints" / "experts", help="where shipped experts live")
+    p.add_argument("--replace", action="store_true",
+                   help="ship even when an expert of this name already ships with a higher clean success rate")
     args = p.parse_args()
     expert = args.run / "expert.pt"
     ck = load_checkpoint(expert, expect=EXPERT_FORMAT)
@@ -46,8 +50,11 @@ def main() -> None:
     if args.entry_from:
         runs[f"noise {args.noise}, entering from {', '.join(args.entry_from)}"] = evaluate_expert(
             expert, episodes=args.episodes, action_noise=args.noise, entry_from=args.entry_from, seed=3)
-    ship = runs["clean"]["success_rate"] >= args.min_success
-    out = ROOT / "checkpoints" / "experts" if ship else args.run
+    shipped = args.dest / f"{args.name}.json"
+    before = json.loads(shipped.read_text())["clean"]["success_rate"] if shipped.exists() else None
+    better = before is None or args.replace or runs["clean"]["success_rate"] > before
+    ship = runs["clean"]["success_rate"] >= args.min_success and better
+    out = args.dest if ship else args.run
     out.mkdir(parents=True, exist_ok=True)
     if ship:
         shutil.copyfile(expert, out / f"{args.name}.pt")
@@ -74,8 +81,10 @@ def main() -> None:
     print(card)
     print(f"machine load during evaluation: {os.getloadavg()[0]:.2f}")
     if not ship:
-        print(f"not shipped: clean success {100 * runs['clean']['success_rate']:.0f} % is below --min-success "
-              f"{100 * args.min_success:.0f} %; the card is in {out} (train it on with --resume --out {out})")
+        why = (f"is below --min-success {100 * args.min_success:.0f} %" if runs["clean"]["success_rate"] < args.min_success
+               else f"does not beat the shipped expert's {100 * before:.0f} % (--replace ships it anyway)")
+        print(f"not shipped: clean success {100 * runs['clean']['success_rate']:.0f} % {why}; the card is in {out} "
+              f"(train it on with --resume --out {out})")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,33 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from pdp.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _ship(run: Path, dest: Path, *extra: str) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, str(ROOT / "scripts" / "ship_expert.py"), str(run), "kick", "--episodes", "2",
+           "--min-success", "0", "--dest", str(dest), *extra]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+
+
+def test_ship_expert_writes_a_card_and_never_replaces_a_better_shipped_expert(tmp_path):
+    run, dest = tmp_path / "run", tmp_path / "experts"
+    assert main(["train-expert", "--clips", "kick", "--out", str(run), "--samples", "32", "--envs", "4",
+                 "--steps", "8", "--threads", "1", "--checkpoint-every", "1e9", "--quiet"]) == 0
+    first = _ship(run, dest)
+    assert first.returncode == 0, first.stderr
+    assert (dest / "kick.pt").exists() and "| clean |" in (dest / "kick.md").read_text()
+    # The expert shipped before was better: this one's card stays in the run folder.
+    record = json.loads((dest / "kick.json").read_text())
+    record["clean"]["success_rate"] = 2.0
+    (dest / "kick.json").write_text(json.dumps(record))
+    kept = _ship(run, dest)
+    assert kept.returncode == 0 and "does not beat the shipped expert's 200 %" in kept.stdout
+    assert json.loads((dest / "kick.json").read_text())["clean"]["success_rate"] == 2.0
+    assert (run / "kick.md").exists()
+    replaced = _ship(run, dest, "--replace")
+    assert replaced.returncode == 0 and json.loads((dest / "kick.json").read_text())["clean"]["success_rate"] <= 1.0
