@@ -10,7 +10,8 @@ only passes *near* that point, so ``closed_path`` first picks the set frame by f
 degrees travelled, inside the ranges, back to the start), then smooths the change by least
 squares: the rotations as close to the clip's as the change allows, the accelerations the
 clip's own everywhere else. The rotations then differ from the clip's only around the change,
-by about the clip's closest distance to gimbal lock.
+by somewhat more than the clip's closest distance to gimbal lock (dance_a's right shoulder
+passes 7 deg from it and changes by up to 11.8 deg).
 """
 
 from __future__ import annotations
@@ -28,9 +29,8 @@ _COL = {n: i for i, n in enumerate(JOINT_NAMES)}
 _OUT_OF_RANGE_COST = 10.0  # per radian past a limit, against 1 per radian travelled
 _SWITCH_STEP = np.radians(60.0)  # a step this large in one frame is a change of angle set
 _SMOOTHING = 1.0  # weight of the acceleration residuals against the rotation residuals
-# A clip that passes farther from gimbal lock than this would change too much: it keeps its own
-# angles (and ``pdp train-expert`` names the joint). dance_a's right shoulder changes 11.8 deg
-# (it passes 7 deg from gimbal lock).
+# A closed path that changes the rotations more than this bends the motion too far (the clip
+# passes far from gimbal lock): the joint keeps its own angles and ``pdp train-expert`` names it.
 MAX_CHANGE_DEG = 30.0
 
 
