@@ -233,9 +233,15 @@ def test_reference_problems_name_the_joints_the_character_cannot_follow():
     # jump from the loop's last frame to its first.
     joints = walk.joints.copy()
     joints[:, JOINT_NAMES.index("right_knee")] -= np.linspace(0.0, 2 * np.pi, walk.num_frames)
-    problems = reference_problems(dataclasses.replace(walk, joints=joints))
-    assert len(problems) == 2 and all("right_knee" in p for p in problems)
+    problems = reference_problems(dataclasses.replace(walk, joints=joints))[:2]  # (the folded leg also lifts it)
+    assert all("right_knee" in p for p in problems)
     assert "joint ranges" in problems[0] and "360 deg" in problems[1]
+    # The jump's flight falls at gravity's rate; played 1.5x too fast it falls at 2.25 g.
+    jump = library_clip("jump")
+    assert reference_problems(jump) == []
+    fast = reference_problems(dataclasses.replace(jump, fps=1.5 * jump.fps))
+    assert len(fast) == 1 and "airborne" in fast[0] and "not 9.81" in fast[0]
+    assert 20.0 < float(fast[0].split("falls at ")[1].split(" m/s")[0]) < 24.0
 
 
 def test_entry_episodes_start_in_another_clips_pose_at_the_one_shot_clips_beginning(tmp_path):

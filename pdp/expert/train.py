@@ -21,6 +21,7 @@ from pdp.expert.checkpoint import expert_payload, load_checkpoint, save_atomic
 from pdp.expert.reference import ReferenceTable
 from pdp.expert.task import RewardWeights
 from pdp.expert.vecenv import PushConfig, TaskConfig, VecTrackingEnv
+from pdp.sim.env import GRAVITY
 from pdp.motion.library import MotionLibrary
 
 
@@ -100,10 +101,39 @@ def build_tables(clips: tuple[str, ...], dt: float, horizon_s: float) -> list[Re
     return [ReferenceTable.build(library_clip(c, lib), dt, horizon_s=horizon_s) for c in clips]
 
 
+FLIGHT_CLEARANCE = 0.03  # m: no body geom this close to the floor means the character is airborne
+FLIGHT_MIN_S = 0.2  # flights shorter than this are not checked (too few frames to fit)
+FLIGHT_GRAVITY_TOLERANCE = 0.3  # a flight whose centre of mass falls 30 % faster or slower than g
+
+
+def flight_problems(clip) -> list[str]:
+    """Airborne stretches of a clip (no body within ``FLIGHT_CLEARANCE`` of the floor for at
+    least ``FLIGHT_MIN_S``) whose centre of mass, on our character's masses, does not fall at
+    gravity's 9.81 m/s^2: no physics can follow such a flight exactly. A clip at the wrong frame
+    rate or scale shows up here too."""
+    from pdp.motion.kinematics import ForwardKinematics
+
+    fk = ForwardKinematics()
+    q = clip.qpos
+    air = np.flatnonzero(fk.lowest_point(q) > FLIGHT_CLEARANCE)
+    problems = []
+    for frames in np.split(air, np.flatnonzero(np.diff(air) > 1) + 1):
+        if len(frames) < 4 or len(frames) / clip.fps < FLIGHT_MIN_S:
+            continue
+        t = frames / clip.fps
+        fall = 2.0 * np.polyfit(t, fk.com(q[frames])[:, 2], 2)[0]  # the fitted parabola's acceleration
+        if abs(fall + GRAVITY) > FLIGHT_GRAVITY_TOLERANCE * GRAVITY:
+            problems.append(f"{clip.name}: airborne for {len(frames) / clip.fps:.2f} s from {t[0]:.2f} s, the reference's "
+                            f"centre of mass falls at {-fall:.1f} m/s^2, not {GRAVITY:.2f}; the character cannot follow "
+                            "that flight exactly")
+    return problems
+
+
 def reference_problems(clip) -> list[str]:
     """What in a clip's reference the character cannot follow: joint angles past the joint
-    ranges (the PD targets get clipped there) and a loop whose last frame's joint angles are not
-    its first's (a hinge that winds a full turn per cycle, e.g. a windmilling arm)."""
+    ranges (the PD targets get clipped there), a loop whose last frame's joint angles are not
+    its first's (a hinge that winds a full turn per cycle, e.g. a windmilling arm) and flights
+    that do not fall at gravity's rate (``flight_problems``)."""
     from pdp.character.humanoid import JOINT_NAMES
     from pdp.sim.env import HumanoidEnv
 
@@ -121,7 +151,7 @@ def reference_problems(clip) -> list[str]:
             joints = ", ".join(JOINT_NAMES[k] for k in np.flatnonzero(jump > np.radians(30)))
             problems.append(f"{clip.name}: the loop's joint angles jump by up to {np.degrees(jump.max()):.0f} deg from "
                             f"its last frame to its first ({joints}); the reference jumps there every cycle")
-    return problems
+    return problems + flight_problems(clip)
 
 
 def build_model(cfg: ExpertConfig, obs_size: int) -> ppo.ActorCritic:

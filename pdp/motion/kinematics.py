@@ -90,6 +90,14 @@ class ForwardKinematics:
         """(T, 15, 4) world orientations (w x y z) of the bodies in BODY_NAMES order."""
         return np.stack([d.xquat[self.ids.bodies].copy() for d in self._frames(qpos)])
 
+    def com(self, qpos: np.ndarray) -> np.ndarray:
+        """(T, 3) world position of the whole body's centre of mass."""
+        out = []
+        for d in self._frames(qpos):
+            mujoco.mj_comPos(self.model, d)
+            out.append(d.subtree_com[self.ids.root].copy())
+        return np.array(out)
+
     def foot_heights(self, qpos: np.ndarray) -> np.ndarray:
         """(T, 2) height of the lowest corner of the (left, right) foot boxes."""
         size = self.model.geom_size[self.foot_geoms]  # (2, 3) half sizes
