@@ -11,7 +11,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def _ship(run: Path, dest: Path, *extra: str) -> subprocess.CompletedProcess:
     cmd = [sys.executable, str(ROOT / "scripts" / "ship_expert.py"), str(run), "kick", "--episodes", "2",
            "--min-success", "0", "--dest", str(dest), *extra]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    return subprocess.run(cmd, check=False, capture_output=True, text=True, timeout=300)
 
 
 def test_ship_expert_writes_a_card_and_never_replaces_a_better_shipped_expert(tmp_path):

@@ -48,13 +48,21 @@ def _outside(a: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return np.maximum(0.0, np.maximum(a - hi, lo - a))
 
 
+def _accelerations(p: np.ndarray) -> np.ndarray:
+    """(T - 2, 3) second differences along the frames."""
+    return p[2:] - 2 * p[1:-1] + p[:-2]
+
+
 def _set_path(rot: Rotation, order: str, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """(T, 3) hinge angles that take one of the two angle sets per frame, for the least travel
     plus range excess and back to the start: a two-state Viterbi over the sets, each state
     keeping its path's last angles, tried from either set at the first frame."""
     first = rot.as_euler(order)
     sets = (first, _other_set(first))
-    excess = lambda a: _OUT_OF_RANGE_COST * _outside(a, lo, hi).sum()  # noqa: E731
+
+    def excess(a: np.ndarray) -> float:
+        return _OUT_OF_RANGE_COST * _outside(a, lo, hi).sum()
+
     n = len(first)
     best = (np.inf, None)
     for k0 in (0, 1):
@@ -84,8 +92,7 @@ def _smoothed(path: np.ndarray, rot: Rotation, order: str, lo: np.ndarray, hi: n
     """``path`` with its changes of angle set spread over the neighbouring frames (see the
     module's docstring), inside [lo, hi]."""
     n = len(path)
-    acc_of = lambda p: p[2:] - 2 * p[1:-1] + p[:-2]  # noqa: E731
-    target = acc_of(path)
+    target = _accelerations(path)
     switch = np.flatnonzero(np.abs(np.diff(path, axis=0)).max(axis=1) > _SWITCH_STEP)
     for t in switch:  # the step t -> t+1 enters the accelerations at rows t-1 and t
         target[max(t - 1, 0) : t + 1] = 0.0
@@ -95,7 +102,7 @@ def _smoothed(path: np.ndarray, rot: Rotation, order: str, lo: np.ndarray, hi: n
         p = flat.reshape(n, 3)
         return np.concatenate([
             (Rotation.from_euler(order, p) * inverse).as_rotvec().ravel(),
-            _SMOOTHING * (acc_of(p) - target).ravel(),
+            _SMOOTHING * (_accelerations(p) - target).ravel(),
         ])
 
     sparsity = lil_matrix((3 * n + 3 * (n - 2), 3 * n), dtype=np.int8)
