@@ -21,8 +21,8 @@ from pdp.expert.checkpoint import expert_payload, load_checkpoint, save_atomic
 from pdp.expert.reference import ReferenceTable
 from pdp.expert.task import RewardWeights
 from pdp.expert.vecenv import PushConfig, TaskConfig, VecTrackingEnv
-from pdp.sim.env import GRAVITY
 from pdp.motion.library import MotionLibrary
+from pdp.sim.env import GRAVITY
 
 
 @dataclasses.dataclass(frozen=True)
