@@ -92,8 +92,8 @@ def test_prompt_scrub_click_push_record_and_download(sandbox, chromium_path):
         sandbox.wait_for(lambda: state()["pushes"] == 1, what="the click to push")
         pushed = sandbox.wait_for(lambda: (lambda s: s if not s["pushing"] else None)(state()), what="the push to end")
         force = np.array(pushed["push_force"] or [0, 0])
-        time.sleep(0.5)
-        s1 = state()
+        s1 = sandbox.wait_for(lambda: (lambda s: s if s["time"] >= pushed["time"] + 0.5 else None)(state()),
+                              what="0.5 s of simulation after the push")  # not wall time: a loaded machine steps slower
         camera = np.array([1.6, -2.4])  # the view looks from here towards the pelvis at the origin
         d = -camera / np.linalg.norm(camera)
         off0 = np.array(s0["qpos"][:2]) - np.array(s0["reference_qpos"][:2])
