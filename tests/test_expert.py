@@ -140,6 +140,26 @@ def test_the_twist_frame_stays_put_where_the_pelvis_pitches_through_90_deg():
         TaskConfig(heading="pelvis")
 
 
+def test_the_env_observes_and_rewards_in_its_configured_heading_frame():
+    from pdp.expert.train import build_tables
+    from pdp.expert.vecenv import TaskConfig, VecTrackingEnv
+
+    tables = build_tables(("spin",), 1.0 / 30.0, 1.0)  # spin tilts the pelvis far from upright
+    out = {}
+    for heading in ("forward", "twist"):
+        venv = VecTrackingEnv(tables, 8, config=TaskConfig(heading=heading), threads=1, seed=5)
+        obs = venv.observe()
+        qpos, qvel, body = venv._sim()
+        ref_q = np.stack([venv._ref("qpos", k) for k in task.LOOKAHEAD], axis=1)
+        ref_b = np.stack([venv._ref("body_pos", k) for k in task.LOOKAHEAD], axis=1)
+        np.testing.assert_array_equal(obs, task.observation(qpos, qvel, body, ref_q, ref_b, venv._ref("phase"),
+                                                            heading=heading))
+        out[heading] = obs, venv.step(np.zeros((8, venv.envs[0].model.nu))).terms["end_effector"]
+        venv.close()
+    assert not np.allclose(out["forward"][0], out["twist"][0])
+    assert not np.allclose(out["forward"][1], out["twist"][1])
+
+
 # ----------------------------------------------------------------------------- training
 SMALL = dict(clips=("kick",), num_envs=8, steps_per_iter=16, total_samples=8 * 16 * 3, hidden=(32, 32),
              threads=2, checkpoint_every_s=1e9, seed=3)

@@ -52,12 +52,18 @@ def local_from_hinges(joints: np.ndarray) -> dict[str, Rotation]:
     return out
 
 
+def hinge_ranges() -> tuple[np.ndarray, np.ndarray]:
+    """(28,) lower and (28,) upper limits (rad) of the hinges, in ``JOINT_NAMES`` order."""
+    model, _ = _fk_model()
+    lo, hi = model.jnt_range[1:].T  # joint 0 is the free root
+    return lo.copy(), hi.copy()
+
+
 def unwrap_joints(joints: np.ndarray) -> np.ndarray:
     """Remove 2 pi jumps of each hinge along time, then move each hinge's whole trajectory by
     the multiple of 2 pi that brings its mean closest to the middle of the joint's range."""
     joints = np.unwrap(joints, axis=0)
-    model, _ = _fk_model()
-    middle = model.jnt_range[1:].mean(axis=1)  # joint 0 is the free root
+    middle = np.mean(hinge_ranges(), axis=0)
     turns = np.round((middle - joints.mean(axis=0)) / (2 * np.pi))
     return joints + 2 * np.pi * turns
 

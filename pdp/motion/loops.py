@@ -16,14 +16,13 @@ passes 7 deg from it and changes by up to 11.8 deg).
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 from scipy.optimize import least_squares
 from scipy.sparse import lil_matrix
 from scipy.spatial.transform import Rotation
 
-from pdp.character import BALL_JOINTS, JOINT_NAMES, ball_axis_order, load_model
+from pdp.character import BALL_JOINTS, JOINT_NAMES, ball_axis_order
+from pdp.motion.kinematics import hinge_ranges
 
 _COL = {n: i for i, n in enumerate(JOINT_NAMES)}
 _OUT_OF_RANGE_COST = 10.0  # per radian past a limit, against 1 per radian travelled
@@ -123,18 +122,12 @@ def closed_path(rot: Rotation, order: str, lo: np.ndarray, hi: np.ndarray) -> np
     return _smoothed(_set_path(rot, order, lo, hi), rot, order, lo, hi)
 
 
-@functools.lru_cache(maxsize=1)
-def _hinge_ranges() -> tuple[np.ndarray, np.ndarray]:
-    lo, hi = load_model().jnt_range[1:].T  # joint 0 is the free root
-    return lo.copy(), hi.copy()
-
-
 def close_winding_joints(joints: np.ndarray) -> tuple[np.ndarray, dict[str, float]]:
     """A looped clip's (T, 28) hinge angles (last frame the first again) with each ball joint
     whose path ends a turn or more from its start replaced by ``closed_path``, unless that
     changes its rotation by more than ``MAX_CHANGE_DEG``; also {ball joint: the largest change
     of its rotation, degrees} for each joint replaced."""
-    lo, hi = _hinge_ranges()
+    lo, hi = hinge_ranges()
     joints = joints.copy()
     changed = {}
     for body, names in BALL_JOINTS.items():
