@@ -5,8 +5,8 @@
 Runs `pdp eval-expert` clean and with the collection's action noise (and a push test for a
 push expert, an entry test for an expert a text policy switches into), then writes
 checkpoints/experts/NAME.pt and NAME.md; an expert below --min-success (clean, default 50 %),
-or not above the clean success of the expert of that name already shipped, is not shipped and
-its card stays in the run folder.
+or whose clean plus noisy success (the two bars an expert has to meet) is not above that of
+the expert of that name already shipped, is not shipped and its card stays in the run folder.
 """
 
 from __future__ import annotations
@@ -23,6 +23,17 @@ from pdp.expert.checkpoint import EXPERT_FORMAT, load_checkpoint
 from pdp.expert.evaluate import evaluate_expert
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def score(runs: dict, noise: float) -> float:
+    """What a new expert must beat: its clean plus noisy success rate (a card without this
+    noise level counts its clean success only)."""
+    return runs["clean"]["success_rate"] + runs.get(f"noise {noise}", {}).get("success_rate", 0.0)
+
+
+def focus_text(task: dict) -> str:
+    f = task.get("focus_fraction", 0.0)
+    return f"; {100 * f:.0f} % of the training episodes started up to {task['focus_lead_s']} s before recent failures" if f else ""
 
 
 def main() -> None:
@@ -51,8 +62,8 @@ def main() -> None:
         runs[f"noise {args.noise}, entering from {', '.join(args.entry_from)}"] = evaluate_expert(
             expert, episodes=args.episodes, action_noise=args.noise, entry_from=args.entry_from, seed=3)
     shipped = args.dest / f"{args.name}.json"
-    before = json.loads(shipped.read_text())["clean"]["success_rate"] if shipped.exists() else None
-    better = before is None or args.replace or runs["clean"]["success_rate"] > before
+    before = score(json.loads(shipped.read_text()), args.noise) if shipped.exists() else None
+    better = before is None or args.replace or score(runs, args.noise) > before
     ship = runs["clean"]["success_rate"] >= args.min_success and better
     out = args.dest if ship else args.run
     out.mkdir(parents=True, exist_ok=True)
@@ -68,7 +79,7 @@ def main() -> None:
 - Clips: {', '.join(ck['clips'])}; pushes in training: {cfg['task']['push']['enabled']}; episodes entering from other clips' poses: {', '.join(cfg['task'].get('entry_clips', [])) or 'none'} ({100 * cfg['task'].get('entry_fraction', 0):.0f} %)
 - Training: {stats['samples']:,} samples, {stats['wall_s'] / 60:.1f} min of wall time, envs stepped in {cfg.get('threads', 2)} thread(s) on a {os.cpu_count()}-core {platform.machine()}
 {('- ' + args.note) if args.note else ''}
-- Network: actor and critic MLPs {cfg['hidden']}, observation {ck['obs_size']} values, action = reference + {cfg['task']['action_scale']} x output (rad); exploration noise floor {cfg['min_std']}; PPO discount {cfg['ppo']['gamma']}, training episodes ended on the bodies' {cfg['task'].get('terminate_on', 'max')} distance to the reference over {cfg['task']['terminate_distance']} m; {cfg['task'].get('heading', 'forward')} heading frame
+- Network: actor and critic MLPs {cfg['hidden']}, observation {ck['obs_size']} values, action = reference + {cfg['task']['action_scale']} x output (rad); exploration noise floor {cfg['min_std']}; PPO discount {cfg['ppo']['gamma']}, training episodes ended on the bodies' {cfg['task'].get('terminate_on', 'max')} distance to the reference over {cfg['task']['terminate_distance']} m; {cfg['task'].get('heading', 'forward')} heading frame{focus_text(cfg['task'])}
 - Evaluated {datetime.date.today()} with `pdp eval-expert checkpoints/experts/{args.name}.pt --episodes {args.episodes}` (random start times; success = mean body distance to the reference stays under 0.5 m for the whole clip, 10 s for cyclic clips; survival = no fall (pelvis below 0.5 m) in the episode, or within 6 s after the push; errors over the successful episodes, as PHC; noise in action units, x 0.5 = rad on the PD targets; a push lasts 0.3 s at a random time and direction, leaving >= 6 s to recover)
 
 | condition | success | survival (no fall) | MPJPE (mm) | global MPJPE (mm) | mean tracked (s) |
@@ -82,7 +93,8 @@ def main() -> None:
     print(f"machine load during evaluation: {os.getloadavg()[0]:.2f}")
     if not ship:
         why = (f"is below --min-success {100 * args.min_success:.0f} %" if runs["clean"]["success_rate"] < args.min_success
-               else f"does not beat the shipped expert's {100 * before:.0f} % (--replace ships it anyway)")
+               else f"and noisy success sum to {100 * score(runs, args.noise):.0f} %, which does not beat the shipped "
+                    f"expert's {100 * before:.0f} % (--replace ships it anyway)")
         print(f"not shipped: clean success {100 * runs['clean']['success_rate']:.0f} % {why}; the card is in {out} "
               f"(train it on with --resume --out {out})")
 

@@ -356,3 +356,43 @@ def test_eval_expert_can_start_every_episode_entering_from_another_clip():
     assert pose_gap(["walk"]).min() > 0.06  # in a walk pose while the kick's reference begins
     r = evaluate_expert(KICK, episodes=2, entry_from=["walk"])
     assert r["entry_from"] == ["walk"] and r["episodes"] == 2
+
+
+def test_failure_focus_starts_episodes_shortly_before_where_recent_ones_failed():
+    from pdp.expert.train import build_tables
+    from pdp.expert.vecenv import FailureFocus, TaskConfig, VecTrackingEnv
+
+    walk, kick = build_tables(("walk", "kick"), 1.0 / 30.0, 2.0)  # cyclic, one-shot
+    focus = FailureFocus([walk, kick], lead_steps=6)
+    rng = np.random.default_rng(0)
+    assert focus.draw(0, rng) is None  # no failures yet: the env draws uniformly
+    focus.record(np.array([0, 1]), np.array([walk.num_starts + 30, 10_000]))  # a walk cycle later; past kick's end
+    assert {focus.draw(0, rng) for _ in range(200)} == set(range(24, 31))
+    assert {focus.draw(1, rng) for _ in range(200)} == set(range(kick.num_starts - 7, kick.num_starts))
+    focus.record(np.zeros(FailureFocus.MEMORY, dtype=int), np.full(FailureFocus.MEMORY, 5))
+    assert focus.counts[30] == pytest.approx(np.exp(-1), rel=1e-3)  # old failures fade
+    # In the env: an episode that fails counts at its frame, and resets start before such frames.
+    cfg = TaskConfig(terminate_distance=0.25, focus_fraction=1.0, focus_lead_s=0.2)
+    venv = VecTrackingEnv([walk], 16, config=cfg, threads=1, seed=2)
+    rng = np.random.default_rng(1)
+    for _ in range(30):
+        frame = venv.start + venv.step_count + 1
+        r = venv.step(rng.normal(0.0, 2.0, (16, 28)))  # flailing: episodes fail within a few steps
+        if r.terminated.any():
+            break
+    assert set(np.flatnonzero(venv.focus.counts)) == set(frame[r.terminated] % walk.num_starts)
+    venv.focus.counts[:] = 0
+    venv.focus.counts[30] = 1.0
+    venv.reset(np.ones(16, dtype=bool))
+    assert set(venv.start) <= set(range(24, 31)) and len(set(venv.start)) > 2
+    state = venv.get_state()
+    venv.focus.counts[:] = 0
+    venv.set_state(state)
+    assert np.array_equal(venv.focus.counts, state["focus"])
+    # Off by default, and an env that never terminates (evaluation, collection) never focuses.
+    quiet = VecTrackingEnv([walk], 4, config=TaskConfig(terminate_distance=np.inf, focus_fraction=1.0), threads=1)
+    for _ in range(5):
+        quiet.step(rng.normal(0.0, 2.0, (4, 28)))
+    assert not quiet.focus.counts.any()
+    with pytest.raises(ValueError, match="focus_fraction"):
+        TaskConfig(focus_fraction=1.5)

@@ -21,13 +21,13 @@ def test_ship_expert_writes_a_card_and_never_replaces_a_better_shipped_expert(tm
     first = _ship(run, dest)
     assert first.returncode == 0, first.stderr
     assert (dest / "kick.pt").exists() and "| clean |" in (dest / "kick.md").read_text()
-    # The expert shipped before was better: this one's card stays in the run folder.
+    # The expert shipped before was better (clean plus noisy success): this one's card stays in the run folder.
     record = json.loads((dest / "kick.json").read_text())
-    record["clean"]["success_rate"] = 2.0
+    record["clean"]["success_rate"], record["noise 0.1"]["success_rate"] = 1.5, 0.5
     (dest / "kick.json").write_text(json.dumps(record))
     kept = _ship(run, dest)
     assert kept.returncode == 0 and "does not beat the shipped expert's 200 %" in kept.stdout
-    assert json.loads((dest / "kick.json").read_text())["clean"]["success_rate"] == 2.0
+    assert json.loads((dest / "kick.json").read_text())["clean"]["success_rate"] == 1.5
     assert (run / "kick.md").exists()
     replaced = _ship(run, dest, "--replace")
     assert replaced.returncode == 0 and json.loads((dest / "kick.json").read_text())["clean"]["success_rate"] <= 1.0

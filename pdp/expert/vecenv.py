@@ -62,7 +62,20 @@ class TaskConfig:
     where it got to. The expert is asked for the motion's poses and speed, not to catch up with
     a reference that runs off (a 3.2 m/s run entered from a 1.2 m/s walk)."""
 
+    focus_fraction: float = 0.0
+    """Fraction of the random resets that start shortly before a frame where recent training
+    episodes failed, drawn in proportion to those failures (``FailureFocus``), instead of at a
+    uniform random frame: practice goes where the expert still falls (dance_b's second hop),
+    not to the stretches it already follows. Only terminations count, so an env that never
+    terminates (evaluation, collection, the sandbox) starts uniformly. 0: off."""
+    focus_lead_s: float = 1.0
+    """Such a start lies uniformly up to this long before its failure frame."""
+
     def __post_init__(self) -> None:
+        if not 0 <= self.focus_fraction <= 1:
+            raise ValueError(f"focus_fraction must be in [0, 1], got {self.focus_fraction}")
+        if not self.focus_lead_s >= 0:
+            raise ValueError(f"focus_lead_s must be >= 0, got {self.focus_lead_s}")
         if self.terminate_on not in ("max", "mean"):
             raise ValueError(f"terminate_on must be 'max' or 'mean', got {self.terminate_on!r}")
         if self.heading not in task.HEADINGS:
@@ -114,6 +127,39 @@ def entry_start(table: ReferenceTable, rng: np.random.Generator) -> int:
     return int(rng.integers(table.num_starts if table.loop else min(table.num_starts, ENTRY_STEPS)))
 
 
+class FailureFocus:
+    """Where recent training episodes failed: a count per start frame of every clip (a cyclic
+    clip's failure frame taken modulo its cycle, a one-shot clip's clipped to its last start),
+    each count decaying by ``DECAY`` per later failure, so it holds about the last ``MEMORY``
+    failures and follows the expert as it improves."""
+
+    MEMORY = 2000
+    DECAY = 1.0 - 1.0 / MEMORY
+
+    def __init__(self, tables: list[ReferenceTable], lead_steps: int) -> None:
+        self.tables, self.lead_steps = tables, lead_steps
+        self.offset = np.cumsum([0] + [t.num_starts for t in tables])
+        self.counts = np.zeros(self.offset[-1])
+
+    def record(self, clip: np.ndarray, frame: np.ndarray) -> None:
+        """Failures of clips ``clip`` (indices) at reference frames ``frame``."""
+        n = np.array([self.tables[c].num_starts for c in clip])
+        loop = np.array([self.tables[c].loop for c in clip], dtype=bool)
+        f = np.where(loop, frame % n, np.minimum(frame, n - 1))
+        self.counts *= self.DECAY ** len(f)
+        np.add.at(self.counts, self.offset[clip] + f, 1.0)
+
+    def draw(self, c: int, rng: np.random.Generator) -> int | None:
+        """A start frame of clip ``c`` up to ``lead_steps`` before a failure drawn in proportion
+        to the counts; None while the clip has none."""
+        counts = self.counts[self.offset[c]:self.offset[c + 1]]
+        total = counts.sum()
+        if total <= 0:
+            return None
+        f = int(rng.choice(len(counts), p=counts / total)) - int(rng.integers(self.lead_steps + 1))
+        return f % len(counts) if self.tables[c].loop else max(f, 0)
+
+
 @dataclasses.dataclass
 class StepResult:
     obs: np.ndarray  # (N, D) observation after the step (after resets for envs that ended)
@@ -160,6 +206,7 @@ class VecTrackingEnv:
         self._cat = {f: np.concatenate([getattr(t, f) for t in tables])
                      for f in ("qpos", "qvel", "body_pos", "body_quat", "com_vel", "phase")}
         self._max_steps = [t.max_steps for t in tables]
+        self.focus = FailureFocus(tables, int(round(config.focus_lead_s / self.dt)))
         self._weights = np.array([t.num_starts for t in tables], dtype=float)
         self._weights /= self._weights.sum()
         self._pool = ThreadPoolExecutor(threads) if threads > 1 else None
@@ -183,8 +230,10 @@ class VecTrackingEnv:
             enter = start is None and self.config.entry_fraction > 0 and self.rng.uniform() < self.config.entry_fraction
             if start is not None:
                 j = int(start[i])
+            elif enter:
+                j = entry_start(table, self.rng)
             else:
-                j = entry_start(table, self.rng) if enter else int(self.rng.integers(table.num_starts))
+                j = self._draw_start(c)
             self.clip[i], self.start[i], self.step_count[i] = c, j, 0
             self.envs[i].reset_to(table.qpos[j], table.qvel[j])
             self.entering[i], self.anchor[i] = False, 0.0
@@ -193,6 +242,15 @@ class VecTrackingEnv:
             self.prev_com[i] = self.envs[i].com()
             self.push_flag[i] = 0.0
             self.next_push[i] = self._draw_push_time() if self.config.push.enabled else np.inf
+
+    def _draw_start(self, c: int) -> int:
+        """A random start frame of clip ``c``: before a recent failure (``focus_fraction`` of
+        the time, once there are failures) or uniform."""
+        if self.config.focus_fraction > 0 and self.rng.uniform() < self.config.focus_fraction:
+            j = self.focus.draw(c, self.rng)
+            if j is not None:
+                return j
+        return int(self.rng.integers(self.tables[c].num_starts))
 
     def enter(self, i: int, sources: list[ReferenceTable], rng: np.random.Generator) -> None:
         """Env ``i`` (just reset) enters its motion from a random pose of ``sources``."""
@@ -269,6 +327,8 @@ class VecTrackingEnv:
         ref_body = self._ref("body_pos")
         mean_dist, max_dist = task.body_distance(body, ref_body)
         terminated = (max_dist if self.config.terminate_on == "max" else mean_dist) > self.config.terminate_distance
+        if self.config.focus_fraction > 0 and terminated.any():
+            self.focus.record(self.clip[terminated], (self.start + self.step_count)[terminated])
         limit = np.array([self._max_steps[c][j] for c, j in zip(self.clip, self.start)])
         truncated = ~terminated & (self.step_count >= limit)
         done = terminated | truncated
@@ -291,7 +351,7 @@ class VecTrackingEnv:
             "clip": self.clip.copy(), "start": self.start.copy(), "step_count": self.step_count.copy(),
             "push_flag": self.push_flag.copy(), "next_push": self.next_push.copy(), "prev_com": self.prev_com.copy(),
             "entering": self.entering.copy(), "anchor": self.anchor.copy(),
-            "rng": json.dumps(self.rng.bit_generator.state),
+            "focus": self.focus.counts.copy(), "rng": json.dumps(self.rng.bit_generator.state),
         }
 
     def set_state(self, state: dict) -> None:
@@ -311,4 +371,5 @@ class VecTrackingEnv:
         # States saved before entry anchors: no env was anchored.
         self.entering = np.array(state.get("entering", np.zeros(self.n, dtype=bool)))
         self.anchor = np.array(state.get("anchor", np.zeros((self.n, 2))))
+        self.focus.counts = np.array(state.get("focus", np.zeros_like(self.focus.counts)), dtype=float)
         self.rng.bit_generator.state = json.loads(state["rng"])
