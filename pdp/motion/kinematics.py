@@ -24,7 +24,8 @@ from pdp.character import (
 from pdp.character.humanoid import KNEE_ELBOW_AXIS
 from pdp.motion.rotations import twist_angle
 
-_COL = {n: i for i, n in enumerate(JOINT_NAMES)}
+JOINT_COLUMN = {n: i for i, n in enumerate(JOINT_NAMES)}
+"""Column of each hinge in a (T, 28) joint array."""
 # Bodies whose joint rotates (ball or hinge), i.e. what a retargeter must fill.
 ROTATING_BODIES: tuple[str, ...] = tuple(n for n in BODY_NAMES if n in BALL_JOINTS or n in HINGE_JOINTS)
 
@@ -35,9 +36,9 @@ def hinges_from_local(local: dict[str, Rotation]) -> np.ndarray:
     out = np.zeros((n, len(JOINT_NAMES)))
     for body, names in BALL_JOINTS.items():
         angles = local[body].as_euler(ball_axis_order(body).upper())  # intrinsic order
-        out[:, [_COL[h] for h in names]] = angles
+        out[:, [JOINT_COLUMN[h] for h in names]] = angles
     for body in HINGE_JOINTS:
-        out[:, _COL[body]] = twist_angle(local[body], np.array(KNEE_ELBOW_AXIS))
+        out[:, JOINT_COLUMN[body]] = twist_angle(local[body], np.array(KNEE_ELBOW_AXIS))
     return out
 
 
@@ -46,9 +47,9 @@ def local_from_hinges(joints: np.ndarray) -> dict[str, Rotation]:
     joints = np.atleast_2d(joints)
     out = {}
     for body, names in BALL_JOINTS.items():
-        out[body] = Rotation.from_euler(ball_axis_order(body).upper(), joints[:, [_COL[h] for h in names]])
+        out[body] = Rotation.from_euler(ball_axis_order(body).upper(), joints[:, [JOINT_COLUMN[h] for h in names]])
     for body in HINGE_JOINTS:
-        out[body] = Rotation.from_rotvec(np.outer(joints[:, _COL[body]], KNEE_ELBOW_AXIS))
+        out[body] = Rotation.from_rotvec(np.outer(joints[:, JOINT_COLUMN[body]], KNEE_ELBOW_AXIS))
     return out
 
 

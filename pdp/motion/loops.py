@@ -21,10 +21,9 @@ from scipy.optimize import least_squares
 from scipy.sparse import lil_matrix
 from scipy.spatial.transform import Rotation
 
-from pdp.character import BALL_JOINTS, JOINT_NAMES, ball_axis_order
-from pdp.motion.kinematics import hinge_ranges
+from pdp.character import BALL_JOINTS, ball_axis_order
+from pdp.motion.kinematics import JOINT_COLUMN, hinge_ranges
 
-_COL = {n: i for i, n in enumerate(JOINT_NAMES)}
 _OUT_OF_RANGE_COST = 10.0  # per radian past a limit, against 1 per radian travelled
 _SWITCH_STEP = np.radians(60.0)  # a step this large in one frame is a change of angle set
 _SMOOTHING = 1.0  # weight of the acceleration residuals against the rotation residuals
@@ -131,7 +130,7 @@ def close_winding_joints(joints: np.ndarray) -> tuple[np.ndarray, dict[str, floa
     joints = joints.copy()
     changed = {}
     for body, names in BALL_JOINTS.items():
-        cols = [_COL[h] for h in names]
+        cols = [JOINT_COLUMN[h] for h in names]
         if np.abs(joints[-1, cols] - joints[0, cols]).max() < np.pi:
             continue
         order = ball_axis_order(body).upper()
