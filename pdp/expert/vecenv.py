@@ -14,8 +14,8 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from pdp.character import TOTAL_MASS
-from pdp.expert.reference import ReferenceTable
 from pdp.expert import task
+from pdp.expert.reference import ReferenceTable
 from pdp.motion.rotations import quat_mul, quat_to_mat
 from pdp.sim.env import GRAVITY, EnvConfig, HumanoidEnv
 
@@ -206,7 +206,7 @@ class VecTrackingEnv:
         self._cat = {f: np.concatenate([getattr(t, f) for t in tables])
                      for f in ("qpos", "qvel", "body_pos", "body_quat", "com_vel", "phase")}
         self._max_steps = [t.max_steps for t in tables]
-        self.focus = FailureFocus(tables, int(round(config.focus_lead_s / self.dt)))
+        self.focus = FailureFocus(tables, round(config.focus_lead_s / self.dt))
         self._weights = np.array([t.num_starts for t in tables], dtype=float)
         self._weights /= self._weights.sum()
         self._pool = ThreadPoolExecutor(threads) if threads > 1 else None
