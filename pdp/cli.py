@@ -149,7 +149,11 @@ def cmd_train_expert(args: argparse.Namespace) -> int:
     for c in cfg.clips:
         for problem in reference_problems(library_clip(c, lib)):  # also a clear error for an unknown name
             print(f"pdp train-expert: warning: {problem}", file=sys.stderr)
-    trainer = Trainer(cfg, args.out, resume=args.resume, init=args.init)
+    if args.init_std is not None and (not args.init or args.resume or not args.init_std >= cfg.min_std):
+        print(f"pdp train-expert: error: --init-std {args.init_std} sets the exploration noise of a warm start: give "
+              f"--init (not --resume) and a value not below --min-std {cfg.min_std}", file=sys.stderr)
+        return 2
+    trainer = Trainer(cfg, args.out, resume=args.resume, init=args.init, init_std=args.init_std)
     row = trainer.run(max_seconds=args.max_minutes * 60 if args.max_minutes else None, progress=not args.quiet)
     print(f"{args.out}: {trainer.samples:,} samples in {trainer.wall / 60:.1f} min, "
           f"episode length {row.get('episode_length', float('nan')):.0f} steps")
@@ -303,6 +307,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="continue the run in --out exactly where it stopped, with its own settings "
                         "(--threads, --samples, --max-minutes and --checkpoint-every may change)")
     s.add_argument("--init", help="start from this expert's weights (e.g. the walk expert for the push expert)")
+    s.add_argument("--init-std", type=float, metavar="S",
+                   help="with --init: start the exploration noise at S (action units, not below --min-std) instead "
+                        "of the source expert's (fine-tuning an expert's precision at a lower noise)")
     s.add_argument("--samples", type=float, default=20e6, help="total environment steps")
     s.add_argument("--max-minutes", type=float, help="stop this sitting after this long (resume later)")
     s.add_argument("--envs", type=int, default=64, help="environments stepped together")

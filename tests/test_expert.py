@@ -239,6 +239,13 @@ def test_warm_start_adds_the_push_flag_without_changing_the_actions(tmp_path):
     obs[:, -1] = 1.0  # the flag changes nothing until the expert learns to use it
     assert torch.allclose(pushed.model.act(obs), src.act(obs[:, :-1]), atol=1e-5)
     pushed.venv.close()
+    # A warm start may lower the exploration noise (fine-tuning for precision), not below its floor.
+    quieter = Trainer(ExpertConfig(**{**SMALL, "min_std": 0.1}), tmp_path / "quiet", init=tmp_path / "walk", init_std=0.12)
+    assert torch.allclose(quieter.model.std(), torch.full((28,), 0.12)) and not torch.allclose(src.std(), quieter.model.std())
+    assert torch.allclose(quieter.model.act(obs[:, :-1]), src.act(obs[:, :-1]))  # the same mean actions
+    quieter.venv.close()
+    with pytest.raises(ValueError, match="below min_std"):
+        Trainer(cfg, tmp_path / "bad", init=tmp_path / "walk", init_std=0.05)
 
 
 def test_reference_problems_name_the_joints_the_character_cannot_follow():

@@ -162,7 +162,8 @@ class Trainer:
     """One expert's PPO run; ``run`` trains until ``total_samples`` or ``max_seconds``."""
 
     def __init__(self, cfg: ExpertConfig, out: str | Path, *, resume: bool = False,
-                 init: str | Path | None = None) -> None:
+                 init: str | Path | None = None, init_std: float | None = None) -> None:
+        """``init``: an expert to warm-start from, with its exploration noise or ``init_std``."""
         self.cfg, self.out = cfg, Path(out)
         self.out.mkdir(parents=True, exist_ok=True)
         torch.manual_seed(cfg.seed)
@@ -181,6 +182,11 @@ class Trainer:
             self._load(self.out / "checkpoint.pt")
         elif init is not None:
             warm_start(self.model, init)
+            if init_std is not None:
+                if not init_std >= cfg.min_std:
+                    raise ValueError(f"init_std {init_std} is below min_std {cfg.min_std}; the floor would hide it")
+                with torch.no_grad():
+                    self.model.log_std.fill_(float(np.log(init_std)))
 
     # ----------------------------------------------------------------------------- state
     def state(self) -> dict:
