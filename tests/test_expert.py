@@ -266,9 +266,17 @@ def test_reference_problems_name_the_joints_the_character_cannot_follow():
     # The jump's flight falls at gravity's rate; played 1.5x too fast it falls at 2.25 g.
     jump = library_clip("jump")
     assert reference_problems(jump) == []
-    fast = reference_problems(dataclasses.replace(jump, fps=1.5 * jump.fps))
+    fast = reference_problems(library_clip("jump:x1.5"))  # the NAME:xSPEED variant
     assert len(fast) == 1 and "airborne" in fast[0] and "not 9.81" in fast[0]
     assert 20.0 < float(fast[0].split("falls at ")[1].split(" m/s")[0]) < 24.0
+    assert library_clip("jump:x1.5").fps == 1.5 * jump.fps and library_clip("jump:x1.5").name == "jump:x1.5"
+    mirrored_fast = library_clip("walk:mirrored:x2")
+    assert mirrored_fast.fps == 2 * walk.fps and np.allclose(mirrored_fast.joints, walk.mirrored().joints)
+    from pdp.motion.clip import ClipError
+
+    for bad in ("jump:fast", "jump:x0", "jump:xx"):
+        with pytest.raises(ClipError, match="unknown clip variant"):
+            library_clip(bad)
 
 
 def test_entry_episodes_start_in_another_clips_pose_at_the_one_shot_clips_beginning(tmp_path):

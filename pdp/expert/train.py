@@ -74,15 +74,10 @@ class ExpertConfig:
         return cls(**d)
 
 
-MIRRORED = ":mirrored"  # "walk:mirrored" is the library's walk, left and right swapped
-
-
 def library_clip(name: str, lib: MotionLibrary | None = None):
-    """A library clip by name; ``NAME:mirrored`` gives its left/right mirror (a held-out clip)."""
-    lib = lib or MotionLibrary.default()
-    if name.endswith(MIRRORED):
-        return lib.get(name[: -len(MIRRORED)]).mirrored()
-    return lib.get(name)
+    """A library clip by name, variants included (``MotionLibrary.get``: ``walk:mirrored``,
+    ``spin:x1.35``)."""
+    return (lib or MotionLibrary.default()).get(name)
 
 
 RESUME_FREE = ("threads", "checkpoint_every_s", "total_samples")

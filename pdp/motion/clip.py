@@ -242,6 +242,10 @@ class MotionClip:
             self, fps=new_fps, root_pos=q[:, :3], root_quat=q[:, 3:7], joints=q[:, 7:]
         )
 
+    def played_at(self, speed: float) -> "MotionClip":
+        """The same frames played ``speed`` times as fast (``name:xSPEED``)."""
+        return dataclasses.replace(self, name=f"{self.name}:x{speed:g}", fps=self.fps * speed)
+
     def mirrored(self) -> "MotionClip":
         """Left/right mirror image (about the x-z plane through the origin)."""
         pos = self.root_pos @ MIRROR

@@ -41,6 +41,18 @@ def tokens(text: str) -> list[str]:
     return [_stem(w) for w in re.findall(r"[a-z]+", text.lower()) if w not in _STOP]
 
 
+def _variant(clip: MotionClip, variant: str, name: str) -> MotionClip:
+    if variant == "mirrored":
+        return clip.mirrored()
+    try:
+        speed = float(variant[1:]) if variant.startswith("x") else np.nan
+    except ValueError:
+        speed = np.nan
+    if not (speed > 0 and np.isfinite(speed)):
+        raise ClipError(f"{name}: unknown clip variant {variant!r}; use NAME:mirrored or NAME:xSPEED (e.g. spin:x1.35)")
+    return clip.played_at(speed)
+
+
 class MotionLibrary:
     """Named clips with captions; finds clips for a caption and samples (clip, time)."""
 
@@ -73,10 +85,18 @@ class MotionLibrary:
         return name in self._clips
 
     def get(self, name: str) -> MotionClip:
-        try:
+        """The clip ``name``, or a variant of one: ``NAME:mirrored`` (left and right swapped, a
+        held-out clip) or ``NAME:xSPEED`` (played SPEED times as fast: a clip whose flight falls
+        slower than gravity was recorded or labelled at the wrong rate), e.g. ``spin:x1.35``."""
+        if name in self._clips:
             return self._clips[name]
-        except KeyError:
-            raise ClipError(f"unknown clip {name!r}; the library has: {', '.join(self._clips)}") from None
+        base, *variants = name.split(":")
+        if base not in self._clips:
+            raise ClipError(f"unknown clip {name!r}; the library has: {', '.join(self._clips)}")
+        clip = self._clips[base]
+        for v in variants:
+            clip = _variant(clip, v, name)
+        return clip
 
     def captions(self, name: str) -> list[str]:
         self.get(name)
