@@ -149,11 +149,15 @@ def cmd_train_expert(args: argparse.Namespace) -> int:
     for c in cfg.clips:
         for problem in reference_problems(library_clip(c, lib)):  # also a clear error for an unknown name
             print(f"pdp train-expert: warning: {problem}", file=sys.stderr)
-    if args.init_std is not None and (not args.init or args.resume or not args.init_std >= cfg.min_std):
-        print(f"pdp train-expert: error: --init-std {args.init_std} sets the exploration noise of a warm start: give "
-              f"--init (not --resume) and a value not below --min-std {cfg.min_std}", file=sys.stderr)
+    if args.init_std is not None and (not args.init or args.resume):
+        print(f"pdp train-expert: error: --init-std {args.init_std} sets the exploration noise of a warm start: "
+              "give --init (not --resume)", file=sys.stderr)
         return 2
-    trainer = Trainer(cfg, args.out, resume=args.resume, init=args.init, init_std=args.init_std)
+    try:
+        trainer = Trainer(cfg, args.out, resume=args.resume, init=args.init, init_std=args.init_std)
+    except ValueError as e:
+        print(f"pdp train-expert: error: {e}", file=sys.stderr)
+        return 2
     row = trainer.run(max_seconds=args.max_minutes * 60 if args.max_minutes else None, progress=not args.quiet)
     print(f"{args.out}: {trainer.samples:,} samples in {trainer.wall / 60:.1f} min, "
           f"episode length {row.get('episode_length', float('nan')):.0f} steps")

@@ -77,3 +77,12 @@ def test_train_expert_resumes_with_the_runs_own_settings(tmp_path, capsys):
     assert "no run to resume" in capsys.readouterr().err
     assert main(["train-expert", "--out", str(tmp_path / "x")]) == 2
     assert "name the --clips" in capsys.readouterr().err
+    # A warm start's exploration noise: only with --init, and not below the floor.
+    assert main(["train-expert", "--clips", "kick", "--out", str(tmp_path / "y"), "--init-std", "0.3"]) == 2
+    assert "give --init" in capsys.readouterr().err
+    assert main(["train-expert", "--clips", "kick", "--out", str(tmp_path / "y"), "--init", str(run), "--init-std",
+                 "0.1", *small]) == 2
+    assert "--init-std 0.1 is below --min-std 0.2" in capsys.readouterr().err
+    # Clip variants train like clips; an unknown one is one clear error.
+    assert main(["train-expert", "--clips", "kick:slow", "--out", str(tmp_path / "z")]) == 2
+    assert "unknown clip variant 'slow'" in capsys.readouterr().err

@@ -244,7 +244,7 @@ def test_warm_start_adds_the_push_flag_without_changing_the_actions(tmp_path):
     assert torch.allclose(quieter.model.std(), torch.full((28,), 0.12)) and not torch.allclose(src.std(), quieter.model.std())
     assert torch.allclose(quieter.model.act(obs[:, :-1]), src.act(obs[:, :-1]))  # the same mean actions
     quieter.venv.close()
-    with pytest.raises(ValueError, match="below min_std"):
+    with pytest.raises(ValueError, match="below --min-std"):
         Trainer(cfg, tmp_path / "bad", init=tmp_path / "walk", init_std=0.05)
 
 

@@ -179,7 +179,7 @@ class Trainer:
             warm_start(self.model, init)
             if init_std is not None:
                 if not init_std >= cfg.min_std:
-                    raise ValueError(f"init_std {init_std} is below min_std {cfg.min_std}; the floor would hide it")
+                    raise ValueError(f"--init-std {init_std} is below --min-std {cfg.min_std}; the floor would hide it")
                 with torch.no_grad():
                     self.model.log_std.fill_(float(np.log(init_std)))
 

@@ -86,8 +86,8 @@ class MotionLibrary:
 
     def get(self, name: str) -> MotionClip:
         """The clip ``name``, or a variant of one: ``NAME:mirrored`` (left and right swapped, a
-        held-out clip) or ``NAME:xSPEED`` (played SPEED times as fast: a clip whose flight falls
-        slower than gravity was recorded or labelled at the wrong rate), e.g. ``spin:x1.35``."""
+        held-out clip) or ``NAME:xSPEED`` (played SPEED times as fast, e.g. ``spin:x1.35``, whose
+        airborne turn then falls at gravity's rate, as if the clip had been labelled slow)."""
         if name in self._clips:
             return self._clips[name]
         base, *variants = name.split(":")
