@@ -25,10 +25,15 @@ from pdp.expert.evaluate import evaluate_expert
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def noise_key(noise: float) -> str:
+    """The card's name for the evaluation under action noise ``noise``."""
+    return f"noise {noise}"
+
+
 def score(runs: dict, noise: float) -> float:
     """What a new expert must beat: its clean plus noisy success rate (a card without this
     noise level counts its clean success only)."""
-    return runs["clean"]["success_rate"] + runs.get(f"noise {noise}", {}).get("success_rate", 0.0)
+    return runs["clean"]["success_rate"] + runs.get(noise_key(noise), {}).get("success_rate", 0.0)
 
 
 def focus_text(task: dict) -> str:
@@ -55,11 +60,11 @@ def main() -> None:
     expert = args.run / "expert.pt"
     ck = load_checkpoint(expert, expect=EXPERT_FORMAT)
     runs = {"clean": evaluate_expert(expert, episodes=args.episodes, seed=0),
-            f"noise {args.noise}": evaluate_expert(expert, episodes=args.episodes, action_noise=args.noise, seed=1)}
+            noise_key(args.noise): evaluate_expert(expert, episodes=args.episodes, action_noise=args.noise, seed=1)}
     if args.push:
         runs[f"push {args.push:.0%}"] = evaluate_expert(expert, episodes=args.episodes, push_fraction=args.push, seed=2)
     if args.entry_from:
-        runs[f"noise {args.noise}, entering from {', '.join(args.entry_from)}"] = evaluate_expert(
+        runs[f"{noise_key(args.noise)}, entering from {', '.join(args.entry_from)}"] = evaluate_expert(
             expert, episodes=args.episodes, action_noise=args.noise, entry_from=args.entry_from, seed=3)
     shipped = args.dest / f"{args.name}.json"
     before = score(json.loads(shipped.read_text()), args.noise) if shipped.exists() else None

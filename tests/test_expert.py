@@ -404,7 +404,7 @@ def test_failure_focus_starts_episodes_shortly_before_where_recent_ones_failed()
     venv.focus.counts[:] = 0
     venv.set_state(state)
     assert np.array_equal(venv.focus.counts, state["focus"])
-    # Off by default, and an env that never terminates (evaluation, collection) never focuses.
+    # An env that never terminates (evaluation, collection) never focuses.
     quiet = VecTrackingEnv([walk], 4, config=TaskConfig(terminate_distance=np.inf, focus_fraction=1.0), threads=1)
     for _ in range(5):
         quiet.step(rng.normal(0.0, 2.0, (4, 28)))
