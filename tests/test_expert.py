@@ -277,6 +277,12 @@ def test_reference_problems_name_the_joints_the_character_cannot_follow():
     for bad in ("jump:fast", "jump:x0", "jump:xx"):
         with pytest.raises(ClipError, match="unknown clip variant"):
             library_clip(bad)
+    # The library answers `in` for variants, and a variant carries its clip's captions.
+    from pdp.motion.library import MotionLibrary
+
+    lib = MotionLibrary.default()
+    assert "walk:mirrored:x2" in lib and "jump:fast" not in lib and "nosuch:x2" not in lib
+    assert lib.captions("walk:mirrored") == lib.captions("walk") != []
 
 
 def test_entry_episodes_start_in_another_clips_pose_at_the_one_shot_clips_beginning(tmp_path):

@@ -82,7 +82,12 @@ class MotionLibrary:
         return len(self._clips)
 
     def __contains__(self, name: str) -> bool:
-        return name in self._clips
+        """A clip of the library or a valid variant of one (``walk:mirrored``, ``spin:x1.35``)."""
+        try:
+            self.get(name)
+        except ClipError:
+            return False
+        return True
 
     def get(self, name: str) -> MotionClip:
         """The clip ``name``, or a variant of one: ``NAME:mirrored`` (left and right swapped, a
@@ -99,8 +104,9 @@ class MotionLibrary:
         return clip
 
     def captions(self, name: str) -> list[str]:
+        """The clip's captions; a variant has its clip's (a mirrored walk is still a walk)."""
         self.get(name)
-        return list(self._captions[name])
+        return list(self._captions.get(name, self._captions[name.split(":")[0]]))
 
     def add(self, clip: MotionClip, captions: list[str] | None = None) -> None:
         self._clips[clip.name] = clip
