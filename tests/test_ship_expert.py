@@ -21,6 +21,7 @@ def test_ship_expert_writes_a_card_and_never_replaces_a_better_shipped_expert(tm
     first = _ship(run, dest)
     assert first.returncode == 0, first.stderr
     assert (dest / "kick.pt").exists() and "| clean |" in (dest / "kick.md").read_text()
+    assert f"`pdp eval-expert {(dest / 'kick.pt').resolve()} --episodes 2`" in (dest / "kick.md").read_text()
     # The expert shipped before was better (clean plus noisy success): this one's card stays in the run folder.
     record = json.loads((dest / "kick.json").read_text())
     record["clean"]["success_rate"], record["noise 0.1"]["success_rate"] = 1.5, 0.5
@@ -28,6 +29,6 @@ def test_ship_expert_writes_a_card_and_never_replaces_a_better_shipped_expert(tm
     kept = _ship(run, dest)
     assert kept.returncode == 0 and "does not beat the shipped expert's 200 %" in kept.stdout
     assert json.loads((dest / "kick.json").read_text())["clean"]["success_rate"] == 1.5
-    assert (run / "kick.md").exists()
+    assert f"`pdp eval-expert {(run / 'expert.pt').resolve()} --episodes 2`" in (run / "kick.md").read_text()
     replaced = _ship(run, dest, "--replace")
     assert replaced.returncode == 0 and json.loads((dest / "kick.json").read_text())["clean"]["success_rate"] <= 1.0
