@@ -93,6 +93,10 @@ def cmd_bench_sandbox(args: argparse.Namespace) -> int:
     return 0
 
 
+DEFAULT_SAMPLES = 20e6
+"""A new expert run's ``--samples``; a resumed run keeps its own unless the line sets one."""
+
+
 def _expert_config(args: argparse.Namespace, clips: tuple[str, ...]):
     """The ExpertConfig that ``pdp train-expert``'s flags describe."""
     from pdp.expert.ppo import PPOConfig
@@ -100,7 +104,7 @@ def _expert_config(args: argparse.Namespace, clips: tuple[str, ...]):
     from pdp.expert.vecenv import PushConfig, TaskConfig
 
     return ExpertConfig(
-        clips=clips, num_envs=args.envs, steps_per_iter=args.steps, total_samples=int(args.samples),
+        clips=clips, num_envs=args.envs, steps_per_iter=args.steps, total_samples=int(DEFAULT_SAMPLES if args.samples is None else args.samples),
         min_std=args.min_std, seed=args.seed, threads=args.threads, checkpoint_every_s=args.checkpoint_every,
         ppo=PPOConfig(epochs=args.epochs, minibatch=args.minibatch, gamma=args.gamma),
         task=TaskConfig(push=PushConfig(enabled=args.push), entry_clips=tuple(args.entry_from),
@@ -113,7 +117,7 @@ def _expert_config(args: argparse.Namespace, clips: tuple[str, ...]):
 
 def resumed_expert_config(args: argparse.Namespace):
     """``--resume``: the run's own settings, so a later sitting needs only ``--out DIR --resume``.
-    --threads, --samples and --checkpoint-every apply to the new sitting; any other flag set to
+    --threads, --samples (else the run's own) and --checkpoint-every apply to the new sitting; any other flag set to
     a value other than its default and the run's is an error that names it."""
     import dataclasses
 
@@ -132,7 +136,8 @@ def resumed_expert_config(args: argparse.Namespace):
     if conflicts:
         raise CheckpointError(f"{path}: the run was started with other settings ({describe_differences(conflicts)}); "
                               "drop those flags to continue it, or start a new --out")
-    return dataclasses.replace(saved, **{f: getattr(given, f) for f in RESUME_FREE})
+    resumed = dataclasses.replace(saved, **{f: getattr(given, f) for f in RESUME_FREE})
+    return resumed if args.samples is not None else dataclasses.replace(resumed, total_samples=saved.total_samples)
 
 
 def cmd_train_expert(args: argparse.Namespace) -> int:
@@ -158,6 +163,10 @@ def cmd_train_expert(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"pdp train-expert: error: {e}", file=sys.stderr)
         return 2
+    if trainer.samples >= cfg.total_samples:
+        print(f"pdp train-expert: {args.out} already has {trainer.samples:,} samples, its --samples is "
+              f"{cfg.total_samples:,}: give a larger --samples to train it on", file=sys.stderr)
+        return 0
     row = trainer.run(max_seconds=args.max_minutes * 60 if args.max_minutes else None, progress=not args.quiet)
     print(f"{args.out}: {trainer.samples:,} samples in {trainer.wall / 60:.1f} min, "
           f"episode length {row.get('episode_length', float('nan')):.0f} steps")
@@ -314,7 +323,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--init-std", type=float, metavar="S",
                    help="with --init: start the exploration noise at S (action units, not below --min-std) instead "
                         "of the source expert's (fine-tuning an expert's precision at a lower noise)")
-    s.add_argument("--samples", type=float, default=20e6, help="total environment steps")
+    s.add_argument("--samples", type=float, default=None,
+                   help=f"total environment steps (default {DEFAULT_SAMPLES:.0e}; a --resume keeps the run's own)")
     s.add_argument("--max-minutes", type=float, help="stop this sitting after this long (resume later)")
     s.add_argument("--envs", type=int, default=64, help="environments stepped together")
     s.add_argument("--steps", type=int, default=64, help="steps per env per PPO iteration")

@@ -5,7 +5,8 @@
 #   TRAIN_FLAGS="--gamma 0.99" scripts/train_experts.sh 60 spin    # flags for pdp train-expert
 #
 # Each clip trains for MINUTES of wall time in runs/CLIP (rerunning resumes the run there; on
-# a fresh clone it starts from the shipped checkpoints/experts/CLIP.pt, else from walk), then
+# a fresh clone it starts from checkpoints/wip/CLIP.pt, an expert still in training that an
+# earlier session committed, else from the shipped checkpoints/experts/CLIP.pt, else from walk), then
 # scripts/ship_expert.py evaluates it over 100 episodes and writes checkpoints/experts/CLIP.*.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -17,6 +18,7 @@ for clip in "$@"; do
   else
     init=checkpoints/experts/walk.pt
     [ -f "checkpoints/experts/$clip.pt" ] && init="checkpoints/experts/$clip.pt"  # shipped by an earlier session
+    [ -f "checkpoints/wip/$clip.pt" ] && init="checkpoints/wip/$clip.pt"  # an earlier session's run, below the bar
     start=(--init "$init")
     mkdir -p "runs/$clip" && echo "$init" > "runs/$clip/origin.txt"
   fi
