@@ -104,7 +104,8 @@ def _expert_config(args: argparse.Namespace, clips: tuple[str, ...]):
     from pdp.expert.vecenv import PushConfig, TaskConfig
 
     return ExpertConfig(
-        clips=clips, num_envs=args.envs, steps_per_iter=args.steps, total_samples=int(DEFAULT_SAMPLES if args.samples is None else args.samples),
+        clips=clips, num_envs=args.envs, steps_per_iter=args.steps,
+        total_samples=int(DEFAULT_SAMPLES if args.samples is None else args.samples),
         min_std=args.min_std, seed=args.seed, threads=args.threads, checkpoint_every_s=args.checkpoint_every,
         ppo=PPOConfig(epochs=args.epochs, minibatch=args.minibatch, gamma=args.gamma),
         task=TaskConfig(push=PushConfig(enabled=args.push), entry_clips=tuple(args.entry_from),
@@ -117,8 +118,8 @@ def _expert_config(args: argparse.Namespace, clips: tuple[str, ...]):
 
 def resumed_expert_config(args: argparse.Namespace):
     """``--resume``: the run's own settings, so a later sitting needs only ``--out DIR --resume``.
-    --threads, --samples (else the run's own) and --checkpoint-every apply to the new sitting; any other flag set to
-    a value other than its default and the run's is an error that names it."""
+    --threads, --samples (else the run's own) and --checkpoint-every apply to the new sitting;
+    any other flag set to a value other than its default and the run's is an error that names it."""
     import dataclasses
 
     from pdp.expert.checkpoint import load_checkpoint

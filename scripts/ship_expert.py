@@ -7,6 +7,8 @@ push expert, an entry test for an expert a text policy switches into), then writ
 checkpoints/experts/NAME.pt and NAME.md; an expert below --min-success (clean, default 50 %),
 or whose clean plus noisy success (the two bars an expert has to meet) is not above that of
 the expert of that name already shipped, is not shipped and its card stays in the run folder.
+Shipping NAME removes checkpoints/wip/NAME.*, the expert in training an earlier session left
+for the next to go on from (`--dest checkpoints/wip --min-success 0 --replace` writes one).
 """
 
 from __future__ import annotations
@@ -80,6 +82,11 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     if ship:
         shutil.copyfile(expert, out / f"{args.name}.pt")
+        wip = args.dest.parent / "wip"
+        if wip.resolve() != args.dest.resolve() and (wip / f"{args.name}.pt").exists():
+            for suffix in (".pt", ".md", ".json"):  # the expert in training that this one supersedes
+                (wip / f"{args.name}{suffix}").unlink(missing_ok=True)
+            print(f"removed {wip / args.name}.* (an expert in training): {out / args.name}.pt supersedes it")
     stats, cfg = ck["stats"], ck["config"]
     rows = "\n".join(
         f"| {k} | {100 * r['success_rate']:.0f} % | {100 * r['survival_rate']:.0f} % | {r['mpjpe_mm']:.1f} | "

@@ -18,7 +18,12 @@ def test_ship_expert_writes_a_card_and_never_replaces_a_better_shipped_expert(tm
     run, dest = tmp_path / "run", tmp_path / "experts"
     assert main(["train-expert", "--clips", "kick", "--out", str(run), "--samples", "32", "--envs", "4",
                  "--steps", "8", "--threads", "1", "--checkpoint-every", "1e9", "--quiet"]) == 0
+    wip = tmp_path / "wip"  # an expert in training that an earlier session left: shipping supersedes it
+    wip.mkdir()
+    (wip / "kick.pt").write_bytes(b"")
+    (wip / "kick.md").write_text("# in training")
     first = _ship(run, dest)
+    assert not (wip / "kick.pt").exists() and not (wip / "kick.md").exists() and "removed" in first.stdout
     assert first.returncode == 0, first.stderr
     assert (dest / "kick.pt").exists() and "| clean |" in (dest / "kick.md").read_text()
     assert f"`pdp eval-expert {(dest / 'kick.pt').resolve()} --episodes 2`" in (dest / "kick.md").read_text()
