@@ -137,8 +137,8 @@ def resumed_expert_config(args: argparse.Namespace):
     if conflicts:
         raise CheckpointError(f"{path}: the run was started with other settings ({describe_differences(conflicts)}); "
                               "drop those flags to continue it, or start a new --out")
-    resumed = dataclasses.replace(saved, **{f: getattr(given, f) for f in RESUME_FREE})
-    return resumed if args.samples is not None else dataclasses.replace(resumed, total_samples=saved.total_samples)
+    free = [f for f in RESUME_FREE if f != "total_samples" or args.samples is not None]
+    return dataclasses.replace(saved, **{f: getattr(given, f) for f in free})
 
 
 def cmd_train_expert(args: argparse.Namespace) -> int:

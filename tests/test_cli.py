@@ -71,7 +71,7 @@ def test_train_expert_resumes_with_the_runs_own_settings(tmp_path, capsys):
     assert cfg["num_envs"] == 4 and cfg["threads"] == 2
     capsys.readouterr()
     # Without --samples a sitting keeps the run's own total (64, not the 20 M of a new run): done, it says so.
-    assert main(["train-expert", "--out", str(run), "--resume", "--quiet"]) == 0
+    assert main(["train-expert", "--out", str(run), "--resume", "--max-minutes", "0.01", "--quiet"]) == 0
     assert "already has 64 samples, its --samples is 64: give a larger --samples" in capsys.readouterr().err
     assert load_checkpoint(run / "checkpoint.pt", expect="pdp-expert-run")["iteration"] == 2
     assert main(["train-expert", "--out", str(run), "--resume", "--gamma", "0.9", "--samples", "96"]) == 2

@@ -105,8 +105,8 @@ class MotionLibrary:
 
     def captions(self, name: str) -> list[str]:
         """The clip's captions; a variant has its clip's (a mirrored walk is still a walk)."""
-        self.get(name)
-        return list(self._captions.get(name, self._captions[name.split(":")[0]]))
+        self.get(name)  # one clear error for an unknown clip or variant
+        return list(self._captions[name if name in self._captions else name.split(":")[0]])
 
     def add(self, clip: MotionClip, captions: list[str] | None = None) -> None:
         self._clips[clip.name] = clip
