@@ -61,7 +61,7 @@ class CharacterView:
     meshes: list
 
     @classmethod
-    def add(cls, scene, model: mujoco.MjModel, *, prefix: str = "/character", ghost: bool = False) -> "CharacterView":
+    def add(cls, scene, model: mujoco.MjModel, *, prefix: str = "/character", ghost: bool = False) -> CharacterView:
         """The character's meshes in ``scene``; ``ghost`` draws a translucent one (the reference pose)."""
         frames, meshes = [], []
         for name, mesh in body_meshes(model).items():

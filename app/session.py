@@ -22,7 +22,7 @@ from pdp.motion.library import MotionLibrary
 from app import commands as cmd
 from app.loop import PacedPlayer
 from app.recording import Recorder, RecordingStore
-from app.sim import KinematicSim, PhysicsSim, Pose, push_force
+from app.sim import KinematicSim, PhysicsSim, push_force
 
 PROMPT_SETTLE_S = 0.4  # a prompt typed in the GUI applies once typing pauses this long
 

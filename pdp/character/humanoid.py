@@ -294,7 +294,7 @@ class ModelIds:
     floor_geom: int
 
     @classmethod
-    def of(cls, model: mujoco.MjModel) -> "ModelIds":
+    def of(cls, model: mujoco.MjModel) -> ModelIds:
         bid = lambda n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n)  # noqa: E731
         gid = lambda n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, n)  # noqa: E731
         return cls(

@@ -68,7 +68,7 @@ class Judge:
     templates: list[np.ndarray]
 
     @classmethod
-    def from_library(cls, library: MotionLibrary | None = None) -> "Judge":
+    def from_library(cls, library: MotionLibrary | None = None) -> Judge:
         """Templates: every clip and its left/right mirror (a left kick is still a kick)."""
         library = library or MotionLibrary.default()
         names, templates = [], []

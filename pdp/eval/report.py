@@ -46,7 +46,7 @@ class ReportConfig:
     settings over the shared ones (e.g. transition_fraction, steps)."""
 
     @classmethod
-    def load(cls, path: str | Path) -> "ReportConfig":
+    def load(cls, path: str | Path) -> ReportConfig:
         path = Path(path)
         try:
             raw = tomllib.loads(path.read_text())
@@ -485,7 +485,7 @@ class Report:
     def _write(self, sections: list[tuple[str, str]], seconds: float) -> Path:
         import torch
 
-        when = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+        when = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
         machine = (f"{platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
                    f"load {os.getloadavg()[0]:.2f} at the end")
         lines = [f"# {self.cfg.title}", ""]

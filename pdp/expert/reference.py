@@ -46,7 +46,7 @@ class ReferenceTable:
     max_steps: np.ndarray
 
     @classmethod
-    def build(cls, clip: MotionClip, dt: float, *, horizon_s: float = 10.0, lookahead: int = 4) -> "ReferenceTable":
+    def build(cls, clip: MotionClip, dt: float, *, horizon_s: float = 10.0, lookahead: int = 4) -> ReferenceTable:
         clip_steps = max(1, int(round(clip.duration / dt)))
         if clip.loop:
             horizon = int(round(horizon_s / dt))

@@ -61,7 +61,7 @@ class ExpertConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "ExpertConfig":
+    def from_dict(cls, d: dict) -> ExpertConfig:
         d = dict(d)
         d["ppo"] = ppo.PPOConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d["ppo"].items()})
         t = dict(d["task"])

@@ -49,19 +49,19 @@ class PlanarTransform:
     yaw: float = 0.0
     xy: tuple[float, float] = (0.0, 0.0)
 
-    def power(self, k: int) -> "PlanarTransform":
+    def power(self, k: int) -> PlanarTransform:
         out = PlanarTransform()
         for _ in range(abs(k)):
             out = out.then(self if k > 0 else self.inverse())
         return out
 
-    def then(self, other: "PlanarTransform") -> "PlanarTransform":
+    def then(self, other: PlanarTransform) -> PlanarTransform:
         """The transform that applies ``self`` first, then ``other``."""
         c, s = np.cos(other.yaw), np.sin(other.yaw)
         x, y = self.xy
         return PlanarTransform(self.yaw + other.yaw, (c * x - s * y + other.xy[0], s * x + c * y + other.xy[1]))
 
-    def inverse(self) -> "PlanarTransform":
+    def inverse(self) -> PlanarTransform:
         c, s = np.cos(-self.yaw), np.sin(-self.yaw)
         x, y = self.xy
         return PlanarTransform(-self.yaw, (-(c * x - s * y), -(s * x + c * y)))
@@ -227,7 +227,7 @@ class MotionClip:
         return ForwardKinematics().body_pos(q.reshape(-1, q.shape[-1])).reshape(*np.shape(t), -1, 3)
 
     # ----------------------------------------------------------------------------- edits
-    def resample(self, fps: float) -> "MotionClip":
+    def resample(self, fps: float) -> MotionClip:
         """The clip at another frame rate. A cyclic clip keeps its period exactly, so its
         rate is rounded to a whole number of frames per cycle."""
         intervals = max(1, int(round(self.duration * fps)))
@@ -242,11 +242,11 @@ class MotionClip:
             self, fps=new_fps, root_pos=q[:, :3], root_quat=q[:, 3:7], joints=q[:, 7:]
         )
 
-    def played_at(self, speed: float) -> "MotionClip":
+    def played_at(self, speed: float) -> MotionClip:
         """The same frames played ``speed`` times as fast (``name:xSPEED``)."""
         return dataclasses.replace(self, name=f"{self.name}:x{speed:g}", fps=self.fps * speed)
 
-    def mirrored(self) -> "MotionClip":
+    def mirrored(self) -> MotionClip:
         """Left/right mirror image (about the x-z plane through the origin)."""
         pos = self.root_pos @ MIRROR
         return dataclasses.replace(
@@ -257,22 +257,22 @@ class MotionClip:
             joints=self.joints[:, _MIRROR_PERM] * _MIRROR_SIGN,
         )
 
-    def shifted(self, dz: float) -> "MotionClip":
+    def shifted(self, dz: float) -> MotionClip:
         """The clip moved up by ``dz`` metres."""
         return dataclasses.replace(self, root_pos=self.root_pos + [0.0, 0.0, dz])
 
-    def lifted_above_floor(self) -> "MotionClip":
+    def lifted_above_floor(self) -> MotionClip:
         """Each frame raised by the depth of its lowest body geom below the floor (z = 0).
         Mocap retargeted to another body often sinks a foot or a hand into the floor at
         landings; starting a simulation from such a frame would launch the character."""
         low = ForwardKinematics().lowest_point(self.qpos)
         return dataclasses.replace(self, root_pos=self.root_pos + np.outer(np.maximum(0.0, -low), [0, 0, 1]))
 
-    def on_floor(self) -> "MotionClip":
+    def on_floor(self) -> MotionClip:
         """The clip moved vertically so that its lowest body point over all frames is at z = 0."""
         return self.shifted(-float(ForwardKinematics().lowest_point(self.qpos).min()))
 
-    def looped_seamlessly(self) -> "MotionClip":
+    def looped_seamlessly(self) -> MotionClip:
         """A cyclic version whose last frame is exactly the first moved by the cycle's heading
         change: joint angles, root height and root tilt errors at the seam are spread
         linearly over the clip (the heading change and horizontal travel are kept). A ball

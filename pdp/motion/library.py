@@ -62,13 +62,13 @@ class MotionLibrary:
 
     @classmethod
     @functools.lru_cache(maxsize=1)
-    def default(cls) -> "MotionLibrary":
+    def default(cls) -> MotionLibrary:
         """The 15 DeepMimic clips from ``pybullet_data`` with the shipped captions (cached)."""
         clips = {n: load_deepmimic(default_clip_path(n)) for n in DEFAULT_CLIPS}
         return cls(clips, default_captions())
 
     @classmethod
-    def from_files(cls, paths: list[str | Path], captions: dict[str, list[str]] | None = None) -> "MotionLibrary":
+    def from_files(cls, paths: list[str | Path], captions: dict[str, list[str]] | None = None) -> MotionLibrary:
         from pdp.motion.io import load_any
 
         clips = [load_any(p) for p in paths]

@@ -16,7 +16,7 @@ class RangeNormalizer(nn.Module):
         self.register_buffer("hi", torch.full((size,), 1.0))
 
     @torch.no_grad()
-    def fit(self, x: torch.Tensor) -> "RangeNormalizer":
+    def fit(self, x: torch.Tensor) -> RangeNormalizer:
         """Fit on (N, ..., D) data."""
         flat = x.reshape(-1, x.shape[-1]).float()
         self.lo.copy_(flat.min(0).values)
