@@ -22,7 +22,7 @@ import shutil
 from pathlib import Path
 
 from pdp.expert.checkpoint import EXPERT_FORMAT, load_checkpoint
-from pdp.expert.evaluate import evaluate_expert
+from pdp.expert.evaluate import evaluate_expert, failure_summary
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -92,6 +92,8 @@ def main() -> None:
         f"| {k} | {100 * r['success_rate']:.0f} % | {100 * r['survival_rate']:.0f} % | {r['mpjpe_mm']:.1f} | "
         f"{r['g_mpjpe_mm']:.1f} | {r['episode_length_s']:.2f} |"
         for k, r in runs.items())
+    failures = "; ".join(f"{k}: {failure_summary(r)}" for k, r in runs.items() if failure_summary(r))
+    failures = f"\nWhere the failed episodes lost the reference (clip time): {failures}\n" if failures else ""
     card = f"""# Expert: {args.name}
 
 - Clips: {', '.join(ck['clips'])}; pushes in training: {cfg['task']['push']['enabled']}; episodes entering from other clips' poses: {', '.join(cfg['task'].get('entry_clips', [])) or 'none'} ({100 * cfg['task'].get('entry_fraction', 0):.0f} %)
@@ -103,7 +105,7 @@ def main() -> None:
 | condition | success | survival (no fall) | MPJPE (mm) | global MPJPE (mm) | mean tracked (s) |
 |---|---|---|---|---|---|
 {rows}
-"""
+{failures}"""
     (out / f"{args.name}.md").write_text(card)
     (out / f"{args.name}.json").write_text(json.dumps(runs, indent=2))
     card = card.replace("\n\n- Network", "\n- Network")

@@ -182,6 +182,8 @@ def test_a_few_iterations_train_finite_and_the_expert_reloads(tmp_path):
     assert torch.allclose(model.act(obs), trainer.model.act(obs))
     r = evaluate_expert(tmp_path / "run", episodes=4, seed=0)
     assert 0.0 <= r["success_rate"] <= 1.0 and r["episodes"] == 4 and r["mpjpe_mm"] > 0
+    failed = r["failure_clip_times_s"].get(cfg.clips[0], [])
+    assert len(failed) == round(4 * (1 - r["success_rate"]))
 
 
 def test_resume_continues_exactly(tmp_path):

@@ -11,12 +11,29 @@ import pytest
 
 from conftest import ROOT
 from pdp.eval.report import ReportError
-from pdp.eval.runner import Trajectory, first_touchdowns, fpc
+from pdp.eval.runner import Trajectory, first_touchdowns, fpc, score
+from pdp.expert.evaluate import failure_summary
 
 
 def _traj(condition, *landings):
     return Trajectory(np.zeros((2, 15, 3)), np.zeros((2, 15, 3)), 30, condition=condition,
                       touchdowns=[(foot, x, y, 0.1 * i) for i, (foot, x, y) in enumerate(landings)])
+
+
+def test_failures_are_placed_at_their_clip_time_wrapping_a_cyclic_clip():
+    ref = np.zeros((60, 15, 3))
+    lost = ref.copy()
+    lost[20:, :, 0] = 1.0  # 1 m off from frame 20, the state after 21 steps (0.7 s)
+    trajectories = [Trajectory(lost, ref, None, clip="spin", start_s=4.0, cycle_s=4.4),  # past the seam
+                    Trajectory(lost, ref, None, clip="kick", start_s=0.5),  # one-shot: no wrap
+                    Trajectory(ref, ref, None, clip="spin", start_s=1.0)]  # tracked to the end
+    r = score(trajectories)
+    assert r["success_rate"] == pytest.approx(1 / 3)
+    assert r["failure_clip_times_s"] == {"spin": [pytest.approx(0.3)], "kick": [pytest.approx(1.2)]}
+    assert failure_summary(r) == "kick 1 (1.2 s); spin 1 (0.3 s)"
+    many = {"failure_clip_times_s": {"spin": [0.1, 0.2, 0.3, 0.4, 0.5, 2.0]}}
+    assert failure_summary(many) == "spin 6 (min, quartiles, max 0.1, 0.2, 0.3, 0.5, 2.0 s)"
+    assert failure_summary({"failure_clip_times_s": {}}) == ""
 
 
 def test_fpc_of_rollouts_uses_the_first_left_landing_per_push_condition():

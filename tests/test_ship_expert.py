@@ -27,6 +27,11 @@ def test_ship_expert_writes_a_card_and_never_replaces_a_better_shipped_expert(tm
     assert first.returncode == 0, first.stderr
     assert (dest / "kick.pt").exists() and "| clean |" in (dest / "kick.md").read_text()
     assert f"`pdp eval-expert {(dest / 'kick.pt').resolve()} --episodes 2`" in (dest / "kick.md").read_text()
+    shipped = json.loads((dest / "kick.json").read_text())
+    lost = len(shipped["clean"]["failure_clip_times_s"].get("kick", []))
+    assert lost == round(2 * (1 - shipped["clean"]["success_rate"]))
+    if lost:  # a 32-sample expert loses the kick: the card says where
+        assert f"lost the reference (clip time): clean: kick {lost} (" in (dest / "kick.md").read_text()
     # The expert shipped before was better (clean plus noisy success): this one's card stays in the run folder.
     record = json.loads((dest / "kick.json").read_text())
     record["clean"]["success_rate"], record["noise 0.1"]["success_rate"] = 1.5, 0.5

@@ -155,6 +155,14 @@ class Trajectory:
     touchdowns: list[tuple[str, float, float, float]] = dataclasses.field(default_factory=list)
     """Foot landings within TOUCHDOWN_WINDOW_S after the push: (foot, forward, left, seconds
     after the push), in the character frame at the push (origin under the pelvis)."""
+    clip: str = ""
+    start_s: float = 0.0  # the reference's clip time at the episode's start
+    cycle_s: float = 0.0  # a cyclic clip's length (clip times wrap at it), 0 for a one-shot clip
+
+    def clip_time(self, frame: int, dt: float) -> float:
+        """The reference's clip time at ``frame`` (frame k is the state after k + 1 steps)."""
+        t = self.start_s + (frame + 1) * dt
+        return t % self.cycle_s if self.cycle_s > 0 else t
 
     def first_touchdown(self, foot: str = "left") -> np.ndarray | None:
         """(forward, left) of the first landing of ``foot`` after the push, or None."""
@@ -285,7 +293,9 @@ def run_episodes(actor, *, clips: list[str], episodes: int, seconds: float = 10.
     return [Trajectory(body[i, : limit[i]], ref[i, : limit[i]], int(plan.step[i]) if plan.step[i] >= 0 else None,
                        condition=None if plan.relative_deg is None else (float(plan.relative_deg[i]),
                                                                          float(plan.fraction[i])),
-                       touchdowns=landings.points[i])
+                       touchdowns=landings.points[i], clip=tables[clip_idx[i]].name,
+                       start_s=float(starts[i] * venv.dt),
+                       cycle_s=tables[clip_idx[i]].num_starts * venv.dt if tables[clip_idx[i]].loop else 0.0)
             for i in range(episodes)]
 
 
@@ -321,6 +331,11 @@ def score(trajectories: list[Trajectory], dt: float = 1.0 / 30.0) -> dict:
         survived.append(metrics.push_success(fall, (t.push_step or 0) * dt) if t.push_step is not None
                         else fall is None)
     out["survival_rate"] = float(np.mean(survived))
+    failures: dict[str, list[float]] = {}
+    for t, r in zip(trajectories, results):
+        if r.failed:
+            failures.setdefault(t.clip, []).append(round(t.clip_time(r.fail_frame, dt), 3))
+    out["failure_clip_times_s"] = {c: sorted(v) for c, v in failures.items()}
     out["episode_length_s"] = float(np.mean([r.frames for r in results]) * dt)
     out["episodes"] = len(trajectories)
     return out

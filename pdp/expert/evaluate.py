@@ -14,6 +14,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from pdp.expert.checkpoint import EXPERT_FORMAT, CheckpointError, load_checkpoint
 
 
@@ -51,4 +53,16 @@ def format_result(r: dict) -> str:
             f"MPJPE {r['mpjpe_mm']:.1f} mm (global {r['g_mpjpe_mm']:.1f} mm), "
             f"mean episode {r['episode_length_s']:.2f} s "
             f"(action noise {r['action_noise']}, push {r['push_fraction']}"
-            + (f", entering from {', '.join(r['entry_from'])}" if r.get("entry_from") else "") + ")")
+            + (f", entering from {', '.join(r['entry_from'])}" if r.get("entry_from") else "") + ")"
+            + (f"; failures at clip time: {failure_summary(r)}" if r.get("failure_clip_times_s") else ""))
+
+
+def failure_summary(r: dict) -> str:
+    """Where in its clip each clip's failed episodes lost the reference: 'spin 3 (0.2, 0.4,
+    2.1 s)', the quartiles instead when there are more than 5; '' when none failed."""
+    parts = []
+    for clip, times in sorted(r.get("failure_clip_times_s", {}).items()):
+        shown = times if len(times) <= 5 else np.percentile(times, [0, 25, 50, 75, 100])
+        label = "" if len(times) <= 5 else "min, quartiles, max "
+        parts.append(f"{clip} {len(times)} ({label}{', '.join(f'{t:.1f}' for t in shown)} s)")
+    return "; ".join(parts)
