@@ -207,7 +207,8 @@ def test_resume_continues_exactly(tmp_path):
 
 def test_bad_checkpoints_give_clear_errors(tmp_path):
     bad = tmp_path / "bad.pt"
-    bad.write_bytes(b"\x80\x04 truncated")
+    torch.save({"format": "pdp-expert", "model": torch.zeros(1000)}, bad)
+    bad.write_bytes(bad.read_bytes()[:2000])  # a checkpoint cut short, as by a full disk
     with pytest.raises(CheckpointError, match="bad.pt: not a readable checkpoint"):
         load_checkpoint(bad, expect="pdp-expert")
     torch.save({"format": "something-else"}, tmp_path / "other.pt")
