@@ -92,7 +92,7 @@ def main() -> None:
         f"| {k} | {100 * r['success_rate']:.0f} % | {100 * r['survival_rate']:.0f} % | {r['mpjpe_mm']:.1f} | "
         f"{r['g_mpjpe_mm']:.1f} | {r['episode_length_s']:.2f} |"
         for k, r in runs.items())
-    failures = "; ".join(f"{k}: {failure_summary(r)}" for k, r in runs.items() if failure_summary(r))
+    failures = "; ".join(f"{k}: {where}" for k, r in runs.items() if (where := failure_summary(r)))
     failures = f"\nWhere the failed episodes lost the reference (clip time): {failures}\n" if failures else ""
     card = f"""# Expert: {args.name}
 
