@@ -295,7 +295,7 @@ def run_episodes(actor, *, clips: list[str], episodes: int, seconds: float = 10.
                                                                          float(plan.fraction[i])),
                        touchdowns=landings.points[i], clip=tables[clip_idx[i]].name,
                        start_s=float(starts[i] * venv.dt),
-                       cycle_s=tables[clip_idx[i]].num_starts * venv.dt if tables[clip_idx[i]].loop else 0.0)
+                       cycle_s=tables[clip_idx[i]].duration if tables[clip_idx[i]].loop else 0.0)
             for i in range(episodes)]
 
 

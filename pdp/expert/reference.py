@@ -30,6 +30,7 @@ class ReferenceTable:
         com: (F, 3) centre of mass.  com_vel: (F, 3).  phase: (F,) in [0, 1).
         num_starts: episodes start at frames [0, num_starts).
         max_steps: (num_starts,) steps an episode from each start may run.
+        duration: the clip's length (s); a cyclic clip's reference wraps at it.
     """
 
     name: str
@@ -44,6 +45,7 @@ class ReferenceTable:
     phase: np.ndarray
     num_starts: int
     max_steps: np.ndarray
+    duration: float = 0.0
 
     @classmethod
     def build(cls, clip: MotionClip, dt: float, *, horizon_s: float = 10.0, lookahead: int = 4) -> ReferenceTable:
@@ -75,4 +77,4 @@ class ReferenceTable:
         return cls(name=clip.name, dt=dt, loop=clip.loop, qpos=qpos, qvel=qvel, body_pos=np.array(body_pos),
                    body_quat=np.array(body_quat),
                    com=com, com_vel=np.gradient(com, dt, axis=0), phase=phase, num_starts=num_starts,
-                   max_steps=max_steps.astype(int))
+                   max_steps=max_steps.astype(int), duration=float(clip.duration))
