@@ -13,6 +13,8 @@ from conftest import ROOT
 from pdp.eval.report import ReportError
 from pdp.eval.runner import Trajectory, first_touchdowns, fpc, score
 from pdp.expert.evaluate import failure_summary
+from pdp.expert.train import build_tables
+from pdp.motion.library import MotionLibrary
 
 
 def _traj(condition, *landings):
@@ -34,6 +36,10 @@ def test_failures_are_placed_at_their_clip_time_wrapping_a_cyclic_clip():
     many = {"failure_clip_times_s": {"spin": [0.1, 0.2, 0.3, 0.4, 0.5, 2.0]}}
     assert failure_summary(many) == "spin 6 (min, quartiles, max 0.1, 0.2, 0.3, 0.5, 2.0 s)"
     assert failure_summary({"failure_clip_times_s": {}}) == ""
+    # The reference wraps at the clip's own length, which is no whole number of control steps.
+    table = build_tables(("spin",), 1.0 / 30.0, 0.5)[0]
+    assert table.duration == MotionLibrary.default().get("spin").duration
+    assert abs(table.num_starts * table.dt - table.duration) > 0.01
 
 
 def test_fpc_of_rollouts_uses_the_first_left_landing_per_push_condition():
