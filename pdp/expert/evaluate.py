@@ -48,13 +48,14 @@ def evaluate_expert(path: str | Path, *, episodes: int = 100, action_noise: floa
 
 
 def format_result(r: dict) -> str:
+    where = failure_summary(r)
     return (f"{', '.join(r['clips'])}: success {100 * r['success_rate']:.1f} % of {r['episodes']} episodes "
             f"(survival {100 * r['survival_rate']:.1f} %), "
             f"MPJPE {r['mpjpe_mm']:.1f} mm (global {r['g_mpjpe_mm']:.1f} mm), "
             f"mean episode {r['episode_length_s']:.2f} s "
             f"(action noise {r['action_noise']}, push {r['push_fraction']}"
             + (f", entering from {', '.join(r['entry_from'])}" if r.get("entry_from") else "") + ")"
-            + (f"; failures at clip time: {failure_summary(r)}" if r.get("failure_clip_times_s") else ""))
+            + (f"; failures at clip time: {where}" if where else ""))
 
 
 def failure_summary(r: dict) -> str:

@@ -45,7 +45,7 @@ class ReferenceTable:
     phase: np.ndarray
     num_starts: int
     max_steps: np.ndarray
-    duration: float = 0.0
+    duration: float
 
     @classmethod
     def build(cls, clip: MotionClip, dt: float, *, horizon_s: float = 10.0, lookahead: int = 4) -> ReferenceTable:
