@@ -112,7 +112,8 @@ def _expert_config(args: argparse.Namespace, clips: tuple[str, ...]):
                         entry_fraction=args.entry_fraction if args.entry_from else 0.0,
                         entry_anchor_s=args.entry_anchor if args.entry_from else 0.0,
                         terminate_distance=args.terminate_distance, terminate_on=args.terminate_on,
-                        heading=args.heading, focus_fraction=args.focus_failures, focus_lead_s=args.focus_lead),
+                        heading=args.heading, focus_fraction=args.focus_failures, focus_lead_s=args.focus_lead,
+                        focus_on=args.focus_on),
     )
 
 
@@ -352,6 +353,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start this fraction of the episodes up to --focus-lead seconds before frames where "
                         "recent episodes failed, in proportion to the failures there (the rest start uniformly)")
     s.add_argument("--focus-lead", type=float, default=1.0, metavar="S")
+    s.add_argument("--focus-on", default="failure", choices=("failure", "start"),
+                   help="count a failed episode at the frame where it lost the reference, or at the frame it "
+                        "started from (for starts that fail however the expert gets there)")
     s.add_argument("--threads", type=int, default=2, help="threads stepping the envs")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--checkpoint-every", type=float, default=180.0, help="seconds between checkpoints")

@@ -40,7 +40,8 @@ def score(runs: dict, noise: float) -> float:
 
 def focus_text(task: dict) -> str:
     f = task.get("focus_fraction", 0.0)
-    return f"; {100 * f:.0f} % of the training episodes started up to {task['focus_lead_s']} s before recent failures" if f else ""
+    where = "the starts of recent failed episodes" if task.get("focus_on") == "start" else "recent failures"
+    return f"; {100 * f:.0f} % of the training episodes started up to {task['focus_lead_s']} s before {where}" if f else ""
 
 
 def _shown(path: Path) -> str:

@@ -420,3 +420,25 @@ def test_failure_focus_starts_episodes_shortly_before_where_recent_ones_failed()
     assert not quiet.focus.counts.any()
     with pytest.raises(ValueError, match="focus_fraction"):
         TaskConfig(focus_fraction=1.5)
+
+
+def test_failure_focus_on_starts_counts_a_failed_episode_at_the_frame_it_started_from():
+    from pdp.expert.train import build_tables
+    from pdp.expert.vecenv import TaskConfig, VecTrackingEnv
+
+    (walk,) = build_tables(("walk",), 1.0 / 30.0, 2.0)
+    cfg = TaskConfig(terminate_distance=0.25, focus_fraction=1.0, focus_lead_s=0.0, focus_on="start")
+    venv = VecTrackingEnv([walk], 16, config=cfg, threads=1, seed=2)
+    venv.reset(np.ones(16, dtype=bool), clip=np.zeros(16, dtype=int), start=np.arange(16) + 5)
+    rng = np.random.default_rng(1)
+    for step in range(30):
+        started = venv.start.copy()
+        r = venv.step(rng.normal(0.0, 2.0, (16, 28)))  # flailing: episodes fail within a few steps
+        if r.terminated.any():
+            break
+    assert step > 0  # they failed away from their starts, so the two modes count different frames
+    assert set(np.flatnonzero(venv.focus.counts)) == set(started[r.terminated])
+    venv.reset(np.ones(16, dtype=bool))  # lead 0: the resets start exactly where failures started
+    assert set(venv.start) <= set(started[r.terminated])
+    with pytest.raises(ValueError, match="focus_on"):
+        TaskConfig(focus_on="end")

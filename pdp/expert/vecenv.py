@@ -69,13 +69,22 @@ class TaskConfig:
     not to the stretches it already follows. Only terminations count, so an env that never
     terminates (evaluation, collection, the sandbox) starts uniformly. 0: off."""
     focus_lead_s: float = 1.0
-    """Such a start lies uniformly up to this long before its failure frame."""
+    """Such a start lies uniformly up to this long before its counted frame."""
+    focus_on: str = "failure"
+    """The frame a failed episode counts at: "failure", the frame where it lost the reference
+    (practice leads up to the hard stretch), or "start", the frame it started from. Some starts
+    fail however the expert got there before: dance_b's expert follows its second hop from
+    every other start but falls from those at 1.03-1.20 s, a pose and speed (turning +0.84
+    rad/s) unlike its own on the way there (-1.2 rad/s), and these starts end within 0.7 s, so
+    practice from them is a few per cent of the samples unless they are drawn again."""
 
     def __post_init__(self) -> None:
         if not 0 <= self.focus_fraction <= 1:
             raise ValueError(f"focus_fraction must be in [0, 1], got {self.focus_fraction}")
         if not self.focus_lead_s >= 0:
             raise ValueError(f"focus_lead_s must be >= 0, got {self.focus_lead_s}")
+        if self.focus_on not in ("failure", "start"):
+            raise ValueError(f"focus_on must be 'failure' or 'start', got {self.focus_on!r}")
         if self.terminate_on not in ("max", "mean"):
             raise ValueError(f"terminate_on must be 'max' or 'mean', got {self.terminate_on!r}")
         if self.heading not in task.HEADINGS:
@@ -128,10 +137,11 @@ def entry_start(table: ReferenceTable, rng: np.random.Generator) -> int:
 
 
 class FailureFocus:
-    """Where recent training episodes failed: a count per start frame of every clip (a cyclic
-    clip's failure frame taken modulo its cycle, a one-shot clip's clipped to its last start),
-    each count decaying by ``DECAY`` per later failure, so it holds about the last ``MEMORY``
-    failures and follows the expert as it improves."""
+    """Where recent training episodes failed (or started from, ``TaskConfig.focus_on``): a count
+    per start frame of every clip (a cyclic clip's failure frame taken modulo its cycle, a
+    one-shot clip's clipped to its last start), each count decaying by ``DECAY`` per later
+    failure, so it holds about the last ``MEMORY`` failures and follows the expert as it
+    improves."""
 
     MEMORY = 2000
     DECAY = 1.0 - 1.0 / MEMORY
@@ -328,7 +338,8 @@ class VecTrackingEnv:
         mean_dist, max_dist = task.body_distance(body, ref_body)
         terminated = (max_dist if self.config.terminate_on == "max" else mean_dist) > self.config.terminate_distance
         if self.config.focus_fraction > 0 and terminated.any():
-            self.focus.record(self.clip[terminated], (self.start + self.step_count)[terminated])
+            at = self.start if self.config.focus_on == "start" else self.start + self.step_count
+            self.focus.record(self.clip[terminated], at[terminated])
         limit = np.array([self._max_steps[c][j] for c, j in zip(self.clip, self.start)])
         truncated = ~terminated & (self.step_count >= limit)
         done = terminated | truncated
