@@ -41,7 +41,9 @@ def score(runs: dict, noise: float) -> float:
 def focus_text(task: dict) -> str:
     f = task.get("focus_fraction", 0.0)
     where = "the starts of recent failed episodes" if task.get("focus_on") == "start" else "recent failures"
-    return f"; {100 * f:.0f} % of the training episodes started up to {task['focus_lead_s']} s before {where}" if f else ""
+    if not f:
+        return ""
+    return f"; {100 * f:.0f} % of the training episodes started up to {task['focus_lead_s']} s before {where}"
 
 
 def _shown(path: Path) -> str:
