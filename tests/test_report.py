@@ -32,9 +32,17 @@ def test_failures_are_placed_at_their_clip_time_wrapping_a_cyclic_clip():
     r = score(trajectories)
     assert r["success_rate"] == pytest.approx(1 / 3)
     assert r["failure_clip_times_s"] == {"spin": [pytest.approx(0.3)], "kick": [pytest.approx(1.2)]}
-    assert failure_summary(r) == "kick 1 (1.2 s); spin 1 (0.3 s)"
-    many = {"failure_clip_times_s": {"spin": [0.1, 0.2, 0.3, 0.4, 0.5, 2.0]}}
-    assert failure_summary(many) == "spin 6 (min, quartiles, max 0.1, 0.2, 0.3, 0.5, 2.0 s)"
+    assert r["failure_start_times_s"] == {"spin": [4.0], "kick": [0.5]}
+    assert r["failure_elapsed_s"] == {"spin": [pytest.approx(0.7)], "kick": [pytest.approx(0.7)]}
+    assert failure_summary(r) == ("kick 1 (1.2 s; 1 within 1 s of starting at 0.5 s); "
+                                  "spin 1 (0.3 s; 1 within 1 s of starting at 4.0 s)")
+    many = {"failure_clip_times_s": {"spin": [0.1, 0.2, 0.3, 0.4, 0.5, 2.0]},
+            "failure_start_times_s": {"spin": [3.0, 1.9, 0.0, 0.2, 4.1, 1.5]},
+            "failure_elapsed_s": {"spin": [1.5, 2.7, 0.3, 0.2, 8.8, 0.5]}}
+    assert failure_summary(many) == ("spin 6 (min, quartiles, max 0.1, 0.2, 0.3, 0.5, 2.0 s; "
+                                     "3 within 1 s of starting at 0.0, 0.2, 1.5 s)")
+    # Results written before the start times were kept still summarise.
+    assert failure_summary({"failure_clip_times_s": {"spin": [0.1]}}) == "spin 1 (0.1 s)"
     assert failure_summary({"failure_clip_times_s": {}}) == ""
     # The reference wraps at the clip's own length, which is no whole number of control steps.
     table = build_tables(("spin",), 1.0 / 30.0, 0.5)[0]

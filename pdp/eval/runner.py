@@ -331,11 +331,15 @@ def score(trajectories: list[Trajectory], dt: float = 1.0 / 30.0) -> dict:
         survived.append(metrics.push_success(fall, (t.push_step or 0) * dt) if t.push_step is not None
                         else fall is None)
     out["survival_rate"] = float(np.mean(survived))
-    failures: dict[str, list[float]] = {}
+    failures: dict[str, list[tuple[float, float, float]]] = {}
     for t, r in zip(trajectories, results):
         if r.failed:
-            failures.setdefault(t.clip, []).append(round(t.clip_time(r.fail_frame, dt), 3))
-    out["failure_clip_times_s"] = {c: sorted(v) for c, v in failures.items()}
+            at = (t.clip_time(r.fail_frame, dt), t.start_s, (r.fail_frame + 1) * dt)
+            failures.setdefault(t.clip, []).append(tuple(round(x, 3) for x in at))
+    # Three lists per clip, in the same order (by the clip time where the reference was lost):
+    # that time, the clip time the episode started at, and the seconds from its start.
+    for key, k in (("failure_clip_times_s", 0), ("failure_start_times_s", 1), ("failure_elapsed_s", 2)):
+        out[key] = {c: [f[k] for f in sorted(v)] for c, v in failures.items()}
     out["episode_length_s"] = float(np.mean([r.frames for r in results]) * dt)
     out["episodes"] = len(trajectories)
     return out

@@ -58,12 +58,30 @@ def format_result(r: dict) -> str:
             + (f"; failures at clip time: {where}" if where else ""))
 
 
+SOON_AFTER_START_S = 1.0
+"""Failures this soon after their episode's start count as the start's (``failure_summary``)."""
+
+
+def _times(times: list[float]) -> str:
+    """'0.2, 0.4, 2.1 s', or the min, quartiles and max of more than 5 times."""
+    shown = times if len(times) <= 5 else np.percentile(times, [0, 25, 50, 75, 100])
+    label = "" if len(times) <= 5 else "min, quartiles, max "
+    return f"{label}{', '.join(f'{t:.1f}' for t in shown)} s"
+
+
 def failure_summary(r: dict) -> str:
     """Where in its clip each clip's failed episodes lost the reference: 'spin 3 (0.2, 0.4,
-    2.1 s)', the quartiles instead when there are more than 5; '' when none failed."""
+    2.1 s)', the quartiles instead when there are more than 5, and how many of them failed
+    within SOON_AFTER_START_S of their start, with those starts' clip times (a start the
+    expert cannot recover from, however well it follows the clip from elsewhere: the cure is
+    practice from those starts, ``--focus-on start``); '' when none failed."""
     parts = []
     for clip, times in sorted(r.get("failure_clip_times_s", {}).items()):
-        shown = times if len(times) <= 5 else np.percentile(times, [0, 25, 50, 75, 100])
-        label = "" if len(times) <= 5 else "min, quartiles, max "
-        parts.append(f"{clip} {len(times)} ({label}{', '.join(f'{t:.1f}' for t in shown)} s)")
+        text = f"{clip} {len(times)} ({_times(times)}"
+        elapsed = r.get("failure_elapsed_s", {}).get(clip, [])
+        soon = sorted(s for s, e in zip(r.get("failure_start_times_s", {}).get(clip, []), elapsed)
+                      if e <= SOON_AFTER_START_S)
+        if soon:
+            text += f"; {len(soon)} within {SOON_AFTER_START_S:g} s of starting at {_times(soon)}"
+        parts.append(text + ")")
     return "; ".join(parts)
