@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -97,9 +98,25 @@ DEFAULT_SAMPLES = 20e6
 """A new expert run's ``--samples``; a resumed run keeps its own unless the line sets one."""
 
 
+def _reward_item(text: str) -> tuple[str, float]:
+    """``--reward NAME=VALUE``: one field of RewardWeights (a weight or an exponential's scale)."""
+    from pdp.expert.task import RewardWeights
+
+    names = [f.name for f in dataclasses.fields(RewardWeights)]
+    name, sep, value = text.partition("=")
+    try:
+        number = float(value)
+    except ValueError:
+        number = float("nan")
+    if not sep or name not in names or not number >= 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: give NAME=VALUE, VALUE >= 0, NAME one of {', '.join(names)}")
+    return name, number
+
+
 def _expert_config(args: argparse.Namespace, clips: tuple[str, ...]):
     """The ExpertConfig that ``pdp train-expert``'s flags describe."""
     from pdp.expert.ppo import PPOConfig
+    from pdp.expert.task import RewardWeights
     from pdp.expert.train import ExpertConfig
     from pdp.expert.vecenv import PushConfig, TaskConfig
 
@@ -113,7 +130,7 @@ def _expert_config(args: argparse.Namespace, clips: tuple[str, ...]):
                         entry_anchor_s=args.entry_anchor if args.entry_from else 0.0,
                         terminate_distance=args.terminate_distance, terminate_on=args.terminate_on,
                         heading=args.heading, focus_fraction=args.focus_failures, focus_lead_s=args.focus_lead,
-                        focus_on=args.focus_on),
+                        focus_on=args.focus_on, rewards=RewardWeights(**dict(args.reward))),
     )
 
 
@@ -121,8 +138,6 @@ def resumed_expert_config(args: argparse.Namespace):
     """``--resume``: the run's own settings, so a later sitting needs only ``--out DIR --resume``.
     --threads, --samples (else the run's own) and --checkpoint-every apply to the new sitting;
     any other flag set to a value other than its default and the run's is an error that names it."""
-    import dataclasses
-
     from pdp.expert.checkpoint import load_checkpoint
     from pdp.expert.train import RESUME_FREE, ExpertConfig, config_differences
     from pdp.runs import describe_differences
@@ -356,6 +371,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--focus-on", default="failure", choices=("failure", "start"),
                    help="count a failed episode at the frame where it lost the reference, or at the frame it "
                         "started from (for starts that fail however the expert gets there)")
+    s.add_argument("--reward", type=_reward_item, action="append", default=[], metavar="NAME=VALUE",
+                   help="set a reward weight or scale (repeatable), e.g. --reward body=0.2 --reward pose=0.3: "
+                        "body weighs the bodies' pelvis-relative positions in world axes (the MPJPE's error; "
+                        "0 by default); the other weights default to pose 0.5, velocity 0.05, end_effector "
+                        "0.15, root 0.2, com 0.1")
     s.add_argument("--threads", type=int, default=2, help="threads stepping the envs")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--checkpoint-every", type=float, default=180.0, help="seconds between checkpoints")

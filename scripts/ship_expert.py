@@ -14,6 +14,7 @@ for the next to go on from (`--dest checkpoints/wip --min-success 0 --replace` w
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import json
 import os
@@ -36,6 +37,15 @@ def score(runs: dict, noise: float) -> float:
     """What a new expert must beat: its clean plus noisy success rate (a card without this
     noise level counts its clean success only)."""
     return runs["clean"]["success_rate"] + runs.get(noise_key(noise), {}).get("success_rate", 0.0)
+
+
+def reward_text(task: dict) -> str:
+    """The reward settings that differ from the defaults ('' for none)."""
+    from pdp.expert.task import RewardWeights
+
+    default = dataclasses.asdict(RewardWeights())
+    changed = [f"{k} {v:g}" for k, v in task.get("rewards", {}).items() if default.get(k) != v]
+    return f"; rewards changed from the defaults: {', '.join(changed)}" if changed else ""
 
 
 def focus_text(task: dict) -> str:
@@ -102,7 +112,7 @@ def main() -> None:
 - Clips: {', '.join(ck['clips'])}; pushes in training: {cfg['task']['push']['enabled']}; episodes entering from other clips' poses: {', '.join(cfg['task'].get('entry_clips', [])) or 'none'} ({100 * cfg['task'].get('entry_fraction', 0):.0f} %)
 - Training: {stats['samples']:,} samples, {stats['wall_s'] / 60:.1f} min of wall time, envs stepped in {cfg.get('threads', 2)} thread(s) on a {os.cpu_count()}-core {platform.machine()}
 {('- ' + args.note) if args.note else ''}
-- Network: actor and critic MLPs {cfg['hidden']}, observation {ck['obs_size']} values, action = reference + {cfg['task']['action_scale']} x output (rad); exploration noise floor {cfg['min_std']}; PPO discount {cfg['ppo']['gamma']}, training episodes ended on the bodies' {cfg['task'].get('terminate_on', 'max')} distance to the reference over {cfg['task']['terminate_distance']} m; {cfg['task'].get('heading', 'forward')} heading frame{focus_text(cfg['task'])}
+- Network: actor and critic MLPs {cfg['hidden']}, observation {ck['obs_size']} values, action = reference + {cfg['task']['action_scale']} x output (rad); exploration noise floor {cfg['min_std']}; PPO discount {cfg['ppo']['gamma']}, training episodes ended on the bodies' {cfg['task'].get('terminate_on', 'max')} distance to the reference over {cfg['task']['terminate_distance']} m; {cfg['task'].get('heading', 'forward')} heading frame{focus_text(cfg['task'])}{reward_text(cfg['task'])}
 - Evaluated {datetime.date.today()} with `pdp eval-expert {_shown(out / f'{args.name}.pt' if ship else expert)} --episodes {args.episodes}` (random start times; success = mean body distance to the reference stays under 0.5 m for the whole clip, 10 s for cyclic clips; survival = no fall (pelvis below 0.5 m) in the episode, or within 6 s after the push; errors over the successful episodes, as PHC; noise in action units, x 0.5 = rad on the PD targets; a push lasts 0.3 s at a random time and direction, leaving >= 6 s to recover)
 
 | condition | success | survival (no fall) | MPJPE (mm) | global MPJPE (mm) | mean tracked (s) |

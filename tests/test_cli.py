@@ -3,6 +3,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from pdp.cli import main
 from pdp.motion.bvh import load_bvh
@@ -60,7 +61,9 @@ def test_train_expert_resumes_with_the_runs_own_settings(tmp_path, capsys):
     run = tmp_path / "run"
     small = ["--envs", "4", "--steps", "8", "--checkpoint-every", "1e9", "--threads", "1", "--quiet"]
     assert main(["train-expert", "--clips", "kick", "--out", str(run), "--samples", "32", "--gamma", "0.99",
-                 "--terminate-on", "mean", "--heading", "twist", *small]) == 0
+                 "--terminate-on", "mean", "--heading", "twist", "--reward", "body=0.2", "--reward", "pose=0.3",
+                 *small]) == 0
+    assert "reward_body" in (run / "log.csv").read_text().splitlines()[0]
     # A later sitting names only the folder: the run's clips, gamma, termination and frame carry on.
     assert main(["train-expert", "--out", str(run), "--resume", "--samples", "64", "--threads", "2", "--quiet"]) == 0
     ck = load_checkpoint(run / "checkpoint.pt", expect="pdp-expert-run")
@@ -68,6 +71,7 @@ def test_train_expert_resumes_with_the_runs_own_settings(tmp_path, capsys):
     cfg = ck["config"]
     assert tuple(cfg["clips"]) == ("kick",) and cfg["ppo"]["gamma"] == 0.99 and cfg["task"]["terminate_on"] == "mean"
     assert cfg["task"]["heading"] == "twist"
+    assert cfg["task"]["rewards"]["body"] == 0.2 and cfg["task"]["rewards"]["pose"] == 0.3
     assert cfg["num_envs"] == 4 and cfg["threads"] == 2
     capsys.readouterr()
     # Without --samples a sitting keeps the run's own total (64, not the 20 M of a new run): done, it says so.
@@ -77,6 +81,9 @@ def test_train_expert_resumes_with_the_runs_own_settings(tmp_path, capsys):
     assert main(["train-expert", "--out", str(run), "--resume", "--gamma", "0.9", "--samples", "96"]) == 2
     err = capsys.readouterr().err
     assert "ppo.gamma 0.99 (now 0.9)" in err and "drop those flags" in err
+    with pytest.raises(SystemExit):
+        main(["train-expert", "--clips", "kick", "--out", str(tmp_path / "w"), "--reward", "bodies=0.2"])
+    assert "'bodies=0.2': give NAME=VALUE, VALUE >= 0, NAME one of pose, velocity" in capsys.readouterr().err
     assert main(["train-expert", "--out", str(tmp_path / "none"), "--resume"]) == 2
     assert "no run to resume" in capsys.readouterr().err
     assert main(["train-expert", "--out", str(tmp_path / "x")]) == 2

@@ -76,6 +76,31 @@ def test_reward_terms_are_one_when_tracking_perfectly_and_drop_with_error():
     assert np.allclose(task.com_reward(p, p + [0, 0.2, 0], 10), np.exp(-10 * 0.04))
 
 
+def test_body_position_reward_sees_a_pelvis_turned_away_that_the_heading_frame_terms_do_not():
+    rng = np.random.default_rng(0)
+    ref = rng.normal(size=(2, 15, 3))
+    assert np.allclose(task.body_position_reward(ref + [1.0, 2.0, 0.0], ref, 100.0), 1.0)  # moved: root-relative
+    turn = np.radians(14.0)
+    rz = np.array([[np.cos(turn), -np.sin(turn), 0], [np.sin(turn), np.cos(turn), 0], [0, 0, 1]])
+    turned = ref[:, :1] + (ref - ref[:, :1]) @ rz.T  # the same pose, turned 14 degrees about the pelvis
+    q = np.tile([1.0, 0, 0, 0], (2, 1))
+    qt = np.tile([np.cos(turn / 2), 0, 0, np.sin(turn / 2)], (2, 1))
+    assert np.allclose(task.local_body_pos(turned, qt), task.local_body_pos(ref, q))  # the end-effector term's view
+    err = np.mean(np.sum(((turned - turned[:, :1]) - (ref - ref[:, :1])) ** 2, axis=-1), axis=-1)
+    assert np.all(err > 0.01)
+    assert np.allclose(task.body_position_reward(turned, ref, 100.0), np.exp(-100.0 * err))
+    # Weighted only when asked for: the default reward (and its logged terms) is unchanged.
+    qpos, qvel = np.zeros((2, 35)), np.zeros((2, 34))
+    qpos[:, 3:7] = q
+    args = (qpos, qvel, turned, np.zeros((2, 3)), qpos, qvel, ref, np.zeros((2, 3)))
+    total, terms = task.tracking_reward(task.RewardWeights(), *args)
+    assert "body" not in terms
+    weighted = task.RewardWeights(pose=0.3, body=0.2)
+    total2, terms2 = task.tracking_reward(weighted, *args)
+    assert np.allclose(terms2["body"], np.exp(-100.0 * err))
+    assert np.allclose(total2, total - 0.2 * terms["pose"] + 0.2 * terms2["body"])
+
+
 def _world_state(rng, n=3):
     qpos = np.zeros((n, 35))
     qpos[:, :3] = rng.normal(size=(n, 3))

@@ -17,7 +17,8 @@ def _ship(run: Path, dest: Path, *extra: str) -> subprocess.CompletedProcess:
 def test_ship_expert_writes_a_card_and_never_replaces_a_better_shipped_expert(tmp_path):
     run, dest = tmp_path / "run", tmp_path / "experts"
     assert main(["train-expert", "--clips", "kick", "--out", str(run), "--samples", "32", "--envs", "4",
-                 "--steps", "8", "--threads", "1", "--checkpoint-every", "1e9", "--quiet"]) == 0
+                 "--steps", "8", "--threads", "1", "--checkpoint-every", "1e9", "--reward", "body=0.1",
+                 "--reward", "pose=0.4", "--quiet"]) == 0
     wip = tmp_path / "wip"  # an expert in training that an earlier session left: shipping supersedes it
     wip.mkdir()
     (wip / "kick.pt").write_bytes(b"")
@@ -27,6 +28,7 @@ def test_ship_expert_writes_a_card_and_never_replaces_a_better_shipped_expert(tm
     assert first.returncode == 0, first.stderr
     assert (dest / "kick.pt").exists() and "| clean |" in (dest / "kick.md").read_text()
     assert f"`pdp eval-expert {(dest / 'kick.pt').resolve()} --episodes 2`" in (dest / "kick.md").read_text()
+    assert "heading frame; rewards changed from the defaults: pose 0.4, body 0.1" in (dest / "kick.md").read_text()
     shipped = json.loads((dest / "kick.json").read_text())
     lost = len(shipped["clean"]["failure_clip_times_s"].get("kick", []))
     assert lost == round(2 * (1 - shipped["clean"]["success_rate"]))

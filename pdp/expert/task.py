@@ -22,19 +22,23 @@ HEADINGS = {"forward": heading_mat, "twist": twist_heading_mat}
 
 @dataclasses.dataclass(frozen=True)
 class RewardWeights:
-    """Weights of the reward terms (sum 1) and the scales inside their exponentials."""
+    """Weights of the reward terms (the defaults sum to 1; ``pdp train-expert --reward`` sets
+    any) and the scales inside their exponentials."""
 
     pose: float = 0.5
     velocity: float = 0.05
     end_effector: float = 0.15
     root: float = 0.2
     com: float = 0.1
+    body: float = 0.0
+    """Off by default (the shipped experts trained without it): ``body_position_reward``."""
     k_pose: float = 2.0
     k_velocity: float = 0.005
     k_end_effector: float = 40.0
     k_root_pos: float = 20.0
     k_root_rot: float = 5.0
     k_com: float = 10.0
+    k_body: float = 100.0
 
 
 # ----------------------------------------------------------------------------- frames
@@ -117,6 +121,16 @@ def root_reward(root_pos, ref_root_pos, root_quat, ref_root_quat, k_pos, k_rot):
     return np.exp(-k_pos * np.sum((root_pos - ref_root_pos) ** 2, axis=-1) - k_rot * angle**2)
 
 
+def body_position_reward(body_pos, ref_body_pos, k):
+    """exp(-k * mean squared error (m^2) of the body positions relative to the pelvis, in the
+    world's axes: the root-relative MPJPE's error, in which a pelvis turned away from its
+    reference moves every body. The end-effector term, in each pose's own heading frame, does
+    not see that turn: a spin expert whose pelvis lagged or led the reference by 14 degrees on
+    average tracked at 92 mm."""
+    err = (body_pos - body_pos[:, :1]) - (ref_body_pos - ref_body_pos[:, :1])
+    return np.exp(-k * np.mean(np.sum(err**2, axis=-1), axis=-1))
+
+
 def com_reward(com_vel, ref_com_vel, k):
     """exp(-k |v_com - v_com_ref|^2) (m/s)."""
     return np.exp(-k * np.sum((com_vel - ref_com_vel) ** 2, axis=-1))
@@ -134,6 +148,8 @@ def tracking_reward(w: RewardWeights, qpos, qvel, body_pos, com_vel, ref_qpos, r
         "root": root_reward(qpos[:, :3], ref_qpos[:, :3], qpos[:, 3:7], ref_qpos[:, 3:7], w.k_root_pos, w.k_root_rot),
         "com": com_reward(com_vel, ref_com_vel, w.k_com),
     }
+    if w.body > 0:  # logged only where it counts, so the logs of runs without it keep their columns
+        terms["body"] = body_position_reward(body_pos, ref_body_pos, w.k_body)
     total = sum(getattr(w, name) * value for name, value in terms.items())
     return total, terms
 
