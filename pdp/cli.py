@@ -195,7 +195,7 @@ def cmd_eval_expert(args: argparse.Namespace) -> int:
 
     result = evaluate_expert(args.checkpoint, episodes=args.episodes, action_noise=args.action_noise,
                              push_fraction=args.push_fraction, seed=args.seed, clips=args.clips,
-                             entry_from=args.entry_from)
+                             entry_from=args.entry_from, every_start=args.every_start, seconds=args.seconds)
     print(format_result(result))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))
@@ -390,6 +390,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--entry-from", nargs="+", metavar="CLIP",
                    help="start every episode in a pose of these clips (a one-shot clip's reference at its beginning)")
     s.add_argument("--clips", nargs="+", help="evaluate on these clips (default: the expert's)")
+    s.add_argument("--every-start", action="store_true",
+                   help="one episode from every start frame of each clip instead of --episodes random starts "
+                        "(the JSON's failure_start_times_s then lists the starts it cannot recover from)")
+    s.add_argument("--seconds", type=float, default=10.0,
+                   help="episode length for cyclic clips (one-shot clips run to their end)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--json", metavar="OUT", help="also write the result as JSON")
     s.set_defaults(func=cmd_eval_expert)

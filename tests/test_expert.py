@@ -407,6 +407,22 @@ def test_eval_expert_can_start_every_episode_entering_from_another_clip():
     assert r["entry_from"] == ["walk"] and r["episodes"] == 2
 
 
+def test_eval_expert_can_start_one_episode_from_every_start_frame():
+    from conftest import ROOT
+
+    from pdp.expert.evaluate import format_result
+    from pdp.expert.train import build_tables
+
+    kick = build_tables(("kick",), 1.0 / 30.0, 1.0)[0]
+    r = evaluate_expert(ROOT / "checkpoints" / "experts" / "kick.pt", episodes=3, action_noise=1.0, every_start=True)
+    assert r["episodes"] == kick.num_starts and r["every_start"]
+    assert "episodes (one from every start frame)" in format_result(r)
+    starts = r["failure_start_times_s"].get("kick", [])
+    assert len(starts) == round(kick.num_starts * (1 - r["success_rate"])) > 0  # heavy noise: some fall
+    assert len(set(starts)) == len(starts)  # each start frame once
+    assert all(abs(t * 30 - round(t * 30)) < 0.02 and round(t * 30) < kick.num_starts for t in starts)
+
+
 def test_failure_focus_starts_episodes_shortly_before_where_recent_ones_failed():
     from pdp.expert.train import build_tables
     from pdp.expert.vecenv import FailureFocus, TaskConfig, VecTrackingEnv

@@ -239,20 +239,28 @@ def push_plan(kind: str | None, episodes: int, limit: np.ndarray, rng: np.random
 
 def run_episodes(actor, *, clips: list[str], episodes: int, seconds: float = 10.0, seed: int = 0,
                  action_noise: float = 0.0, push_fraction: float = 0.0, pushes: str | None = None,
-                 entry_from: list[str] | None = None, progress: bool = False) -> list[Trajectory]:
+                 entry_from: list[str] | None = None, progress: bool = False,
+                 every_start: bool = False) -> list[Trajectory]:
     """Roll ``actor`` out in ``episodes`` envs stepped together (MuJoCo on both cores, one
     batched policy forward per step); ``progress`` shows a bar over the control steps.
     ``entry_from``: every episode starts in a pose of one of these clips (a random frame, with
-    its velocities), a one-shot clip's reference at its beginning: entering the motion."""
+    its velocities), a one-shot clip's reference at its beginning: entering the motion.
+    ``every_start``: one episode from every start frame of every clip instead (``episodes`` is
+    ignored): the starts an expert cannot recover from, one by one."""
     from tqdm import tqdm
 
     torch.set_num_threads(1)
     tables = build_tables(tuple(clips), 1.0 / 30.0, seconds)
+    if every_start:
+        episodes = sum(t.num_starts for t in tables)
     cfg = dataclasses.replace(actor.task, terminate_distance=np.inf, horizon_s=seconds)
     venv = VecTrackingEnv(tables, episodes, config=cfg, threads=min(2, os.cpu_count() or 1), seed=seed)
     rng = np.random.default_rng(seed + 1)
     clip_idx = rng.choice(len(tables), size=episodes, p=venv._weights)
     starts = np.array([rng.integers(tables[c].num_starts) for c in clip_idx])
+    if every_start:
+        clip_idx = np.concatenate([np.full(t.num_starts, c) for c, t in enumerate(tables)])
+        starts = np.concatenate([np.arange(t.num_starts) for t in tables])
     if pushes == "id":
         starts[:] = 0  # one gait phase
     if entry_from:
@@ -348,7 +356,7 @@ def score(trajectories: list[Trajectory], dt: float = 1.0 / 30.0) -> dict:
 def evaluate(path: str | Path, *, episodes: int = 100, seconds: float = 10.0, seed: int = 0,
              action_noise: float = 0.0, push_fraction: float = 0.0, pushes: str | None = None,
              clips: list[str] | None = None, fpc_truth: dict | None = None, progress: bool = False,
-             entry_from: list[str] | None = None, **predict_kwargs) -> dict:
+             entry_from: list[str] | None = None, every_start: bool = False, **predict_kwargs) -> dict:
     """Evaluate an expert or a policy; ``pushes`` "id" / "ood" for the perturbation task;
     ``fpc_truth`` (from ``ground_truth_touchdowns``) adds FPC for id pushes."""
     actor = load_actor(path, **predict_kwargs)
@@ -357,8 +365,8 @@ def evaluate(path: str | Path, *, episodes: int = 100, seconds: float = 10.0, se
     clips = list(clips or actor.clips)
     traj = run_episodes(actor, clips=clips, episodes=episodes, seconds=seconds, seed=seed,
                         action_noise=action_noise, push_fraction=push_fraction, pushes=pushes, progress=progress,
-                        entry_from=entry_from)
-    out = {**score(traj), "clips": clips, "action_noise": action_noise, "push_fraction": push_fraction,
+                        entry_from=entry_from, every_start=every_start)
+    out = {**score(traj), "clips": clips, "every_start": every_start, "action_noise": action_noise, "push_fraction": push_fraction,
            "pushes": pushes, "entry_from": list(entry_from or []), "seed": seed, "checkpoint": str(path)}
     if fpc_truth is not None and pushes == "id":
         out["fpc_mm"] = fpc(traj, fpc_truth)

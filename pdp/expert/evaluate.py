@@ -38,18 +38,21 @@ def load_expert(path: str | Path):
 
 
 def evaluate_expert(path: str | Path, *, episodes: int = 100, action_noise: float = 0.0, push_fraction: float = 0.0,
-                    seed: int = 0, clips: list[str] | None = None, entry_from: list[str] | None = None) -> dict:
+                    seed: int = 0, clips: list[str] | None = None, entry_from: list[str] | None = None,
+                    every_start: bool = False, seconds: float = 10.0) -> dict:
     """``pdp eval-expert``: success rate, survival and tracking errors (see ``pdp.eval.runner``);
-    ``entry_from``: every episode starts in a pose of these clips (entering the expert's motion)."""
+    ``entry_from``: every episode starts in a pose of these clips (entering the expert's motion);
+    ``every_start``: one episode from each start frame instead of ``episodes`` random ones."""
     from pdp.eval.runner import evaluate
 
     return evaluate(path, episodes=episodes, seed=seed, action_noise=action_noise, push_fraction=push_fraction,
-                    clips=clips, entry_from=entry_from)
+                    clips=clips, entry_from=entry_from, every_start=every_start, seconds=seconds)
 
 
 def format_result(r: dict) -> str:
     where = failure_summary(r)
     return (f"{', '.join(r['clips'])}: success {100 * r['success_rate']:.1f} % of {r['episodes']} episodes "
+            + ("(one from every start frame) " if r.get("every_start") else "") +
             f"(survival {100 * r['survival_rate']:.1f} %), "
             f"MPJPE {r['mpjpe_mm']:.1f} mm (global {r['g_mpjpe_mm']:.1f} mm), "
             f"mean episode {r['episode_length_s']:.2f} s "
