@@ -366,7 +366,8 @@ def evaluate(path: str | Path, *, episodes: int = 100, seconds: float = 10.0, se
     traj = run_episodes(actor, clips=clips, episodes=episodes, seconds=seconds, seed=seed,
                         action_noise=action_noise, push_fraction=push_fraction, pushes=pushes, progress=progress,
                         entry_from=entry_from, every_start=every_start)
-    out = {**score(traj), "clips": clips, "every_start": every_start, "action_noise": action_noise, "push_fraction": push_fraction,
+    out = {**score(traj), "clips": clips, "every_start": every_start, "action_noise": action_noise,
+           "push_fraction": push_fraction,
            "pushes": pushes, "entry_from": list(entry_from or []), "seed": seed, "checkpoint": str(path)}
     if fpc_truth is not None and pushes == "id":
         out["fpc_mm"] = fpc(traj, fpc_truth)
