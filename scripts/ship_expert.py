@@ -50,9 +50,9 @@ def reward_text(task: dict) -> str:
 
 def focus_text(task: dict) -> str:
     f = task.get("focus_fraction", 0.0)
-    where = "the starts of recent failed episodes" if task.get("focus_on") == "start" else "recent failures"
     if not f:
         return ""
+    where = "the starts of recent failed episodes" if task.get("focus_on") == "start" else "recent failures"
     return f"; {100 * f:.0f} % of the training episodes started up to {task['focus_lead_s']} s before {where}"
 
 

@@ -256,11 +256,12 @@ def run_episodes(actor, *, clips: list[str], episodes: int, seconds: float = 10.
     cfg = dataclasses.replace(actor.task, terminate_distance=np.inf, horizon_s=seconds)
     venv = VecTrackingEnv(tables, episodes, config=cfg, threads=min(2, os.cpu_count() or 1), seed=seed)
     rng = np.random.default_rng(seed + 1)
-    clip_idx = rng.choice(len(tables), size=episodes, p=venv._weights)
-    starts = np.array([rng.integers(tables[c].num_starts) for c in clip_idx])
     if every_start:
         clip_idx = np.concatenate([np.full(t.num_starts, c) for c, t in enumerate(tables)])
         starts = np.concatenate([np.arange(t.num_starts) for t in tables])
+    else:
+        clip_idx = rng.choice(len(tables), size=episodes, p=venv._weights)
+        starts = np.array([rng.integers(tables[c].num_starts) for c in clip_idx])
     if pushes == "id":
         starts[:] = 0  # one gait phase
     if entry_from:

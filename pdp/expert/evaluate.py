@@ -75,9 +75,9 @@ def _times(times: list[float]) -> str:
 def failure_summary(r: dict) -> str:
     """Where in its clip each clip's failed episodes lost the reference: 'spin 3 (0.2, 0.4,
     2.1 s)', the quartiles instead when there are more than 5, and how many of them failed
-    within SOON_AFTER_START_S of their start, with those starts' clip times (a start the
-    expert cannot recover from, however well it follows the clip from elsewhere: the cure is
-    practice from those starts, ``--focus-on start``); '' when none failed."""
+    within SOON_AFTER_START_S of their start, with those starts' clip times (starts the
+    expert cannot recover from, however well it follows the clip from elsewhere; ``pdp
+    eval-expert --every-start`` lists them one by one); '' when none failed."""
     parts = []
     for clip, times in sorted(r.get("failure_clip_times_s", {}).items()):
         text = f"{clip} {len(times)} ({_times(times)}"

@@ -76,7 +76,8 @@ class TaskConfig:
     fail however the expert got there before: dance_b's expert follows its second hop from
     every other start but falls from those at 1.03-1.20 s, a pose and speed (turning +0.84
     rad/s) unlike its own on the way there (-0.8 to -1.7 rad/s), and these starts end within
-    0.75 s, so practice from them is about 0.8 % of the samples unless they are drawn again."""
+    0.75 s, so practice from them is about 0.8 % of the samples unless they are drawn again.
+    (3.4 M samples of it did not cure those: PPO found next to no successful episode there.)"""
 
     def __post_init__(self) -> None:
         if not 0 <= self.focus_fraction <= 1:
