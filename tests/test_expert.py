@@ -423,6 +423,24 @@ def test_eval_expert_can_start_one_episode_from_every_start_frame():
     assert all(abs(t * 30 - round(t * 30)) < 0.02 and round(t * 30) < kick.num_starts for t in starts)
 
 
+
+def test_eval_expert_cli_passes_every_start_and_seconds(tmp_path):
+    import json
+
+    from conftest import ROOT
+
+    from pdp.cli import main
+    from pdp.expert.train import build_tables
+
+    (walk,) = build_tables(("walk",), 1.0 / 30.0, 1.0)
+    out = tmp_path / "r.json"
+    assert main(["eval-expert", str(ROOT / "checkpoints" / "experts" / "walk.pt"), "--every-start", "--seconds", "0.5",
+                 "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["every_start"] and r["episodes"] == walk.num_starts
+    assert r["episode_length_s"] == pytest.approx(0.5, abs=0.04)  # cyclic: --seconds long
+
+
 def test_failure_focus_starts_episodes_shortly_before_where_recent_ones_failed():
     from pdp.expert.train import build_tables
     from pdp.expert.vecenv import FailureFocus, TaskConfig, VecTrackingEnv
