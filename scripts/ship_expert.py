@@ -1,9 +1,12 @@
 """Copy a trained expert into checkpoints/experts/ with a card of its measured numbers.
 
     python scripts/ship_expert.py runs/walk walk [--episodes 100] [--noise 0.1] [--push 0.15] [--entry-from walk]
+                                                 [--every-start]
 
 Runs `pdp eval-expert` clean and with the collection's action noise (and a push test for a
-push expert, an entry test for an expert a text policy switches into), then writes
+push expert, an entry test for an expert a text policy switches into, and with --every-start
+one clean episode from each start frame: the same starts for every expert, so two cards'
+rows differ by the experts alone, not by which random starts they drew), then writes
 checkpoints/experts/NAME.pt and NAME.md; an expert below --min-success (clean, default 50 %),
 or whose clean plus noisy success (the two bars an expert has to meet) is not above that of
 the expert of that name already shipped, is not shipped and its card stays in the run folder.
@@ -39,6 +42,9 @@ def score(runs: dict, noise: float) -> float:
     return runs["clean"]["success_rate"] + runs.get(noise_key(noise), {}).get("success_rate", 0.0)
 
 
+EVERY_START = "clean, every start frame"
+
+
 def reward_text(task: dict) -> str:
     """The reward settings that differ from the defaults ('' for none)."""
     from pdp.expert.task import RewardWeights
@@ -56,6 +62,12 @@ def focus_text(task: dict) -> str:
     return f"; {100 * f:.0f} % of the training episodes started up to {task['focus_lead_s']} s before {where}"
 
 
+def every_start_text(runs: dict) -> str:
+    r = runs.get(EVERY_START)
+    return (f"; the every-start row: `--every-start`, one episode from each of the {r['episodes']} start frames"
+            if r else "")
+
+
 def _shown(path: Path) -> str:
     """``path`` as the card shows it: relative to the project when inside it."""
     path = path.resolve()
@@ -71,6 +83,8 @@ def main() -> None:
     p.add_argument("--push", type=float, default=0.0, help="also test one push of this body-weight fraction")
     p.add_argument("--entry-from", nargs="+", default=[], metavar="CLIP",
                    help="also test entering the motion from poses of these clips, under the noise")
+    p.add_argument("--every-start", action="store_true",
+                   help="also run one clean episode from every start frame (`pdp eval-expert --every-start`)")
     p.add_argument("--note", default="", help="a line for the card (e.g. what the run was warm-started from)")
     p.add_argument("--min-success", type=float, default=0.5,
                    help="ship only when the clean success rate reaches this; else the card stays in the run folder")
@@ -87,6 +101,8 @@ def main() -> None:
     if args.entry_from:
         runs[f"{noise_key(args.noise)}, entering from {', '.join(args.entry_from)}"] = evaluate_expert(
             expert, episodes=args.episodes, action_noise=args.noise, entry_from=args.entry_from, seed=3)
+    if args.every_start:
+        runs[EVERY_START] = evaluate_expert(expert, every_start=True)
     shipped = args.dest / f"{args.name}.json"
     before = score(json.loads(shipped.read_text()), args.noise) if shipped.exists() else None
     better = before is None or args.replace or score(runs, args.noise) > before
@@ -113,7 +129,7 @@ def main() -> None:
 - Training: {stats['samples']:,} samples, {stats['wall_s'] / 60:.1f} min of wall time, envs stepped in {cfg.get('threads', 2)} thread(s) on a {os.cpu_count()}-core {platform.machine()}
 {('- ' + args.note) if args.note else ''}
 - Network: actor and critic MLPs {cfg['hidden']}, observation {ck['obs_size']} values, action = reference + {cfg['task']['action_scale']} x output (rad); exploration noise floor {cfg['min_std']}; PPO discount {cfg['ppo']['gamma']}, training episodes ended on the bodies' {cfg['task'].get('terminate_on', 'max')} distance to the reference over {cfg['task']['terminate_distance']} m; {cfg['task'].get('heading', 'forward')} heading frame{focus_text(cfg['task'])}{reward_text(cfg['task'])}
-- Evaluated {datetime.date.today()} with `pdp eval-expert {_shown(out / f'{args.name}.pt' if ship else expert)} --episodes {args.episodes}` (random start times; success = mean body distance to the reference stays under 0.5 m for the whole clip, 10 s for cyclic clips; survival = no fall (pelvis below 0.5 m) in the episode, or within 6 s after the push; errors over the successful episodes, as PHC; noise in action units, x 0.5 = rad on the PD targets; a push lasts 0.3 s at a random time and direction, leaving >= 6 s to recover)
+- Evaluated {datetime.date.today()} with `pdp eval-expert {_shown(out / f'{args.name}.pt' if ship else expert)} --episodes {args.episodes}` (random start times; success = mean body distance to the reference stays under 0.5 m for the whole clip, 10 s for cyclic clips; survival = no fall (pelvis below 0.5 m) in the episode, or within 6 s after the push; errors over the successful episodes, as PHC; noise in action units, x 0.5 = rad on the PD targets; a push lasts 0.3 s at a random time and direction, leaving >= 6 s to recover){every_start_text(runs)}
 
 | condition | success | survival (no fall) | MPJPE (mm) | global MPJPE (mm) | mean tracked (s) |
 |---|---|---|---|---|---|

@@ -4,6 +4,7 @@ import sys
 from pathlib import Path
 
 from pdp.cli import main
+from pdp.expert.train import build_tables
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -23,13 +24,18 @@ def test_ship_expert_writes_a_card_and_never_replaces_a_better_shipped_expert(tm
     wip.mkdir()
     (wip / "kick.pt").write_bytes(b"")
     (wip / "kick.md").write_text("# in training")
-    first = _ship(run, dest)
+    first = _ship(run, dest, "--every-start")
     assert not (wip / "kick.pt").exists() and not (wip / "kick.md").exists() and "removed" in first.stdout
     assert first.returncode == 0, first.stderr
     assert (dest / "kick.pt").exists() and "| clean |" in (dest / "kick.md").read_text()
     assert f"`pdp eval-expert {(dest / 'kick.pt').resolve()} --episodes 2`" in (dest / "kick.md").read_text()
     assert "heading frame; rewards changed from the defaults: pose 0.4, body 0.1" in (dest / "kick.md").read_text()
     shipped = json.loads((dest / "kick.json").read_text())
+    starts = build_tables(("kick",), 1.0 / 30.0, 10.0)[0].num_starts
+    assert shipped["clean, every start frame"]["episodes"] == starts and shipped["clean, every start frame"]["every_start"]
+    assert "| clean, every start frame |" in (dest / "kick.md").read_text()
+    assert f"the every-start row: `--every-start`, one episode from each of the {starts} start frames" in (
+        dest / "kick.md").read_text()
     lost = len(shipped["clean"]["failure_clip_times_s"].get("kick", []))
     assert lost == round(2 * (1 - shipped["clean"]["success_rate"]))
     if lost:  # a 32-sample expert loses the kick: the card says where
