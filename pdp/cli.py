@@ -130,7 +130,8 @@ def _expert_config(args: argparse.Namespace, clips: tuple[str, ...]):
                         entry_anchor_s=args.entry_anchor if args.entry_from else 0.0,
                         terminate_distance=args.terminate_distance, terminate_on=args.terminate_on,
                         heading=args.heading, focus_fraction=args.focus_failures, focus_lead_s=args.focus_lead,
-                        focus_on=args.focus_on, rewards=RewardWeights(**dict(args.reward))),
+                        focus_on=args.focus_on, blend_starts=args.blend_starts,
+                        rewards=RewardWeights(**dict(args.reward))),
     )
 
 
@@ -371,6 +372,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--focus-on", default="failure", choices=("failure", "start"),
                    help="count a failed episode at the frame where it lost the reference, or at the frame it "
                         "started from (for starts that fail however the expert gets there)")
+    s.add_argument("--blend-starts", type=float, default=0.0, metavar="F",
+                   help="begin this fraction of the focused episodes between the reference's state at their start "
+                        "and a state the expert itself reached there, at a random weight (starts whose reference "
+                        "state the expert cannot recover from; needs --focus-failures)")
     s.add_argument("--reward", type=_reward_item, action="append", default=[], metavar="NAME=VALUE",
                    help="set a reward weight or scale (repeatable), e.g. --reward body=0.2 --reward pose=0.3: "
                         "body weighs the bodies' pelvis-relative positions in world axes (the MPJPE's error; "

@@ -59,7 +59,10 @@ def focus_text(task: dict) -> str:
     if not f:
         return ""
     where = "the starts of recent failed episodes" if task.get("focus_on") == "start" else "recent failures"
-    return f"; {100 * f:.0f} % of the training episodes started up to {task['focus_lead_s']} s before {where}"
+    blend = task.get("blend_starts", 0.0)
+    blend = (f", {100 * blend:.0f} % of those between the reference's state and one the expert reached there"
+             if blend else "")
+    return f"; {100 * f:.0f} % of the training episodes started up to {task['focus_lead_s']} s before {where}{blend}"
 
 
 def every_start_text(runs: dict) -> str:

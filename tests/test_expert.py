@@ -501,3 +501,47 @@ def test_failure_focus_on_starts_counts_a_failed_episode_at_the_frame_it_started
     assert set(venv.start) <= set(started[r.terminated])
     with pytest.raises(ValueError, match="focus_on"):
         TaskConfig(focus_on="end")
+
+
+def test_blend_starts_begin_between_the_reference_and_a_state_the_expert_reached():
+    from pdp.expert.train import build_tables
+    from pdp.expert.vecenv import TaskConfig, VecTrackingEnv, VisitedStates, blend_state
+
+    (walk,) = build_tables(("walk",), 1.0 / 30.0, 2.0)
+    cfg = TaskConfig(terminate_distance=np.inf, focus_fraction=1.0, focus_lead_s=0.0, blend_starts=1.0)
+    venv = VecTrackingEnv([walk], 4, config=cfg, threads=1, seed=3)
+    venv.reset(np.ones(4, dtype=bool), clip=np.zeros(4, dtype=int), start=np.zeros(4, dtype=int))
+    steps = VisitedStates.MIN_STEPS + 2
+    for _ in range(steps):
+        venv.step(np.zeros((4, 28)))  # the reference played back: the character tracks it for a while
+    seen = np.flatnonzero(venv.visited.seen)
+    assert set(seen) == set(range(VisitedStates.MIN_STEPS, steps + 1))  # not the steps just after the start
+    reached_q, reached_v = venv.visited.get(0, 16)
+    assert not np.allclose(reached_q, walk.qpos[16])  # physics drifts from the reference
+    venv.focus.counts[:] = 0
+    venv.focus.counts[16] = 1.0  # every focused reset starts at frame 16
+    venv.reset(np.ones(4, dtype=bool))
+    assert set(venv.start) == {16}
+    weights = []
+    for e in venv.envs:
+        q = e.data.qpos
+        assert np.allclose(q[:2], walk.qpos[16, :2])  # over the reference's pelvis
+        w = np.dot(q[7:] - walk.qpos[16, 7:], reached_q[7:] - walk.qpos[16, 7:]) / np.sum(
+            (reached_q[7:] - walk.qpos[16, 7:]) ** 2)
+        assert np.allclose(q[7:], (1 - w) * walk.qpos[16, 7:] + w * reached_q[7:])  # on the line between them
+        weights.append(w)
+    assert all(0 < w < 1 for w in weights) and len({round(w, 6) for w in weights}) == 4
+    q0, v0 = blend_state(walk.qpos[16], walk.qvel[16], reached_q, reached_v, 0.0)
+    q1, v1 = blend_state(walk.qpos[16], walk.qvel[16], reached_q, reached_v, 1.0)
+    assert np.allclose(q0, walk.qpos[16]) and np.allclose(v0, walk.qvel[16])
+    assert np.allclose(q1[2:], reached_q[2:]) and np.allclose(v1, reached_v) and np.allclose(q1[:2], walk.qpos[16, :2])
+    state = venv.get_state()  # resumable: the visited states are in the env state
+    venv.visited.seen[:] = False
+    venv.set_state(state)
+    assert np.array_equal(np.flatnonzero(venv.visited.seen), seen)
+    plain = VecTrackingEnv([walk], 2, config=TaskConfig(terminate_distance=np.inf), threads=1)
+    for _ in range(steps):
+        plain.step(np.zeros((2, 28)))
+    assert not plain.visited.seen.any()  # off: nothing recorded
+    with pytest.raises(ValueError, match="focus_fraction"):
+        TaskConfig(blend_starts=0.5)

@@ -32,7 +32,8 @@ def test_ship_expert_writes_a_card_and_never_replaces_a_better_shipped_expert(tm
     assert "heading frame; rewards changed from the defaults: pose 0.4, body 0.1" in (dest / "kick.md").read_text()
     shipped = json.loads((dest / "kick.json").read_text())
     starts = build_tables(("kick",), 1.0 / 30.0, 10.0)[0].num_starts
-    assert shipped["clean, every start frame"]["episodes"] == starts and shipped["clean, every start frame"]["every_start"]
+    every = shipped["clean, every start frame"]
+    assert every["episodes"] == starts and every["every_start"]
     assert "| clean, every start frame |" in (dest / "kick.md").read_text()
     assert f"the every-start row: `--every-start`, one episode from each of the {starts} start frames" in (
         dest / "kick.md").read_text()

@@ -78,12 +78,23 @@ class TaskConfig:
     rad/s) unlike its own on the way there (-0.8 to -1.7 rad/s), and these starts end within
     0.75 s, so practice from them is about 0.8 % of the samples unless they are drawn again.
     (3.4 M samples of it did not cure those: PPO found next to no successful episode there.)"""
+    blend_starts: float = 0.0
+    """Fraction of the focused starts (``focus_fraction``) that begin between the reference's
+    state at their frame and a state the expert itself reached there in an earlier training
+    episode (``VisitedStates``), at a uniform random weight: stepping stones from the states the
+    expert handles to the reference's own, which it may not (dance_b's expert follows its second
+    hop from its own state at 1.10 s, and from halfway to the reference's, but not from the
+    reference's, whose pelvis is rolled 15 deg the other way). 0: off."""
 
     def __post_init__(self) -> None:
         if not 0 <= self.focus_fraction <= 1:
             raise ValueError(f"focus_fraction must be in [0, 1], got {self.focus_fraction}")
         if not self.focus_lead_s >= 0:
             raise ValueError(f"focus_lead_s must be >= 0, got {self.focus_lead_s}")
+        if not 0 <= self.blend_starts <= 1:
+            raise ValueError(f"blend_starts must be in [0, 1], got {self.blend_starts}")
+        if self.blend_starts > 0 and self.focus_fraction == 0:
+            raise ValueError("blend_starts > 0 blends the focused starts: set focus_fraction too")
         if self.focus_on not in ("failure", "start"):
             raise ValueError(f"focus_on must be 'failure' or 'start', got {self.focus_on!r}")
         if self.terminate_on not in ("max", "mean"):
@@ -171,6 +182,55 @@ class FailureFocus:
         return f % len(counts) if self.tables[c].loop else max(f, 0)
 
 
+def blend_state(ref_qpos: np.ndarray, ref_qvel: np.ndarray, qpos: np.ndarray, qvel: np.ndarray,
+                w: float) -> tuple[np.ndarray, np.ndarray]:
+    """The state a fraction ``w`` of the way from the reference's (``ref_qpos``, ``ref_qvel``) to
+    another at the same frame: the pelvis over the reference's (x, y), its height, the joint
+    angles and all velocities interpolated, its orientation slerped."""
+    from pdp.motion.rotations import quat_slerp
+
+    q = (1.0 - w) * ref_qpos + w * qpos
+    q[:2] = ref_qpos[:2]
+    q[3:7] = quat_slerp(ref_qpos[None, 3:7], qpos[None, 3:7], np.array([w]))[0]
+    return q, (1.0 - w) * ref_qvel + w * qvel
+
+
+class VisitedStates:
+    """The latest state the expert reached at each start frame of every clip, for
+    ``TaskConfig.blend_starts``: taken from episodes at least ``MIN_STEPS`` steps after their
+    start (so not the reference's own state) while they track (mean body distance under
+    ``TRACKING_M``), on a clip's first pass (frames below its number of starts: later cycles
+    of a loop are moved by its cycle transform), not entering from another clip's pose."""
+
+    MIN_STEPS = 15
+    TRACKING_M = 0.2
+
+    def __init__(self, tables: list[ReferenceTable], nq: int, nv: int) -> None:
+        self.offset = np.cumsum([0] + [t.num_starts for t in tables])
+        self.num_starts = np.array([t.num_starts for t in tables])
+        self.qpos = np.zeros((self.offset[-1], nq))
+        self.qvel = np.zeros((self.offset[-1], nv))
+        self.seen = np.zeros(self.offset[-1], dtype=bool)
+
+    def record(self, clip, frame, step_count, mean_dist, entering, qpos, qvel) -> None:
+        keep = ((step_count >= self.MIN_STEPS) & (frame < self.num_starts[clip]) & (mean_dist < self.TRACKING_M)
+                & ~entering)
+        k = self.offset[clip[keep]] + frame[keep]
+        self.qpos[k], self.qvel[k], self.seen[k] = qpos[keep], qvel[keep], True
+
+    def get(self, c: int, j: int) -> tuple[np.ndarray, np.ndarray] | None:
+        k = self.offset[c] + j
+        return (self.qpos[k], self.qvel[k]) if self.seen[k] else None
+
+    def state(self) -> dict:
+        return {"qpos": self.qpos.copy(), "qvel": self.qvel.copy(), "seen": self.seen.copy()}
+
+    def load(self, state: dict | None) -> None:
+        if state is not None:  # states saved before blend starts: none visited
+            self.qpos, self.qvel = np.array(state["qpos"]), np.array(state["qvel"])
+            self.seen = np.array(state["seen"], dtype=bool)
+
+
 @dataclasses.dataclass
 class StepResult:
     obs: np.ndarray  # (N, D) observation after the step (after resets for envs that ended)
@@ -218,6 +278,8 @@ class VecTrackingEnv:
                      for f in ("qpos", "qvel", "body_pos", "body_quat", "com_vel", "phase")}
         self._max_steps = [t.max_steps for t in tables]
         self.focus = FailureFocus(tables, round(config.focus_lead_s / self.dt))
+        model = self.envs[0].model
+        self.visited = VisitedStates(tables, model.nq, model.nv)
         self._weights = np.array([t.num_starts for t in tables], dtype=float)
         self._weights /= self._weights.sum()
         self._pool = ThreadPoolExecutor(threads) if threads > 1 else None
@@ -239,14 +301,20 @@ class VecTrackingEnv:
             c = int(self.rng.choice(len(self.tables), p=self._weights)) if clip is None else int(clip[i])
             table = self.tables[c]
             enter = start is None and self.config.entry_fraction > 0 and self.rng.uniform() < self.config.entry_fraction
+            focused = False
             if start is not None:
                 j = int(start[i])
             elif enter:
                 j = entry_start(table, self.rng)
             else:
-                j = self._draw_start(c)
+                j, focused = self._draw_start(c)
             self.clip[i], self.start[i], self.step_count[i] = c, j, 0
-            self.envs[i].reset_to(table.qpos[j], table.qvel[j])
+            q, v = table.qpos[j], table.qvel[j]
+            if focused and self.config.blend_starts > 0 and self.rng.uniform() < self.config.blend_starts:
+                visited = self.visited.get(c, j)
+                if visited is not None:
+                    q, v = blend_state(q, v, *visited, self.rng.uniform())
+            self.envs[i].reset_to(q, v)
             self.entering[i], self.anchor[i] = False, 0.0
             if enter:
                 self.enter(i, self.entry_tables, self.rng)
@@ -254,14 +322,14 @@ class VecTrackingEnv:
             self.push_flag[i] = 0.0
             self.next_push[i] = self._draw_push_time() if self.config.push.enabled else np.inf
 
-    def _draw_start(self, c: int) -> int:
+    def _draw_start(self, c: int) -> tuple[int, bool]:
         """A random start frame of clip ``c``: before a recent failure (``focus_fraction`` of
-        the time, once there are failures) or uniform."""
+        the time, once there are failures) or uniform; and whether it is the former."""
         if self.config.focus_fraction > 0 and self.rng.uniform() < self.config.focus_fraction:
             j = self.focus.draw(c, self.rng)
             if j is not None:
-                return j
-        return int(self.rng.integers(self.tables[c].num_starts))
+                return j, True
+        return int(self.rng.integers(self.tables[c].num_starts)), False
 
     def enter(self, i: int, sources: list[ReferenceTable], rng: np.random.Generator) -> None:
         """Env ``i`` (just reset) enters its motion from a random pose of ``sources``."""
@@ -338,6 +406,9 @@ class VecTrackingEnv:
         ref_body = self._ref("body_pos")
         mean_dist, max_dist = task.body_distance(body, ref_body)
         terminated = (max_dist if self.config.terminate_on == "max" else mean_dist) > self.config.terminate_distance
+        if self.config.blend_starts > 0:
+            self.visited.record(self.clip, self.start + self.step_count, self.step_count, mean_dist, self.entering,
+                                qpos, qvel)
         if self.config.focus_fraction > 0 and terminated.any():
             at = self.start if self.config.focus_on == "start" else self.start + self.step_count
             self.focus.record(self.clip[terminated], at[terminated])
@@ -364,6 +435,7 @@ class VecTrackingEnv:
             "push_flag": self.push_flag.copy(), "next_push": self.next_push.copy(), "prev_com": self.prev_com.copy(),
             "entering": self.entering.copy(), "anchor": self.anchor.copy(),
             "focus": self.focus.counts.copy(), "rng": json.dumps(self.rng.bit_generator.state),
+            "visited": self.visited.state(),
         }
 
     def set_state(self, state: dict) -> None:
@@ -385,3 +457,4 @@ class VecTrackingEnv:
         self.anchor = np.array(state.get("anchor", np.zeros((self.n, 2))))
         self.focus.counts = np.array(state.get("focus", np.zeros_like(self.focus.counts)), dtype=float)
         self.rng.bit_generator.state = json.loads(state["rng"])
+        self.visited.load(state.get("visited"))
