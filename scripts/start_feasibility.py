@@ -1,0 +1,118 @@
+"""Can any correction of an expert's actions save an episode from one start frame?
+
+    python scripts/start_feasibility.py checkpoints/experts/dance_b.pt --start 1.10 [--clip dance_b]
+
+`pdp eval-expert --every-start` lists the starts an expert does not recover from. Some of them
+no policy can: the reference's state there is one the character cannot go on from (spin's
+take-off into its airborne turn, whose flight falls at 5.2 m/s^2, needs more vertical speed than
+the reference's state has). Others an expert could learn, had its exploration ever found the
+way. This asks a cross-entropy search: from the reference's state at the start, the expert acts
+with a smooth correction added (piecewise linear through a few knots), the corrections of the
+episodes that stayed closest to the reference are refitted, and the best one found is kept. An
+episode counts as saved when the bodies' mean distance to the reference stays under the
+evaluation's 0.5 m for the searched stretch and for a while after it, the expert acting alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+
+import numpy as np
+import torch
+
+SUCCESS_M = 0.5  # the evaluation's criterion: mean body distance to the reference
+
+
+def episode_distances(actor, venv, start: int, corrections: np.ndarray, after: int) -> np.ndarray:
+    """The largest mean body distance to the reference of each env's episode from ``start``,
+    acting ``actor`` plus ``corrections`` (N, H, 28) for H steps, then ``after`` steps alone."""
+    from pdp.expert import task
+
+    n, horizon = corrections.shape[:2]
+    venv.reset(np.ones(n, dtype=bool), clip=np.zeros(n, dtype=int), start=np.full(n, start))
+    venv.next_push[:] = np.inf
+    worst = np.zeros(n)
+    for step in range(horizon + after):
+        action = actor.act(venv)
+        if step < horizon:
+            action = action + corrections[:, step]
+        r = venv.step(action)
+        worst = np.maximum(worst, task.body_distance(r.body_pos, r.ref_body_pos)[0])
+    return worst
+
+
+def smooth(knots: np.ndarray, horizon: int) -> np.ndarray:
+    """(N, K, A) knot values -> (N, horizon, A) piecewise linear through them."""
+    k = knots.shape[1]
+    pos = np.linspace(0.0, k - 1, horizon)
+    lo = np.minimum(pos.astype(int), k - 2) if k > 1 else np.zeros(horizon, dtype=int)
+    w = (pos - lo)[None, :, None]
+    hi = np.minimum(lo + 1, k - 1)
+    return (1.0 - w) * knots[:, lo] + w * knots[:, hi]
+
+
+def search(path: str, *, start_s: float, clip: str | None = None, seconds: float = 0.8, after_s: float = 0.7,
+           population: int = 64, iterations: int = 12, elites: int = 8, knots: int = 6, sigma: float = 0.6,
+           seed: int = 0, log=print) -> dict:
+    """Cross-entropy search over smooth corrections from the start at ``start_s`` seconds (the
+    nearest control frame); returns the distances per iteration and the best found."""
+    from pdp.eval.runner import ExpertActor
+    from pdp.expert.train import build_tables
+    from pdp.expert.vecenv import VecTrackingEnv
+
+    torch.set_num_threads(1)
+    actor = ExpertActor(path)
+    clip = clip or actor.clips[0]
+    if clip not in actor.clips:
+        raise SystemExit(f"{path} tracks {', '.join(actor.clips)}, not {clip!r}: name one of those with --clip")
+    (table,) = build_tables((clip,), 1.0 / 30.0, 10.0)
+    start = int(round(start_s / table.dt))
+    if not 0 <= start < table.num_starts:
+        raise SystemExit(f"--start {start_s}: {clip}'s episodes start between 0 and {(table.num_starts - 1) * table.dt:.2f} s")
+    horizon, after = round(seconds / table.dt), round(after_s / table.dt)
+    if not table.loop:
+        left = int(table.max_steps[start])
+        horizon, after = min(horizon, left), max(0, min(after, left - horizon))
+    cfg = dataclasses.replace(actor.task, terminate_distance=np.inf, focus_fraction=0.0, blend_starts=0.0)
+    venv = VecTrackingEnv([table], population, config=cfg, threads=1, seed=seed)
+    rng = np.random.default_rng(seed)
+    mean = np.zeros((knots, 28))
+    std = np.full((knots, 28), sigma)
+    best_knots, best = mean.copy(), np.inf
+    history = []
+    for it in range(iterations):
+        draw = mean + std * rng.normal(size=(population, knots, 28))
+        draw[0] = mean if it == 0 else best_knots  # the best so far stays in: the best never gets worse
+        worst = episode_distances(actor, venv, start, smooth(draw, horizon), after)
+        order = np.argsort(worst)
+        if worst[order[0]] <= best:
+            best, best_knots = float(worst[order[0]]), draw[order[0]].copy()
+        mean, std = draw[order[:elites]].mean(0), np.maximum(draw[order[:elites]].std(0), 0.05)
+        history.append({"best_m": best, "saved": int(np.sum(worst < SUCCESS_M)), "uncorrected_m": float(worst[0])
+                        if it == 0 else None})
+        log(f"iteration {it + 1}: closest episode {best:.2f} m, {history[-1]['saved']} of {population} saved")
+    venv.close()
+    return {"clip": clip, "start_s": start * table.dt, "uncorrected_m": history[0]["uncorrected_m"],
+            "best_m": best, "saved": best < SUCCESS_M, "history": history}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("expert")
+    p.add_argument("--start", type=float, required=True, help="the start's clip time (s)")
+    p.add_argument("--clip", default=None, help="which of the expert's clips (default: its first)")
+    p.add_argument("--seconds", type=float, default=0.8, help="how long the correction acts")
+    p.add_argument("--iterations", type=int, default=12)
+    p.add_argument("--population", type=int, default=64)
+    p.add_argument("--seed", type=int, default=0)
+    a = p.parse_args()
+    r = search(a.expert, start_s=a.start, clip=a.clip, seconds=a.seconds, iterations=a.iterations,
+               population=a.population, seed=a.seed)
+    verdict = "a correction saves it" if r["saved"] else "no correction found saves it"
+    print(f"{r['clip']} from {r['start_s']:.2f} s: the expert alone gets {r['uncorrected_m']:.2f} m from the "
+          f"reference, the best correction {r['best_m']:.2f} m: {verdict}")
+
+
+if __name__ == "__main__":
+    main()

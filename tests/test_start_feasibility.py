@@ -1,0 +1,46 @@
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+_spec = importlib.util.spec_from_file_location("start_feasibility", ROOT / "scripts" / "start_feasibility.py")
+feasibility = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(feasibility)
+KICK = ROOT / "checkpoints" / "experts" / "kick.pt"
+
+
+def test_smooth_corrections_pass_through_their_knots():
+    knots = np.arange(2 * 3 * 2, dtype=float).reshape(2, 3, 2)
+    path = feasibility.smooth(knots, 5)
+    assert path.shape == (2, 5, 2)
+    assert np.allclose(path[:, 0], knots[:, 0]) and np.allclose(path[:, 2], knots[:, 1])
+    assert np.allclose(path[:, 4], knots[:, 2]) and np.allclose(path[:, 1], knots[:, :2].mean(1))
+
+
+def test_the_search_never_loses_its_best_correction_and_starts_from_the_expert_alone():
+    lines = []
+    r = feasibility.search(str(KICK), start_s=0.5, seconds=0.2, after_s=0.1, population=6, iterations=3, elites=2,
+                           knots=3, sigma=2.0, log=lines.append)
+    best = [h["best_m"] for h in r["history"]]
+    assert len(best) == 3 == len(lines) and best == sorted(best, reverse=True)  # never worse
+    assert r["best_m"] == best[-1] <= r["uncorrected_m"] and r["clip"] == "kick"
+    assert r["start_s"] == pytest.approx(0.5) and r["saved"] == (r["best_m"] < 0.5)
+    # Episode 0 of the first iteration is the expert alone: the same as an uncorrected rollout.
+    from pdp.eval.runner import ExpertActor
+    from pdp.expert.train import build_tables
+    from pdp.expert.vecenv import VecTrackingEnv
+
+    actor = ExpertActor(KICK)
+    venv = VecTrackingEnv(build_tables(("kick",), 1.0 / 30.0, 10.0), 1,
+                          config=feasibility.dataclasses.replace(actor.task, terminate_distance=np.inf), threads=1)
+    alone = feasibility.episode_distances(actor, venv, 15, np.zeros((1, 6, 28)), 3)
+    assert alone[0] == pytest.approx(r["uncorrected_m"])
+
+
+def test_a_start_outside_the_clip_is_one_clear_error():
+    with pytest.raises(SystemExit, match="kick's episodes start between 0 and"):
+        feasibility.search(str(KICK), start_s=99.0, iterations=1, population=2)
+    with pytest.raises(SystemExit, match="not 'walk'"):
+        feasibility.search(str(KICK), start_s=0.5, clip="walk", iterations=1, population=2)
