@@ -69,7 +69,8 @@ def search(path: str, *, start_s: float, clip: str | None = None, seconds: float
     (table,) = build_tables((clip,), 1.0 / 30.0, 10.0)
     start = int(round(start_s / table.dt))
     if not 0 <= start < table.num_starts:
-        raise SystemExit(f"--start {start_s}: {clip}'s episodes start between 0 and {(table.num_starts - 1) * table.dt:.2f} s")
+        last = (table.num_starts - 1) * table.dt
+        raise SystemExit(f"--start {start_s}: {clip}'s episodes start between 0 and {last:.2f} s")
     horizon, after = round(seconds / table.dt), round(after_s / table.dt)
     if not table.loop:
         left = int(table.max_steps[start])
