@@ -62,7 +62,8 @@ def focus_text(task: dict) -> str:
     blend = task.get("blend_starts", 0.0)
     blend = (f", {100 * blend:.0f} % of those between the reference's state and one the expert reached there"
              if blend else "")
-    return f"; {100 * f:.0f} % of the training episodes started up to {task['focus_lead_s']} s before {where}{blend}"
+    when = f"up to {task['focus_lead_s']} s before" if task.get("focus_lead_s") else "at"
+    return f"; {100 * f:.0f} % of the training episodes started {when} {where}{blend}"
 
 
 def every_start_text(runs: dict) -> str:

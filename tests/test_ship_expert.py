@@ -51,3 +51,17 @@ def test_ship_expert_writes_a_card_and_never_replaces_a_better_shipped_expert(tm
     assert f"`pdp eval-expert {(run / 'expert.pt').resolve()} --episodes 2`" in (run / "kick.md").read_text()
     replaced = _ship(run, dest, "--replace")
     assert replaced.returncode == 0 and json.loads((dest / "kick.json").read_text())["clean"]["success_rate"] <= 1.0
+
+
+def test_the_card_names_the_focus_its_lead_and_the_blended_starts():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("ship_expert", ROOT / "scripts" / "ship_expert.py")
+    ship = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ship)
+    assert ship.focus_text({"focus_fraction": 0.0}) == ""
+    assert ship.focus_text({"focus_fraction": 0.5, "focus_lead_s": 1.0}) == (
+        "; 50 % of the training episodes started up to 1.0 s before recent failures")
+    assert ship.focus_text({"focus_fraction": 0.5, "focus_lead_s": 0.0, "focus_on": "start", "blend_starts": 0.8}) == (
+        "; 50 % of the training episodes started at the starts of recent failed episodes, 80 % of those between "
+        "the reference's state and one the expert reached there")
