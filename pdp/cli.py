@@ -162,12 +162,13 @@ def cmd_train_expert(args: argparse.Namespace) -> int:
     from pdp.expert.train import Trainer, library_clip, reference_problems
     from pdp.motion.library import MotionLibrary
 
-    if args.resume:
-        cfg = resumed_expert_config(args)
-    elif not args.clips:
+    if not args.resume and not args.clips:
         raise ClipError("name the --clips to train (or --resume the run in --out)")
-    else:
-        cfg = _expert_config(args, tuple(args.clips))
+    try:
+        cfg = resumed_expert_config(args) if args.resume else _expert_config(args, tuple(args.clips))
+    except ValueError as e:  # a setting out of its range (the config's own check, naming its field)
+        print(f"pdp train-expert: error: {e}; see pdp train-expert --help for the flag that sets it", file=sys.stderr)
+        return 2
     lib = MotionLibrary.default()
     for c in cfg.clips:
         for problem in reference_problems(library_clip(c, lib)):  # also a clear error for an unknown name
