@@ -90,11 +90,12 @@ def search(path: str, *, start_s: float, clip: str | None = None, seconds: float
         if worst[order[0]] <= best:
             best, best_knots = float(worst[order[0]]), draw[order[0]].copy()
         mean, std = draw[order[:elites]].mean(0), np.maximum(draw[order[:elites]].std(0), 0.05)
-        history.append({"best_m": best, "saved": int(np.sum(worst < SUCCESS_M)), "uncorrected_m": float(worst[0])
-                        if it == 0 else None})
+        if it == 0:
+            uncorrected = float(worst[0])
+        history.append({"best_m": best, "saved": int(np.sum(worst < SUCCESS_M))})
         log(f"iteration {it + 1}: closest episode {best:.2f} m, {history[-1]['saved']} of {population} saved")
     venv.close()
-    return {"clip": clip, "start_s": start * table.dt, "uncorrected_m": history[0]["uncorrected_m"],
+    return {"clip": clip, "start_s": start * table.dt, "uncorrected_m": uncorrected,
             "best_m": best, "saved": best < SUCCESS_M, "history": history}
 
 
