@@ -56,7 +56,8 @@ def search(path: str, *, start_s: float, clip: str | None = None, seconds: float
            population: int = 64, iterations: int = 12, elites: int = 8, knots: int = 6, sigma: float = 0.6,
            seed: int = 0, log=print) -> dict:
     """Cross-entropy search over smooth corrections from the start at ``start_s`` seconds (the
-    nearest control frame); returns the distances per iteration and the best found."""
+    nearest control frame); returns the distances per iteration and the best correction found
+    (its knots, and the steps it acts and the expert then acts alone)."""
     from pdp.eval.runner import ExpertActor
     from pdp.expert.train import build_tables
     from pdp.expert.vecenv import VecTrackingEnv
@@ -75,7 +76,7 @@ def search(path: str, *, start_s: float, clip: str | None = None, seconds: float
     if not table.loop:
         left = int(table.max_steps[start])
         horizon, after = min(horizon, left), max(0, min(after, left - horizon))
-    cfg = dataclasses.replace(actor.task, terminate_distance=np.inf, focus_fraction=0.0, blend_starts=0.0)
+    cfg = dataclasses.replace(actor.task, terminate_distance=np.inf)
     venv = VecTrackingEnv([table], population, config=cfg, threads=1, seed=seed)
     rng = np.random.default_rng(seed)
     mean = np.zeros((knots, 28))
@@ -96,7 +97,8 @@ def search(path: str, *, start_s: float, clip: str | None = None, seconds: float
         log(f"iteration {it + 1}: closest episode {best:.2f} m, {history[-1]['saved']} of {population} saved")
     venv.close()
     return {"clip": clip, "start_s": start * table.dt, "uncorrected_m": uncorrected,
-            "best_m": best, "saved": best < SUCCESS_M, "history": history}
+            "best_m": best, "saved": best < SUCCESS_M, "history": history, "knots": best_knots,
+            "steps": (horizon, after)}
 
 
 def main() -> None:

@@ -545,3 +545,19 @@ def test_blend_starts_begin_between_the_reference_and_a_state_the_expert_reached
     assert not plain.visited.seen.any()  # off: nothing recorded
     with pytest.raises(ValueError, match="focus_fraction"):
         TaskConfig(blend_starts=0.5)
+
+
+def test_an_expert_driven_outside_training_keeps_none_of_its_training_starts():
+    from pathlib import Path
+
+    from pdp.eval.runner import ExpertActor
+    from pdp.expert.vecenv import TaskConfig
+
+    trained = TaskConfig(focus_fraction=0.5, blend_starts=0.8, entry_clips=("walk",), entry_fraction=0.5,
+                         terminate_on="mean", heading="twist")
+    driven = trained.without_training_starts()
+    assert (driven.focus_fraction, driven.blend_starts, driven.entry_clips, driven.entry_fraction) == (0, 0, (), 0)
+    assert (driven.terminate_on, driven.heading) == ("mean", "twist")  # what the expert observes stays
+    # The shipped dance_b expert trained with blended starts: its evaluation records no visited states.
+    actor = ExpertActor(Path(__file__).resolve().parents[1] / "checkpoints" / "experts" / "dance_b.pt")
+    assert actor.task.blend_starts == 0 and actor.task.focus_fraction == 0

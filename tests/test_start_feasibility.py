@@ -37,6 +37,9 @@ def test_the_search_never_loses_its_best_correction_and_starts_from_the_expert_a
                           config=feasibility.dataclasses.replace(actor.task, terminate_distance=np.inf), threads=1)
     alone = feasibility.episode_distances(actor, venv, 15, np.zeros((1, 6, 28)), 3)
     assert alone[0] == pytest.approx(r["uncorrected_m"])
+    horizon, after = r["steps"]  # the best correction, replayed, is as close as the search says
+    replay = feasibility.episode_distances(actor, venv, 15, feasibility.smooth(r["knots"][None], horizon), after)
+    assert (horizon, after) == (6, 3) and replay[0] == pytest.approx(r["best_m"])
 
 
 def test_a_start_outside_the_clip_is_one_clear_error():

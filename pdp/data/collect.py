@@ -135,8 +135,8 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
     ``start_poses``: reference tables whose poses transition episodes start from."""
     model, ecfg = load_expert(expert_path)
     torch.set_num_threads(1)
-    task_cfg = dataclasses.replace(ecfg.task, terminate_distance=np.inf, horizon_s=cfg.episode_seconds,
-                                   entry_clips=(), entry_fraction=0.0)  # the collection chooses its starts
+    task_cfg = dataclasses.replace(ecfg.task.without_training_starts(),  # the collection chooses its starts
+                                   terminate_distance=np.inf, horizon_s=cfg.episode_seconds)
     tables = build_tables(ecfg.clips, 1.0 / 30.0, cfg.episode_seconds)
     n = min(cfg.num_envs, episodes)
     venv = VecTrackingEnv(tables, n, config=task_cfg, seed=seed)

@@ -33,8 +33,8 @@ class ExpertActor:
         from pdp.expert.evaluate import load_expert
 
         self.model, cfg = load_expert(path)
-        # Its task without the training's entry starts: whoever drives it chooses the starts.
-        self.clips, self.task = list(cfg.clips), dataclasses.replace(cfg.task, entry_clips=(), entry_fraction=0.0)
+        # Its task without the training's own starts: whoever drives it chooses the starts.
+        self.clips, self.task = list(cfg.clips), cfg.task.without_training_starts()
 
     def reset(self, n: int, seed: int) -> None:
         pass

@@ -86,6 +86,13 @@ class TaskConfig:
     hop from its own state at 1.10 s, and from halfway to the reference's, but not from the
     reference's, whose pelvis is rolled 15 deg the other way). 0: off."""
 
+    def without_training_starts(self) -> TaskConfig:
+        """This task with the training's own choice of starts switched off (entries from other
+        clips' poses, the failure focus, blended starts): for whoever drives an expert and picks
+        its starts itself (evaluation, collection, the sandbox), and so that no rollout records
+        visited states it will never blend from."""
+        return dataclasses.replace(self, entry_clips=(), entry_fraction=0.0, focus_fraction=0.0, blend_starts=0.0)
+
     def __post_init__(self) -> None:
         if not 0 <= self.focus_fraction <= 1:
             raise ValueError(f"focus_fraction must be in [0, 1], got {self.focus_fraction}")
@@ -207,7 +214,7 @@ class VisitedStates:
 
     def __init__(self, tables: list[ReferenceTable], nq: int, nv: int) -> None:
         self.offset = np.cumsum([0] + [t.num_starts for t in tables])
-        self.num_starts = np.array([t.num_starts for t in tables])
+        self.num_starts = np.diff(self.offset)
         self.qpos = np.zeros((self.offset[-1], nq))
         self.qvel = np.zeros((self.offset[-1], nv))
         self.seen = np.zeros(self.offset[-1], dtype=bool)
