@@ -124,7 +124,9 @@ def _expert_config(args: argparse.Namespace, clips: tuple[str, ...]):
         clips=clips, num_envs=args.envs, steps_per_iter=args.steps,
         total_samples=int(DEFAULT_SAMPLES if args.samples is None else args.samples),
         min_std=args.min_std, seed=args.seed, threads=args.threads, checkpoint_every_s=args.checkpoint_every,
-        ppo=PPOConfig(epochs=args.epochs, minibatch=args.minibatch, gamma=args.gamma),
+        ppo=PPOConfig(epochs=args.epochs, minibatch=args.minibatch, gamma=args.gamma,
+                      demo_coef=args.demo_weight if args.demos else 0.0),
+        demos=tuple(args.demos),
         task=TaskConfig(push=PushConfig(enabled=args.push), entry_clips=tuple(args.entry_from),
                         entry_fraction=args.entry_fraction if args.entry_from else 0.0,
                         entry_anchor_s=args.entry_anchor if args.entry_from else 0.0,
@@ -377,6 +379,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="begin this fraction of the focused episodes between the reference's state at their start "
                         "and a state the expert itself reached there, at a random weight (starts whose reference "
                         "state the expert cannot recover from; needs --focus-failures)")
+    s.add_argument("--demos", nargs="+", default=[], metavar="FILE",
+                   help="demonstrations to clone beside PPO: corrected episodes from starts the expert does not "
+                        "recover from, recorded by scripts/start_feasibility.py --demos")
+    s.add_argument("--demo-weight", type=float, default=1.0, metavar="W",
+                   help="weight of the demonstrations' behaviour-cloning loss (squared action error, summed over "
+                        "the action) beside PPO's")
     s.add_argument("--reward", type=_reward_item, action="append", default=[], metavar="NAME=VALUE",
                    help="set a reward weight or scale (repeatable), e.g. --reward body=0.2 --reward pose=0.3: "
                         "body weighs the bodies' pelvis-relative positions in world axes (the MPJPE's error; "

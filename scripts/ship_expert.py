@@ -66,6 +66,13 @@ def focus_text(task: dict) -> str:
     return f"; {100 * f:.0f} % of the training episodes started {when} {where}{blend}"
 
 
+def demo_text(cfg: dict) -> str:
+    demos = cfg.get("demos", ())
+    return (f"; behaviour cloning (weight {cfg['ppo']['demo_coef']:g}) of {len(demos)} corrected episodes "
+            f"from starts it failed ({', '.join(Path(d).stem for d in demos)}; scripts/start_feasibility.py --demos)"
+            if demos else "")
+
+
 def every_start_text(runs: dict) -> str:
     r = runs.get(EVERY_START)
     return (f"; the every-start row: `--every-start`, one episode from each of the {r['episodes']} start frames"
@@ -132,7 +139,7 @@ def main() -> None:
 - Clips: {', '.join(ck['clips'])}; pushes in training: {cfg['task']['push']['enabled']}; episodes entering from other clips' poses: {', '.join(cfg['task'].get('entry_clips', [])) or 'none'} ({100 * cfg['task'].get('entry_fraction', 0):.0f} %)
 - Training: {stats['samples']:,} samples, {stats['wall_s'] / 60:.1f} min of wall time, envs stepped in {cfg.get('threads', 2)} thread(s) on a {os.cpu_count()}-core {platform.machine()}
 {('- ' + args.note) if args.note else ''}
-- Network: actor and critic MLPs {cfg['hidden']}, observation {ck['obs_size']} values, action = reference + {cfg['task']['action_scale']} x output (rad); exploration noise floor {cfg['min_std']}; PPO discount {cfg['ppo']['gamma']}, training episodes ended on the bodies' {cfg['task'].get('terminate_on', 'max')} distance to the reference over {cfg['task']['terminate_distance']} m; {cfg['task'].get('heading', 'forward')} heading frame{focus_text(cfg['task'])}{reward_text(cfg['task'])}
+- Network: actor and critic MLPs {cfg['hidden']}, observation {ck['obs_size']} values, action = reference + {cfg['task']['action_scale']} x output (rad); exploration noise floor {cfg['min_std']}; PPO discount {cfg['ppo']['gamma']}, training episodes ended on the bodies' {cfg['task'].get('terminate_on', 'max')} distance to the reference over {cfg['task']['terminate_distance']} m; {cfg['task'].get('heading', 'forward')} heading frame{focus_text(cfg['task'])}{reward_text(cfg['task'])}{demo_text(cfg)}
 - Evaluated {datetime.date.today()} with `pdp eval-expert {_shown(out / f'{args.name}.pt' if ship else expert)} --episodes {args.episodes}` (random start times; success = mean body distance to the reference stays under 0.5 m for the whole clip, 10 s for cyclic clips; survival = no fall (pelvis below 0.5 m) in the episode, or within 6 s after the push; errors over the successful episodes, as PHC; noise in action units, x 0.5 = rad on the PD targets; a push lasts 0.3 s at a random time and direction, leaving >= 6 s to recover){every_start_text(runs)}
 
 | condition | success | survival (no fall) | MPJPE (mm) | global MPJPE (mm) | mean tracked (s) |

@@ -11,6 +11,10 @@ with a smooth correction added (piecewise linear through a few knots), the corre
 episodes that stayed closest to the reference are refitted, and the best one found is kept. An
 episode counts as saved when the bodies' mean distance to the reference stays under the
 evaluation's 0.5 m for the searched stretch and for a while after it, the expert acting alone.
+
+With ``--demos FILE`` a saved start's best corrected episode is written as a demonstration
+(its observations and corrected actions over the searched stretch), for
+``pdp train-expert --demos FILE ...`` to clone beside PPO.
 """
 
 from __future__ import annotations
@@ -24,9 +28,11 @@ import torch
 SUCCESS_M = 0.5  # the evaluation's criterion: mean body distance to the reference
 
 
-def episode_distances(actor, venv, start: int, corrections: np.ndarray, after: int) -> np.ndarray:
+def episode_distances(actor, venv, start: int, corrections: np.ndarray, after: int,
+                      record: list | None = None) -> np.ndarray:
     """The largest mean body distance to the reference of each env's episode from ``start``,
-    acting ``actor`` plus ``corrections`` (N, H, 28) for H steps, then ``after`` steps alone."""
+    acting ``actor`` plus ``corrections`` (N, H, 28) for H steps, then ``after`` steps alone.
+    ``record`` gets env 0's (observation, corrected action) of each corrected step."""
     from pdp.expert import task
 
     n, horizon = corrections.shape[:2]
@@ -34,9 +40,12 @@ def episode_distances(actor, venv, start: int, corrections: np.ndarray, after: i
     venv.next_push[:] = np.inf
     worst = np.zeros(n)
     for step in range(horizon + after):
-        action = actor.act(venv)
+        obs = actor.observe(venv)
+        action = actor.act(venv, obs)
         if step < horizon:
             action = action + corrections[:, step]
+            if record is not None:
+                record.append((obs[0].copy(), action[0].copy()))
         r = venv.step(action)
         worst = np.maximum(worst, task.body_distance(r.body_pos, r.ref_body_pos)[0])
     return worst
@@ -54,10 +63,13 @@ def smooth(knots: np.ndarray, horizon: int) -> np.ndarray:
 
 def search(path: str, *, start_s: float, clip: str | None = None, seconds: float = 0.8, after_s: float = 0.7,
            population: int = 64, iterations: int = 12, elites: int = 8, knots: int = 6, sigma: float = 0.6,
-           seed: int = 0, log=print) -> dict:
+           seed: int = 0, size_cost: float = 0.0, demos: str | None = None, log=print) -> dict:
     """Cross-entropy search over smooth corrections from the start at ``start_s`` seconds (the
     nearest control frame); returns the distances per iteration and the best correction found
-    (its knots, and the steps it acts and the expert then acts alone)."""
+    (its knots, and the steps it acts and the expert then acts alone). ``size_cost`` (m per
+    unit of the correction's root mean square) ranks the saved corrections by distance plus size, so
+    the search prefers small ones (for demonstrations: values that do not matter stay near 0).
+    ``demos``: a file to write the best episode to as a demonstration, when it is saved."""
     from pdp.eval.runner import ExpertActor
     from pdp.expert.train import build_tables
     from pdp.expert.vecenv import VecTrackingEnv
@@ -81,24 +93,46 @@ def search(path: str, *, start_s: float, clip: str | None = None, seconds: float
     rng = np.random.default_rng(seed)
     mean = np.zeros((knots, 28))
     std = np.full((knots, 28), sigma)
-    best_knots, best = mean.copy(), np.inf
+    best_knots, best, best_cost = mean.copy(), np.inf, np.inf
     history = []
     for it in range(iterations):
         draw = mean + std * rng.normal(size=(population, knots, 28))
         draw[0] = mean if it == 0 else best_knots  # the best so far stays in: the best never gets worse
         worst = episode_distances(actor, venv, start, smooth(draw, horizon), after)
-        order = np.argsort(worst)
-        if worst[order[0]] <= best:
-            best, best_knots = float(worst[order[0]]), draw[order[0]].copy()
+        # saved episodes first (with size_cost 0 the distance alone ranks them so), then the distance plus size
+        cost = worst + size_cost * np.sqrt(np.mean(draw**2, axis=(1, 2))) + 1e3 * (worst >= SUCCESS_M)
+        order = np.argsort(cost)
+        if cost[order[0]] <= best_cost:
+            best, best_cost, best_knots = float(worst[order[0]]), float(cost[order[0]]), draw[order[0]].copy()
         mean, std = draw[order[:elites]].mean(0), np.maximum(draw[order[:elites]].std(0), 0.05)
         if it == 0:
             uncorrected = float(worst[0])
-        history.append({"best_m": best, "saved": int(np.sum(worst < SUCCESS_M))})
-        log(f"iteration {it + 1}: closest episode {best:.2f} m, {history[-1]['saved']} of {population} saved")
+        size = float(np.sqrt(np.mean(best_knots**2)))
+        history.append({"best_m": best, "size": size, "saved": int(np.sum(worst < SUCCESS_M))})
+        log(f"iteration {it + 1}: best episode {best:.2f} m (correction {size:.2f} rms), "
+            f"{history[-1]['saved']} of {population} saved")
+    result = {"clip": clip, "start_s": start * table.dt, "uncorrected_m": uncorrected,
+              "best_m": best, "saved": best < SUCCESS_M, "history": history, "knots": best_knots,
+              "steps": (horizon, after), "demo_steps": 0}
+    if demos and result["saved"]:
+        result["demo_steps"] = write_demo(demos, actor, venv, start, best_knots, horizon, after, path, result)
     venv.close()
-    return {"clip": clip, "start_s": start * table.dt, "uncorrected_m": uncorrected,
-            "best_m": best, "saved": best < SUCCESS_M, "history": history, "knots": best_knots,
-            "steps": (horizon, after)}
+    return result
+
+
+def write_demo(out: str, actor, venv, start: int, knots: np.ndarray, horizon: int, after: int, path: str,
+               result: dict) -> int:
+    """Replay the correction ``knots`` and write its corrected steps as a demonstration file;
+    returns their number."""
+    from pdp.expert.demos import save_demos
+
+    rows: list = []
+    corrections = np.repeat(smooth(knots[None], horizon), venv.n, axis=0)
+    distance = episode_distances(actor, venv, start, corrections, after, record=rows)[0]
+    obs, actions = (np.stack(x) for x in zip(*rows))
+    save_demos(out, obs, actions, {"expert": str(path), "clip": result["clip"], "start_s": result["start_s"],
+                                   "distance_m": float(distance), "after_steps": after})
+    return len(rows)
 
 
 def main() -> None:
@@ -110,12 +144,18 @@ def main() -> None:
     p.add_argument("--iterations", type=int, default=12)
     p.add_argument("--population", type=int, default=64)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--size-cost", type=float, default=0.0, metavar="M",
+                   help="rank corrections by distance + M x their root mean square (prefer small ones)")
+    p.add_argument("--demos", default=None, metavar="FILE",
+                   help="write the best corrected episode here as a demonstration, if it saves the start")
     a = p.parse_args()
     r = search(a.expert, start_s=a.start, clip=a.clip, seconds=a.seconds, iterations=a.iterations,
-               population=a.population, seed=a.seed)
+               population=a.population, seed=a.seed, size_cost=a.size_cost, demos=a.demos)
     verdict = "a correction saves it" if r["saved"] else "no correction found saves it"
     print(f"{r['clip']} from {r['start_s']:.2f} s: the expert alone gets {r['uncorrected_m']:.2f} m from the "
           f"reference, the best correction {r['best_m']:.2f} m: {verdict}")
+    if r["demo_steps"]:
+        print(f"{a.demos}: {r['demo_steps']} demonstrated steps")
 
 
 if __name__ == "__main__":

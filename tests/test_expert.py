@@ -561,3 +561,54 @@ def test_an_expert_driven_outside_training_keeps_none_of_its_training_starts():
     # The shipped dance_b expert trained with blended starts: its evaluation records no visited states.
     actor = ExpertActor(Path(__file__).resolve().parents[1] / "checkpoints" / "experts" / "dance_b.pt")
     assert actor.task.blend_starts == 0 and actor.task.focus_fraction == 0
+
+
+# ----------------------------------------------------------------------------- demonstrations
+def test_demonstrated_actions_are_cloned_beside_ppo():
+    assert ppo.demo_loss(torch.ones(3, 2), torch.ones(3, 2)).item() == 0.0
+    assert ppo.demo_loss(torch.zeros(2, 2), torch.tensor([[1.0, 2.0], [0.0, 0.0]])).item() == pytest.approx(2.5)
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(0)
+    model = ppo.ActorCritic(5, 2)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    obs = torch.randn(64, 5, generator=g)
+    with torch.no_grad():
+        actions = model.act(obs)
+        logp = model.distribution(actions).log_prob(actions).sum(-1)
+    batch = {"obs": obs, "actions": actions, "logp": logp, "adv": torch.zeros(64), "returns": torch.zeros(64)}
+    demos = {"obs": torch.randn(4, 5, generator=g), "actions": torch.full((4, 2), 0.5)}
+    cfg = ppo.PPOConfig(epochs=20, minibatch=64, demo_coef=1.0)
+    before = ppo.demo_loss(model.act(demos["obs"]), demos["actions"]).item()
+    stats = ppo.update(model, opt, batch, cfg, g, demos)  # no advantage: only the cloning term moves the actor
+    after = ppo.demo_loss(model.act(demos["obs"]), demos["actions"]).item()
+    assert after < 0.5 * before and before > stats["demo_loss"] > after
+    assert "demo_loss" not in ppo.update(model, opt, batch, cfg, g)
+    with pytest.raises(ValueError, match="go together"):
+        ExpertConfig(**{**SMALL, "demos": ("a.pt",)})
+    with pytest.raises(ValueError, match="go together"):
+        ExpertConfig(**{**SMALL, "ppo": ppo.PPOConfig(demo_coef=1.0)})
+
+
+def test_a_run_with_demonstrations_keeps_them_and_resumes_exactly_without_the_files(tmp_path):
+    from pdp.expert.demos import save_demos
+
+    probe = Trainer(ExpertConfig(**SMALL), tmp_path / "probe")
+    obs = probe.venv.observe()
+    probe.venv.close()
+    demo = save_demos(tmp_path / "demo.pt", obs, np.full((len(obs), 28), 0.3), {"clip": "kick"})
+    cfg = ExpertConfig(**{**SMALL, "demos": (str(demo),), "ppo": ppo.PPOConfig(demo_coef=1.0)})
+    straight = Trainer(cfg, tmp_path / "a")
+    first = ppo.demo_loss(straight.model.act(straight.demos["obs"]), straight.demos["actions"]).item()
+    row = straight.run(progress=False)
+    assert np.isfinite(row["demo_loss"]) and row["demo_loss"] < first
+    interrupted = Trainer(cfg, tmp_path / "b")
+    interrupted.iterate()
+    interrupted.save()
+    interrupted.venv.close()
+    demo.unlink()  # a resumed run reads its demonstrations from its own checkpoint
+    resumed = Trainer(cfg, tmp_path / "b", resume=True)
+    resumed.run(progress=False)
+    assert torch.equal(_params(resumed.model), _params(straight.model))
+    short = save_demos(tmp_path / "short.pt", obs[:, :10], np.zeros((len(obs), 28)), {})
+    with pytest.raises(CheckpointError, match="short.pt: demonstrations of 10 observation"):
+        Trainer(ExpertConfig(**{**cfg.__dict__, "demos": (str(short),)}), tmp_path / "c")

@@ -53,7 +53,7 @@ def test_ship_expert_writes_a_card_and_never_replaces_a_better_shipped_expert(tm
     assert replaced.returncode == 0 and json.loads((dest / "kick.json").read_text())["clean"]["success_rate"] <= 1.0
 
 
-def test_the_card_names_the_focus_its_lead_and_the_blended_starts():
+def test_the_card_names_the_focus_its_lead_the_blended_starts_and_the_demonstrations():
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("ship_expert", ROOT / "scripts" / "ship_expert.py")
@@ -65,3 +65,7 @@ def test_the_card_names_the_focus_its_lead_and_the_blended_starts():
     assert ship.focus_text({"focus_fraction": 0.5, "focus_lead_s": 0.0, "focus_on": "start", "blend_starts": 0.8}) == (
         "; 50 % of the training episodes started at the starts of recent failed episodes, 80 % of those between "
         "the reference's state and one the expert reached there")
+    assert ship.demo_text({"demos": [], "ppo": {"demo_coef": 0.0}}) == ""
+    assert ship.demo_text({"demos": ["runs/demos/jump_0.80.pt", "runs/demos/jump_1.30.pt"], "ppo": {"demo_coef": 1.0}}) == (
+        "; behaviour cloning (weight 1) of 2 corrected episodes from starts it failed (jump_0.80, jump_1.30; "
+        "scripts/start_feasibility.py --demos)")

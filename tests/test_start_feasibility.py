@@ -19,10 +19,10 @@ def test_smooth_corrections_pass_through_their_knots():
     assert np.allclose(path[:, 4], knots[:, 2]) and np.allclose(path[:, 1], knots[:, :2].mean(1))
 
 
-def test_the_search_never_loses_its_best_correction_and_starts_from_the_expert_alone():
+def test_the_search_never_loses_its_best_correction_and_starts_from_the_expert_alone(tmp_path):
     lines = []
     r = feasibility.search(str(KICK), start_s=0.5, seconds=0.2, after_s=0.1, population=6, iterations=3, elites=2,
-                           knots=3, sigma=2.0, log=lines.append)
+                           knots=3, sigma=2.0, demos=str(tmp_path / "demo.pt"), log=lines.append)
     best = [h["best_m"] for h in r["history"]]
     assert len(best) == 3 == len(lines) and best == sorted(best, reverse=True)  # never worse
     assert r["best_m"] == best[-1] <= r["uncorrected_m"] and r["clip"] == "kick"
@@ -40,6 +40,23 @@ def test_the_search_never_loses_its_best_correction_and_starts_from_the_expert_a
     horizon, after = r["steps"]  # the best correction, replayed, is as close as the search says
     replay = feasibility.episode_distances(actor, venv, 15, feasibility.smooth(r["knots"][None], horizon), after)
     assert (horizon, after) == (6, 3) and replay[0] == pytest.approx(r["best_m"])
+    # The saved start's demonstration: the observations of that episode and the corrected actions there.
+    from pdp.expert.demos import load_demos
+
+    assert r["saved"] and r["demo_steps"] == horizon
+    demo = load_demos([str(tmp_path / "demo.pt")], venv.obs_size, 28)
+    venv.reset(np.ones(1, dtype=bool), clip=np.zeros(1, dtype=int), start=np.full(1, 15))
+    first = actor.act(venv) + feasibility.smooth(r["knots"][None], horizon)[0, 0]
+    assert len(demo["obs"]) == horizon and np.allclose(demo["obs"][0].numpy(), venv.observe()[0], atol=1e-5)
+    assert np.allclose(demo["actions"][0].numpy(), first, atol=1e-5)
+
+
+def test_a_size_cost_prefers_the_smaller_of_the_saving_corrections():
+    plain = feasibility.search(str(KICK), start_s=0.5, seconds=0.2, after_s=0.1, population=8, iterations=3,
+                               elites=2, knots=3, sigma=0.5, log=lambda _: None)
+    small = feasibility.search(str(KICK), start_s=0.5, seconds=0.2, after_s=0.1, population=8, iterations=3,
+                               elites=2, knots=3, sigma=0.5, size_cost=10.0, log=lambda _: None)
+    assert small["saved"] and small["history"][-1]["size"] < plain["history"][-1]["size"]
 
 
 def test_a_start_outside_the_clip_is_one_clear_error():

@@ -116,6 +116,12 @@ def entropy(dist: torch.distributions.Normal) -> torch.Tensor:
     return dist.entropy().sum(-1).mean()
 
 
+def demo_loss(mean: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """Behaviour cloning of demonstrated actions: the squared distance of the actor's mean to
+    them, summed over the action's values, averaged over the demonstrations."""
+    return ((mean - actions) ** 2).sum(-1).mean()
+
+
 @dataclasses.dataclass(frozen=True)
 class PPOConfig:
     epochs: int = 5
@@ -131,13 +137,18 @@ class PPOConfig:
     desired_kl: float = 0.01
     """0 disables the adaptation."""
     lr_range: tuple[float, float] = (1e-5, 1e-3)
+    demo_coef: float = 0.0
+    """Weight of the behaviour-cloning term on demonstrations (``demo_loss``); 0 without them."""
 
 
 def update(model: ActorCritic, optimizer: torch.optim.Optimizer, batch: dict[str, torch.Tensor],
-           cfg: PPOConfig, generator: torch.Generator) -> dict[str, float]:
-    """PPO epochs over one rollout batch (flat tensors: obs, actions, logp, adv, returns)."""
+           cfg: PPOConfig, generator: torch.Generator, demos: dict[str, torch.Tensor] | None = None) -> dict[str, float]:
+    """PPO epochs over one rollout batch (flat tensors: obs, actions, logp, adv, returns). With
+    ``demos`` (obs, actions) every minibatch's loss adds ``cfg.demo_coef`` x their ``demo_loss``."""
     n = len(batch["obs"])
     stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clip_frac": 0.0}
+    if demos is not None:
+        stats["demo_loss"] = 0.0
     steps = 0
     for _ in range(cfg.epochs):
         perm = torch.randperm(n, generator=generator)
@@ -151,6 +162,10 @@ def update(model: ActorCritic, optimizer: torch.optim.Optimizer, batch: dict[str
             vl = value_loss(values, batch["returns"][idx])
             ent = entropy(dist)
             loss = pl + cfg.value_coef * vl - cfg.entropy_coef * ent
+            if demos is not None:
+                dl = demo_loss(model.act(demos["obs"]), demos["actions"])
+                loss = loss + cfg.demo_coef * dl
+                stats["demo_loss"] += dl.item()
             optimizer.zero_grad()
             loss.backward()
             nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)

@@ -18,6 +18,7 @@ from pdp.character import NUM_JOINTS
 from pdp.runs import StopFlag, append_row, describe_differences, setting_differences
 from pdp.expert import ppo
 from pdp.expert.checkpoint import expert_payload, load_checkpoint, save_atomic
+from pdp.expert.demos import load_demos
 from pdp.expert.reference import ReferenceTable
 from pdp.expert.task import RewardWeights
 from pdp.expert.vecenv import PushConfig, TaskConfig, VecTrackingEnv
@@ -44,6 +45,9 @@ class ExpertConfig:
     trains under at least the noise that data collection adds, so it stays up under it."""
     ppo: ppo.PPOConfig = ppo.PPOConfig()
     task: TaskConfig = TaskConfig()
+    demos: tuple[str, ...] = ()
+    """Demonstration files (``pdp.expert.demos``) cloned with weight ``ppo.demo_coef``; a run
+    keeps them in its checkpoint, so a resume does not read the files again."""
     threads: int = 2
     seed: int = 0
     checkpoint_every_s: float = 180.0
@@ -56,6 +60,9 @@ class ExpertConfig:
                 raise ValueError(f"{field} must be >= 1, got {getattr(self, field)}")
         if not self.min_std > 0:
             raise ValueError(f"min_std must be positive, got {self.min_std}")
+        if bool(self.demos) != (self.ppo.demo_coef > 0) or self.ppo.demo_coef < 0:
+            raise ValueError(f"demos ({len(self.demos)} files) and ppo.demo_coef ({self.ppo.demo_coef}) go together: "
+                             "a positive weight with at least one file, or neither")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -71,6 +78,7 @@ class ExpertConfig:
         t["entry_clips"] = tuple(t.get("entry_clips", ()))
         d["task"] = TaskConfig(**t)
         d["clips"], d["hidden"] = tuple(d["clips"]), tuple(d["hidden"])
+        d["demos"] = tuple(d.get("demos", ()))
         return cls(**d)
 
 
@@ -173,7 +181,11 @@ class Trainer:
         self.episode_length = np.zeros(cfg.num_envs, dtype=int)
         self.finished: list[tuple[float, int]] = []
         self.obs = self.venv.observe()
-        if resume and (self.out / "checkpoint.pt").exists():
+        self.demos = None
+        resuming = resume and (self.out / "checkpoint.pt").exists()
+        if cfg.demos and not resuming:
+            self.demos = load_demos(cfg.demos, self.venv.obs_size, NUM_JOINTS)
+        if resuming:
             self._load(self.out / "checkpoint.pt")
         elif init is not None:
             warm_start(self.model, init)
@@ -193,6 +205,7 @@ class Trainer:
             "iteration": self.iteration, "samples": self.samples, "wall": self.wall,
             "episode_return": torch.from_numpy(self.episode_return),
             "episode_length": torch.from_numpy(self.episode_length),
+            **({"demos": self.demos} if self.demos is not None else {}),
         }
 
     def _load(self, path: Path) -> None:
@@ -210,6 +223,8 @@ class Trainer:
         self.iteration, self.samples, self.wall = ck["iteration"], ck["samples"], ck["wall"]
         self.episode_return = ck["episode_return"].numpy().copy()
         self.episode_length = ck["episode_length"].numpy().copy()
+        if self.cfg.demos:
+            self.demos = ck["demos"]
 
     def save(self) -> None:
         save_atomic(self.state(), self.out / "checkpoint.pt")
@@ -262,7 +277,7 @@ class Trainer:
         batch = {"obs": flat(roll["obs"]), "actions": flat(roll["actions"]), "logp": flat(roll["logp"]),
                  "adv": flat(adv), "returns": flat(ret)}
         torch.set_num_threads(self.cfg.threads)  # the update has the cores to itself
-        stats = ppo.update(self.model, self.optimizer, batch, self.cfg.ppo, self.generator)
+        stats = ppo.update(self.model, self.optimizer, batch, self.cfg.ppo, self.generator, self.demos)
         stats["lr"] = ppo.adapt_learning_rate(self.optimizer, stats["approx_kl"], self.cfg.ppo)
         self.iteration += 1
         self.samples += self.cfg.num_envs * self.cfg.steps_per_iter
