@@ -66,6 +66,7 @@ def test_the_card_names_the_focus_its_lead_the_blended_starts_and_the_demonstrat
         "; 50 % of the training episodes started at the starts of recent failed episodes, 80 % of those between "
         "the reference's state and one the expert reached there")
     assert ship.demo_text({"demos": [], "ppo": {"demo_coef": 0.0}}) == ""
-    assert ship.demo_text({"demos": ["runs/demos/jump_0.80.pt", "runs/demos/jump_1.30.pt"], "ppo": {"demo_coef": 1.0}}) == (
+    demos = {"demos": ["runs/demos/jump_0.80.pt", "runs/demos/jump_1.30.pt"], "ppo": {"demo_coef": 1.0}}
+    assert ship.demo_text(demos) == (
         "; behaviour cloning (weight 1) of 2 corrected episodes from starts it failed (jump_0.80, jump_1.30; "
         "scripts/start_feasibility.py --demos)")

@@ -142,7 +142,8 @@ class PPOConfig:
 
 
 def update(model: ActorCritic, optimizer: torch.optim.Optimizer, batch: dict[str, torch.Tensor],
-           cfg: PPOConfig, generator: torch.Generator, demos: dict[str, torch.Tensor] | None = None) -> dict[str, float]:
+           cfg: PPOConfig, generator: torch.Generator,
+           demos: dict[str, torch.Tensor] | None = None) -> dict[str, float]:
     """PPO epochs over one rollout batch (flat tensors: obs, actions, logp, adv, returns). With
     ``demos`` (obs, actions) every minibatch's loss adds ``cfg.demo_coef`` x their ``demo_loss``."""
     n = len(batch["obs"])
