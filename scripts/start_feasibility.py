@@ -14,7 +14,9 @@ evaluation's 0.5 m for the searched stretch and for a while after it, the expert
 
 With ``--demos FILE`` a saved start's best corrected episode is written as a demonstration
 (its observations and corrected actions over the searched stretch), for
-``pdp train-expert --demos FILE ...`` to clone beside PPO.
+``pdp train-expert --demos FILE ...`` to clone beside PPO; ``--demo-noise S`` adds its replays
+under action noise S that still save the start (the clean corrected actions at the states the
+noise led to).
 """
 
 from __future__ import annotations
@@ -29,10 +31,11 @@ SUCCESS_M = 0.5  # the evaluation's criterion: mean body distance to the referen
 
 
 def episode_distances(actor, venv, start: int, corrections: np.ndarray, after: int,
-                      record: list | None = None) -> np.ndarray:
+                      record: list | None = None, noise: np.ndarray | None = None) -> np.ndarray:
     """The largest mean body distance to the reference of each env's episode from ``start``,
     acting ``actor`` plus ``corrections`` (N, H, 28) for H steps, then ``after`` steps alone.
-    ``record`` gets env 0's (observation, corrected action) of each corrected step."""
+    ``noise`` (N, H, 28) is added to the corrected actions the envs take; ``record`` gets each
+    corrected step's observations and corrected actions without that noise, (N, D) and (N, 28)."""
     from pdp.expert import task
 
     n, horizon = corrections.shape[:2]
@@ -45,7 +48,9 @@ def episode_distances(actor, venv, start: int, corrections: np.ndarray, after: i
         if step < horizon:
             action = action + corrections[:, step]
             if record is not None:
-                record.append((obs[0].copy(), action[0].copy()))
+                record.append((obs.copy(), action.copy()))
+            if noise is not None:
+                action = action + noise[:, step]
         r = venv.step(action)
         worst = np.maximum(worst, task.body_distance(r.body_pos, r.ref_body_pos)[0])
     return worst
@@ -63,13 +68,15 @@ def smooth(knots: np.ndarray, horizon: int) -> np.ndarray:
 
 def search(path: str, *, start_s: float, clip: str | None = None, seconds: float = 0.8, after_s: float = 0.7,
            population: int = 64, iterations: int = 12, elites: int = 8, knots: int = 6, sigma: float = 0.6,
-           seed: int = 0, size_cost: float = 0.0, demos: str | None = None, log=print) -> dict:
+           seed: int = 0, size_cost: float = 0.0, demos: str | None = None, demo_noise: float = 0.0,
+           log=print) -> dict:
     """Cross-entropy search over smooth corrections from the start at ``start_s`` seconds (the
     nearest control frame); returns the distances per iteration and the best correction found
     (its knots, and the steps it acts and the expert then acts alone). ``size_cost`` (m per
     unit of the correction's root mean square) ranks the saved corrections by distance plus size, so
     the search prefers small ones (for demonstrations: values that do not matter stay near 0).
-    ``demos``: a file to write the best episode to as a demonstration, when it is saved."""
+    ``demos``: a file to write the best episode to as a demonstration, when it is saved, with
+    its replays under ``demo_noise`` (``write_demo``)."""
     from pdp.eval.runner import ExpertActor
     from pdp.expert.train import build_tables
     from pdp.expert.vecenv import VecTrackingEnv
@@ -115,24 +122,32 @@ def search(path: str, *, start_s: float, clip: str | None = None, seconds: float
               "best_m": best, "saved": best < SUCCESS_M, "history": history, "knots": best_knots,
               "steps": (horizon, after), "demo_steps": 0}
     if demos and result["saved"]:
-        result["demo_steps"] = write_demo(demos, actor, venv, start, best_knots, horizon, after, path, result)
+        result["demo_steps"] = write_demo(demos, actor, venv, start, best_knots, horizon, after, path, result,
+                                          noise=demo_noise, seed=seed)
     venv.close()
     return result
 
 
 def write_demo(out: str, actor, venv, start: int, knots: np.ndarray, horizon: int, after: int, path: str,
-               result: dict) -> int:
+               result: dict, noise: float = 0.0, seed: int = 0) -> int:
     """Replay the correction ``knots`` and write its corrected steps as a demonstration file;
-    returns their number."""
+    returns their number. With ``noise`` the other envs replay it with that action noise added,
+    and the episodes of theirs that are still saved join the demonstration: the corrected
+    actions without the noise at the states the noise led to, the way collection records an
+    expert's clean actions at noisy states, so the clone also learns to get back to the path."""
     from pdp.expert.demos import save_demos
 
     rows: list = []
     corrections = np.repeat(smooth(knots[None], horizon), venv.n, axis=0)
-    distance = episode_distances(actor, venv, start, corrections, after, record=rows)[0]
-    obs, actions = (np.stack(x) for x in zip(*rows))
+    jitter = noise * np.random.default_rng(seed).normal(size=corrections.shape)
+    jitter[0] = 0.0  # env 0: the correction itself
+    worst = episode_distances(actor, venv, start, corrections, after, record=rows, noise=jitter)
+    keep = np.flatnonzero(worst < SUCCESS_M) if noise > 0 else np.array([0])
+    obs, actions = (np.stack(x)[:, keep].reshape(-1, x[0].shape[-1]) for x in zip(*rows))
     save_demos(out, obs, actions, {"expert": str(path), "clip": result["clip"], "start_s": result["start_s"],
-                                   "distance_m": float(distance), "after_steps": after})
-    return len(rows)
+                                   "distance_m": float(worst[0]), "after_steps": after, "noise": noise,
+                                   "episodes": len(keep), "tried": venv.n if noise > 0 else 1})
+    return len(obs)
 
 
 def main() -> None:
@@ -148,9 +163,13 @@ def main() -> None:
                    help="rank corrections by distance + M x their root mean square (prefer small ones)")
     p.add_argument("--demos", default=None, metavar="FILE",
                    help="write the best corrected episode here as a demonstration, if it saves the start")
+    p.add_argument("--demo-noise", type=float, default=0.0, metavar="S",
+                   help="also replay the correction with action noise S in the other candidates' envs and "
+                        "add their corrected actions at the states they reached, where they still save the start")
     a = p.parse_args()
     r = search(a.expert, start_s=a.start, clip=a.clip, seconds=a.seconds, iterations=a.iterations,
-               population=a.population, seed=a.seed, size_cost=a.size_cost, demos=a.demos)
+               population=a.population, seed=a.seed, size_cost=a.size_cost, demos=a.demos,
+               demo_noise=a.demo_noise)
     verdict = "a correction saves it" if r["saved"] else "no correction found saves it"
     print(f"{r['clip']} from {r['start_s']:.2f} s: the expert alone gets {r['uncorrected_m']:.2f} m from the "
           f"reference, the best correction {r['best_m']:.2f} m: {verdict}")

@@ -582,6 +582,9 @@ def test_demonstrated_actions_are_cloned_beside_ppo():
     stats = ppo.update(model, opt, batch, cfg, g, demos)  # no advantage: only the cloning term moves the actor
     after = ppo.demo_loss(model.act(demos["obs"]), demos["actions"]).item()
     assert after < 0.5 * before and before > stats["demo_loss"] > after
+    drawn = ppo.PPOConfig(epochs=20, minibatch=64, demo_coef=1.0, demo_batch=2)  # 2 of the 4 per minibatch
+    ppo.update(model, opt, batch, drawn, g, {"obs": demos["obs"], "actions": -demos["actions"]})
+    assert ppo.demo_loss(model.act(demos["obs"]), -demos["actions"]).item() < 0.5 * before
     assert "demo_loss" not in ppo.update(model, opt, batch, cfg, g)
     with pytest.raises(ValueError, match="go together"):
         ExpertConfig(**{**SMALL, "demos": ("a.pt",)})

@@ -64,3 +64,21 @@ def test_a_start_outside_the_clip_is_one_clear_error():
         feasibility.search(str(KICK), start_s=99.0, iterations=1, population=2)
     with pytest.raises(SystemExit, match="not 'walk'"):
         feasibility.search(str(KICK), start_s=0.5, clip="walk", iterations=1, population=2)
+
+
+def test_noisy_replays_add_the_corrected_actions_at_the_states_the_noise_led_to(tmp_path):
+    import torch
+
+    from pdp.eval.runner import ExpertActor
+    from pdp.expert.demos import load_demos
+
+    r = feasibility.search(str(KICK), start_s=0.5, seconds=0.2, after_s=0.1, population=6, iterations=2, elites=2,
+                           knots=3, sigma=0.3, demos=str(tmp_path / "demo.pt"), demo_noise=0.2, log=lambda _: None)
+    saved = torch.load(tmp_path / "demo.pt", weights_only=True)["meta"]["episodes"]
+    assert r["saved"] and 1 < saved <= 6 and r["demo_steps"] == 6 * saved
+    actor = ExpertActor(KICK)
+    demo = load_demos([str(tmp_path / "demo.pt")], actor.model.obs_norm.mean.shape[0], 28)
+    step = np.arange(len(demo["obs"])) // saved  # rows go step by step, the saved episodes within a step
+    label = actor.model.act(demo["obs"]).detach().numpy() + feasibility.smooth(r["knots"][None], 6)[0, step]
+    assert np.allclose(demo["actions"].numpy(), label, atol=1e-4)  # the clean corrected action at each state
+    assert len(np.unique(demo["obs"][saved:2 * saved].numpy().round(5), axis=0)) == saved  # the noise moved them

@@ -139,6 +139,8 @@ class PPOConfig:
     lr_range: tuple[float, float] = (1e-5, 1e-3)
     demo_coef: float = 0.0
     """Weight of the behaviour-cloning term on demonstrations (``demo_loss``); 0 without them."""
+    demo_batch: int = 512
+    """Demonstrations drawn for each minibatch's term (all of them when there are fewer)."""
 
 
 def update(model: ActorCritic, optimizer: torch.optim.Optimizer, batch: dict[str, torch.Tensor],
@@ -164,7 +166,9 @@ def update(model: ActorCritic, optimizer: torch.optim.Optimizer, batch: dict[str
             ent = entropy(dist)
             loss = pl + cfg.value_coef * vl - cfg.entropy_coef * ent
             if demos is not None:
-                dl = demo_loss(model.act(demos["obs"]), demos["actions"])
+                pick = (torch.randperm(len(demos["obs"]), generator=generator)[: cfg.demo_batch]
+                        if len(demos["obs"]) > cfg.demo_batch else slice(None))
+                dl = demo_loss(model.act(demos["obs"][pick]), demos["actions"][pick])
                 loss = loss + cfg.demo_coef * dl
                 stats["demo_loss"] += dl.item()
             optimizer.zero_grad()
