@@ -31,6 +31,18 @@ def test_failures_are_placed_at_their_clip_time_wrapping_a_cyclic_clip():
                     Trajectory(ref, ref, None, clip="spin", start_s=1.0)]  # tracked to the end
     r = score(trajectories)
     assert r["success_rate"] == pytest.approx(1 / 3)
+    assert r["survival_rate"] == 1.0  # the pelvis low where the reference's is as low: no fall
+    standing = ref.copy()
+    standing[:, 0, 2] = 0.9
+    fallen = standing.copy()
+    fallen[30:, 0, 2] = 0.2
+    getup = standing.copy()  # a getup: the reference itself lies for the first 40 frames
+    getup[:40, 0, 2] = 0.1
+    stays_down = standing.copy()
+    stays_down[:, 0, 2] = 0.1
+    assert score([Trajectory(fallen, standing, None), Trajectory(standing, standing, None)])["survival_rate"] == 0.5
+    assert score([Trajectory(getup, getup, None)])["survival_rate"] == 1.0
+    assert score([Trajectory(stays_down, getup, None)])["survival_rate"] == 0.0  # down once the reference stood
     assert r["failure_clip_times_s"] == {"spin": [pytest.approx(0.3)], "kick": [pytest.approx(1.2)]}
     assert r["failure_start_times_s"] == {"spin": [4.0], "kick": [0.5]}
     assert r["failure_elapsed_s"] == {"spin": [pytest.approx(0.7)], "kick": [pytest.approx(0.7)]}

@@ -335,7 +335,9 @@ def score(trajectories: list[Trajectory], dt: float = 1.0 / 30.0) -> dict:
     out = metrics.summarize_tracking(results)
     survived = []
     for t in trajectories:
-        low = np.flatnonzero(t.body_pos[:, 0, 2] < FALL_HEIGHT)
+        # A fall: the pelvis below the fall height where the reference's is not (a getup's
+        # reference lies on the floor at first, and so may the character).
+        low = np.flatnonzero((t.body_pos[:, 0, 2] < FALL_HEIGHT) & (t.ref_body_pos[:, 0, 2] >= FALL_HEIGHT))
         fall = float(low[0] * dt) if len(low) else None
         survived.append(metrics.push_success(fall, (t.push_step or 0) * dt) if t.push_step is not None
                         else fall is None)
