@@ -219,10 +219,13 @@ class PhysicsSim:
         frame = int(v.start[0] + v.step_count[0])
         clip = self.library.get(self.clip)
         force = self.push_force()
+        ref_body_pos = v._ref("body_pos")[0].copy()
+        # Down where the reference is up: a getup's reference lies on the floor at first.
+        fallen = e.fallen and ref_body_pos[0, 2] >= e.config.fall_height
         return Pose(float(v.step_count[0] * self.dt), _clip_time(table, frame, clip.duration, clip.loop, self.dt),
                     d.qpos.copy(), d.qvel.copy(), d.xpos[e.ids.bodies].copy(), d.xquat[e.ids.bodies].copy(),
-                    v._ref("qpos")[0].copy(), v._ref("body_pos")[0].copy(), v._ref("body_quat")[0].copy(),
-                    [(c.foot, c.pos) for c in e.contacts()], force, bool(e.fallen))
+                    v._ref("qpos")[0].copy(), ref_body_pos, v._ref("body_quat")[0].copy(),
+                    [(c.foot, c.pos) for c in e.contacts()], force, bool(fallen))
 
     def close(self) -> None:
         self.venv.close()

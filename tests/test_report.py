@@ -43,6 +43,16 @@ def test_failures_are_placed_at_their_clip_time_wrapping_a_cyclic_clip():
     assert score([Trajectory(fallen, standing, None), Trajectory(standing, standing, None)])["survival_rate"] == 0.5
     assert score([Trajectory(getup, getup, None)])["survival_rate"] == 1.0
     assert score([Trajectory(stays_down, getup, None)])["survival_rate"] == 0.0  # down once the reference stood
+    late = getup.copy()
+    late[:44, 0, 2] = 0.1  # rising 4 frames behind the reference: no fall
+    assert score([Trajectory(late, getup, None)])["survival_rate"] == 1.0
+    from pdp.eval.runner import fall_time
+
+    assert fall_time(fallen[:, 0, 2], standing[:, 0, 2], 1 / 30) == pytest.approx(1.0)  # from frame 30 on
+    assert fall_time(late[:, 0, 2], getup[:, 0, 2], 1 / 30) is None
+    end = standing[:, 0, 2].copy()
+    end[-3:] = 0.2  # down in the last frames: a fall, however short the rest of the episode
+    assert fall_time(end, standing[:, 0, 2], 1 / 30) == pytest.approx(57 / 30)
     assert r["failure_clip_times_s"] == {"spin": [pytest.approx(0.3)], "kick": [pytest.approx(1.2)]}
     assert r["failure_start_times_s"] == {"spin": [4.0], "kick": [0.5]}
     assert r["failure_elapsed_s"] == {"spin": [pytest.approx(0.7)], "kick": [pytest.approx(0.7)]}

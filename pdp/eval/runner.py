@@ -24,6 +24,22 @@ from pdp.sim.env import GRAVITY
 
 PUSH_DURATION = 0.3
 FALL_HEIGHT = 0.5
+FALL_MIN_S = 0.5
+"""A fall: the pelvis below FALL_HEIGHT, where the reference's is above it, for this long (a
+getup's reference lies on the floor at first, and the character rises a few frames behind it)."""
+
+
+def fall_time(pelvis_z: np.ndarray, ref_pelvis_z: np.ndarray, dt: float) -> float | None:
+    """When the character fell (the start of the first FALL_MIN_S-long stretch of frames down
+    where the reference is up, or one that lasts to the episode's end), or None."""
+    down = (pelvis_z < FALL_HEIGHT) & (ref_pelvis_z >= FALL_HEIGHT)
+    need = max(1, round(FALL_MIN_S / dt))
+    run = 0
+    for i, d in enumerate(down):
+        run = run + 1 if d else 0
+        if run == need or (d and i == len(down) - 1):
+            return float((i - run + 1) * dt)
+    return None
 
 
 class ExpertActor:
@@ -335,10 +351,7 @@ def score(trajectories: list[Trajectory], dt: float = 1.0 / 30.0) -> dict:
     out = metrics.summarize_tracking(results)
     survived = []
     for t in trajectories:
-        # A fall: the pelvis below the fall height where the reference's is not (a getup's
-        # reference lies on the floor at first, and so may the character).
-        low = np.flatnonzero((t.body_pos[:, 0, 2] < FALL_HEIGHT) & (t.ref_body_pos[:, 0, 2] >= FALL_HEIGHT))
-        fall = float(low[0] * dt) if len(low) else None
+        fall = fall_time(t.body_pos[:, 0, 2], t.ref_body_pos[:, 0, 2], dt)
         survived.append(metrics.push_success(fall, (t.push_step or 0) * dt) if t.push_step is not None
                         else fall is None)
     out["survival_rate"] = float(np.mean(survived))

@@ -5,8 +5,8 @@ An episode runs the clip's full length from its start time (cyclic clips: 10 s o
 with the expert's deterministic action (plus optional Gaussian action noise, and optionally
 one random horizontal pelvis push). It fails when the mean distance between the bodies and
 their reference exceeds 0.5 m at any step (the PHC criterion); it survives when the pelvis
-never drops below the fall height (0.5 m) while the reference's is above it, the criterion
-for pushes. Errors are averaged over the
+never stays below the fall height (0.5 m) for 0.5 s while the reference's is above it, the
+criterion for pushes. Errors are averaged over the
 frames of the successful episodes, as PHC reports them: root-relative MPJPE compares body
 positions relative to the pelvis, global MPJPE the world positions (mm).
 """
