@@ -220,3 +220,16 @@ def test_a_push_checkpoint_carries_its_training_landings_and_the_plot_overlays_t
         assert len(fig.data) == 5 and "trained on" in fig.data[0].name  # 2 carried + 2 feet + pelvis
     finally:
         s.stop()
+
+
+def test_a_getup_expert_lying_at_its_start_is_not_fallen():
+    from app.sim import PhysicsSim
+
+    sim = PhysicsSim(ROOT / "checkpoints" / "experts" / "getup_facedown.pt", MotionLibrary.default())
+    try:
+        assert sim.env.fallen and not sim.pose().fallen  # the pelvis is down, as its reference's is
+        for _ in range(90):  # the clip's 3 s: it gets up with its reference
+            sim.step()
+        assert not sim.env.fallen and not sim.pose().fallen
+    finally:
+        sim.close()
