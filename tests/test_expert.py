@@ -590,6 +590,8 @@ def test_demonstrated_actions_are_cloned_beside_ppo():
         ExpertConfig(**{**SMALL, "demos": ("a.pt",)})
     with pytest.raises(ValueError, match="go together"):
         ExpertConfig(**{**SMALL, "ppo": ppo.PPOConfig(demo_coef=1.0)})
+    with pytest.raises(ValueError, match="demo_batch must be >= 1"):
+        ExpertConfig(**{**SMALL, "demos": ("a.pt",), "ppo": ppo.PPOConfig(demo_coef=1.0, demo_batch=0)})
 
 
 def test_a_run_with_demonstrations_keeps_them_and_resumes_exactly_without_the_files(tmp_path):

@@ -60,6 +60,8 @@ class ExpertConfig:
                 raise ValueError(f"{field} must be >= 1, got {getattr(self, field)}")
         if not self.min_std > 0:
             raise ValueError(f"min_std must be positive, got {self.min_std}")
+        if self.ppo.demo_batch < 1:
+            raise ValueError(f"ppo.demo_batch must be >= 1, got {self.ppo.demo_batch}")
         if bool(self.demos) != (self.ppo.demo_coef > 0) or self.ppo.demo_coef < 0:
             raise ValueError(f"demos ({len(self.demos)} files) and ppo.demo_coef ({self.ppo.demo_coef}) go together: "
                              "a positive weight with at least one file, or neither")
