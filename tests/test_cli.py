@@ -42,7 +42,8 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path):
                  ["import", str(tmp_path / "missing.bvh"), "--out", str(tmp_path / "x.npz")],
                  ["train-expert", "--clips", "walk", "--out", str(tmp_path / "run"), "--blend-starts", "0.5"],
                  ["train-expert", "--clips", "walk", "--out", str(tmp_path / "run"), "--focus-failures", "1.5"],
-                 ["train-expert", "--clips", "walk", "--out", str(tmp_path / "run"), "--demos", str(tmp_path / "no.pt")],
+                 ["train-expert", "--clips", "walk", "--out", str(tmp_path / "run"),
+                  "--demos", str(tmp_path / "no.pt")],
                  ["train-expert", "--clips", "walk", "--out", str(tmp_path / "run"), "--demos", str(bad),
                   "--demo-weight", "-1"]):
         r = subprocess.run([sys.executable, "-m", "pdp.cli", *args], capture_output=True, text=True)
