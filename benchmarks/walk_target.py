@@ -56,8 +56,8 @@ def main() -> None:
             met = meets_target(clean, noise)
             rows.append((trainer.wall / 60, trainer.samples, clean, noise, met))
             print(f"| {trainer.wall / 60:.1f} | {trainer.samples:,} | {trainer.samples / trainer.wall:,.0f} | "
-                  f"{100 * clean['success_rate']:.0f} % | {clean['mpjpe_mm']:.1f} | {100 * noise['success_rate']:.0f} % | "
-                  f"{'met' if met else '-'} |", flush=True)
+                  f"{100 * clean['success_rate']:.0f} % | {clean['mpjpe_mm']:.1f} | "
+                  f"{100 * noise['success_rate']:.0f} % | {'met' if met else '-'} |", flush=True)
             if met:
                 break
     finally:
