@@ -160,7 +160,8 @@ def main() -> None:
     p.add_argument("--population", type=int, default=64)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--size-cost", type=float, default=0.0, metavar="M",
-                   help="rank corrections by distance + M x their root mean square (prefer small ones)")
+                   help="rank the corrections that save the start by distance + M x their root mean square "
+                        "(prefer small ones; for --demos)")
     p.add_argument("--demos", default=None, metavar="FILE",
                    help="write the best corrected episode here as a demonstration, if it saves the start")
     p.add_argument("--demo-noise", type=float, default=0.0, metavar="S",
