@@ -12,6 +12,7 @@ import mujoco
 import numpy as np
 
 from pdp.character import TOTAL_MASS, ModelIds, load_model
+from pdp.eval.metrics import down
 from pdp.expert.reference import ReferenceTable
 from pdp.expert.vecenv import VecTrackingEnv
 from pdp.motion.library import MotionLibrary
@@ -220,8 +221,7 @@ class PhysicsSim:
         clip = self.library.get(self.clip)
         force = self.push_force()
         ref_body_pos = v._ref("body_pos")[0].copy()
-        # Down where the reference is up: a getup's reference lies on the floor at first.
-        fallen = e.fallen and ref_body_pos[0, 2] >= e.config.fall_height
+        fallen = down(e.pelvis_height, ref_body_pos[0, 2])  # a getup's reference lies on the floor at first
         return Pose(float(v.step_count[0] * self.dt), _clip_time(table, frame, clip.duration, clip.loop, self.dt),
                     d.qpos.copy(), d.qvel.copy(), d.xpos[e.ids.bodies].copy(), d.xquat[e.ids.bodies].copy(),
                     v._ref("qpos")[0].copy(), ref_body_pos, v._ref("body_quat")[0].copy(),

@@ -13,7 +13,6 @@ the scores, and stops at the target or at ``--minutes``.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
 from pathlib import Path
 
@@ -37,8 +36,7 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--out", default="runs/bench_walk_target")
     a = p.parse_args()
-    cfg = ExpertConfig(clips=("walk",), threads=a.threads, ppo=dataclasses.replace(PPOConfig(), gamma=a.gamma),
-                       checkpoint_every_s=1e9)
+    cfg = ExpertConfig(clips=("walk",), threads=a.threads, ppo=PPOConfig(gamma=a.gamma), checkpoint_every_s=1e9)
     trainer = Trainer(cfg, a.out)
     rows = []
     print(f"walk from scratch, gamma {a.gamma}, {a.threads} thread(s), {cfg.num_envs} envs")

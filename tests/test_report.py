@@ -46,7 +46,7 @@ def test_failures_are_placed_at_their_clip_time_wrapping_a_cyclic_clip():
     late = getup.copy()
     late[:44, 0, 2] = 0.1  # rising 4 frames behind the reference: no fall
     assert score([Trajectory(late, getup, None)])["survival_rate"] == 1.0
-    from pdp.eval.runner import fall_time
+    from pdp.eval.metrics import fall_time
 
     assert fall_time(fallen[:, 0, 2], standing[:, 0, 2], 1 / 30) == pytest.approx(1.0)  # from frame 30 on
     assert fall_time(late[:, 0, 2], getup[:, 0, 2], 1 / 30) is None

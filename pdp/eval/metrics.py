@@ -21,6 +21,28 @@ import numpy as np
 
 FAIL_DISTANCE = 0.5
 RECOVERY_WINDOW_S = 6.0
+FALL_HEIGHT = 0.5
+FALL_MIN_S = 0.5
+"""A fall: the pelvis below FALL_HEIGHT, where the reference's is above it, for this long (a
+getup's reference lies on the floor at first, and the character rises a few frames behind it)."""
+
+
+def down(pelvis_z, ref_pelvis_z):
+    """The pelvis below FALL_HEIGHT where the reference's is not (arrays or floats)."""
+    return (pelvis_z < FALL_HEIGHT) & (ref_pelvis_z >= FALL_HEIGHT)
+
+
+def fall_time(pelvis_z: np.ndarray, ref_pelvis_z: np.ndarray, dt: float) -> float | None:
+    """When the character fell (the start of the first FALL_MIN_S-long stretch of frames
+    ``down``, or one that lasts to the episode's end), or None."""
+    down_now = down(pelvis_z, ref_pelvis_z)
+    need = max(1, round(FALL_MIN_S / dt))
+    run = 0
+    for i, d in enumerate(down_now):
+        run = run + 1 if d else 0
+        if run == need or (d and i == len(down_now) - 1):
+            return float((i - run + 1) * dt)
+    return None
 
 
 @dataclasses.dataclass(frozen=True)

@@ -21,7 +21,8 @@ import numpy as np
 import torch
 
 from pdp.eval.judge import Judge, motion_features
-from pdp.eval.runner import FALL_HEIGHT, load_actor
+from pdp.eval.metrics import FALL_HEIGHT
+from pdp.eval.runner import load_actor
 from pdp.expert.checkpoint import CheckpointError
 from pdp.expert.reference import ReferenceTable
 from pdp.expert.vecenv import VecTrackingEnv

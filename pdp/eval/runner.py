@@ -17,31 +17,13 @@ import torch
 
 from pdp.character import TOTAL_MASS
 from pdp.eval import metrics
+from pdp.eval.metrics import fall_time
 from pdp.expert.checkpoint import CheckpointError, checkpoint_format
 from pdp.expert.train import build_tables
 from pdp.expert.vecenv import PushConfig, TaskConfig, VecTrackingEnv, entry_start
 from pdp.sim.env import GRAVITY
 
 PUSH_DURATION = 0.3
-FALL_HEIGHT = 0.5
-FALL_MIN_S = 0.5
-"""A fall: the pelvis below FALL_HEIGHT, where the reference's is above it, for this long (a
-getup's reference lies on the floor at first, and the character rises a few frames behind it)."""
-
-
-def fall_time(pelvis_z: np.ndarray, ref_pelvis_z: np.ndarray, dt: float) -> float | None:
-    """When the character fell (the start of the first FALL_MIN_S-long stretch of frames down
-    where the reference is up, or one that lasts to the episode's end), or None."""
-    down = (pelvis_z < FALL_HEIGHT) & (ref_pelvis_z >= FALL_HEIGHT)
-    need = max(1, round(FALL_MIN_S / dt))
-    run = 0
-    for i, d in enumerate(down):
-        run = run + 1 if d else 0
-        if run == need or (d and i == len(down) - 1):
-            return float((i - run + 1) * dt)
-    return None
-
-
 class ExpertActor:
     """A PPO expert acting on its own observation; residual actions."""
 
