@@ -7,12 +7,14 @@ import queue
 import threading
 import time
 
+from pdp.character import CONTROL_DT
+
 
 class PacedPlayer:
     """Subclasses set ``period`` (s) and implement ``apply(command)`` and ``tick()``; ``tick``
     publishes its state with ``publish``."""
 
-    period: float = 1.0 / 30.0
+    period: float = CONTROL_DT
 
     def __init__(self, name: str) -> None:
         self.commands: queue.Queue[object] = queue.Queue()

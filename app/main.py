@@ -42,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     from app.recording import RecordingStore
     from app.session import SessionConfig, checkpoint_names
     from app.sessions import SessionManager
-    from pdp.expert.checkpoint import CheckpointError
+    from pdp.checkpoint import CheckpointError
     from pdp.motion.library import MotionLibrary
 
     import torch

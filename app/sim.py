@@ -11,14 +11,16 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from pdp.character import TOTAL_MASS, ModelIds, load_model
+from pdp.character import CONTROL_DT, ModelIds, load_model
+from pdp.eval.contacts import read_contacts
 from pdp.eval.metrics import down
-from pdp.expert.reference import ReferenceTable
-from pdp.expert.vecenv import VecTrackingEnv
+from pdp.eval.prompts import prompt_steps, start_clip
 from pdp.motion.library import MotionLibrary
-from pdp.sim.env import GRAVITY
+from pdp.policy.controller import load_controller as controller_of
+from pdp.sim.env import push_force as horizontal_push
+from pdp.sim.reference import ReferenceTable
+from pdp.sim.tracking import TrackingSim
 
-CONTROL_DT = 1.0 / 30.0
 SESSION_SECONDS = 600.0  # a cyclic reference runs this long, then the character starts the clip again
 
 
@@ -41,13 +43,11 @@ class Pose:
 
 
 def load_controller(path: str | Path):
-    """The controller of an expert file or a track/push policy checkpoint (the evaluator's actors,
-    with a fast sampler for policies: DDIM in 3 steps)."""
-    from pdp.eval.runner import load_actor
-
-    actor = load_actor(path, steps=3, sampler="ddim")
-    actor.reset(1, 0)
-    return actor
+    """The controller of an expert file or a policy checkpoint, with a fast sampler for policies
+    (DDIM in 3 steps)."""
+    controller = controller_of(path, steps=3, sampler="ddim")
+    controller.reset(1, 0)
+    return controller
 
 
 def _clip_time(table: ReferenceTable, frame: int, duration: float, loop: bool, dt: float) -> float:
@@ -120,47 +120,42 @@ class PhysicsSim:
         self.checkpoint = str(checkpoint)
         self.name = Path(checkpoint).stem
         self.controller = load_controller(checkpoint)
-        from pdp.eval.contacts import read_contacts
-
         self.training_contacts = read_contacts(checkpoint)  # landings after pushes it learnt from, if carried
-        self.uses_prompt = bool(getattr(self.controller, "uses_prompt", False))
+        self.uses_prompt = self.controller.uses_prompt
         self.clips = list(self.controller.clips)
         if self.uses_prompt:
-            # A text policy follows its prompt, not a reference: one cyclic clip gives the start
-            # pose (and the env's reference, an offset of the actions that cancels out).
-            from pdp.eval.prompts import start_clip
-
+            # A text policy follows its prompt, not a reference: one cyclic clip gives the start pose.
             self.clips = [start_clip(self.clips, library)]
         self.has_reference = not self.uses_prompt
         clip = clip if clip in self.clips else self.clips[0]
-        task = dataclasses.replace(self.controller.task, terminate_distance=np.inf, horizon_s=SESSION_SECONDS)
+        tracking = dataclasses.replace(self.controller.tracking, terminate_distance=np.inf, horizon_s=SESSION_SECONDS)
         self.tables = [ReferenceTable.build(library.get(c), CONTROL_DT, horizon_s=SESSION_SECONDS) for c in self.clips]
         self.library = library
         self._one_shot_steps: int | None = None  # steps left of a one-shot clip's prompt
-        self.venv = VecTrackingEnv(self.tables, 1, config=task, threads=1)
-        self.venv.observe_after_step = False  # the controller observes before its next action
-        self.env = self.venv.envs[0]
-        self.dt = self.venv.dt
+        # The controller observes the rows before its next action: no expert observation after a step.
+        self.tracker = TrackingSim(self.tables, 1, config=tracking, threads=1, observe_after_step=False)
+        self.env = self.tracker.envs[0]
+        self.dt = self.tracker.dt
         self._action = np.zeros(self.env.model.nu)
         self.reset(clip)
 
     @property
     def clip(self) -> str:
-        return self.clips[int(self.venv.clip[0])]
+        return self.clips[int(self.tracker.clip[0])]
 
     @property
     def duration(self) -> float:
         return self.library.get(self.clip).duration
 
     def reset(self, clip: str | None = None, clip_time: float = 0.0) -> None:
-        c = self.clips.index(clip) if clip in self.clips else int(self.venv.clip[0])
+        c = self.clips.index(clip) if clip in self.clips else int(self.tracker.clip[0])
         start = int(np.clip(round(clip_time / self.dt), 0, self.tables[c].num_starts - 1))
-        self.venv.reset(np.ones(1, dtype=bool), clip=np.array([c]), start=np.array([start]))
-        self.venv.next_push[:] = np.inf
+        self.tracker.reset(np.ones(1, dtype=bool), clip=np.array([c]), start=np.array([start]))
+        self.tracker.no_random_pushes()
         prompt = self.prompt
         self.controller.reset(1, 0)
         self.set_prompt(prompt)
-        self._action = self.venv._ref("qpos")[0, 7:].copy()
+        self._action = self.tracker.reference("qpos")[0, 7:].copy()
 
     def push(self, force: np.ndarray, duration: float) -> None:
         self.env.push(np.asarray(force, dtype=float), duration)
@@ -170,8 +165,6 @@ class PhysicsSim:
         for a one-shot clip (a kick) lasts the clip's length, as in the evaluation; then the
         policy's first clip's caption (walking) takes over again."""
         if self.uses_prompt:
-            from pdp.eval.prompts import prompt_steps
-
             self.controller.set_prompt(text)
             clip = self.controller.prompt_clip
             self._one_shot_steps = prompt_steps(self.library.get(clip), self.dt) if clip in self.library else None
@@ -192,12 +185,12 @@ class PhysicsSim:
     def step(self) -> dict[str, float]:
         """One control step; milliseconds per stage."""
         t0 = time.perf_counter()
-        obs = self.controller.observe(self.venv)
+        rows = self.tracker.state_rows()
         t1 = time.perf_counter()
-        action = self.controller.act(self.venv, obs)
+        targets = self.controller.act(rows)
         t2 = time.perf_counter()
-        self._action = self.venv._ref("qpos", 1)[0, 7:] + self.venv.config.action_scale * action[0]
-        result = self.venv.step(action)
+        self._action = targets[0].copy()
+        result = self.tracker.step(targets)
         if result.terminated[0] or result.truncated[0]:  # a clip that plays once ended: it started again
             prompt = self.prompt
             self.controller.reset(1, 0)
@@ -214,27 +207,26 @@ class PhysicsSim:
         return self._action
 
     def pose(self) -> Pose:
-        e, v = self.env, self.venv
+        e, v = self.env, self.tracker
         d = e.data
         table = self.tables[int(v.clip[0])]
         frame = int(v.start[0] + v.step_count[0])
         clip = self.library.get(self.clip)
         force = self.push_force()
-        ref_body_pos = v._ref("body_pos")[0].copy()
+        ref_body_pos = v.reference("body_pos")[0]
         fallen = down(e.pelvis_height, ref_body_pos[0, 2])  # a getup's reference lies on the floor at first
         return Pose(float(v.step_count[0] * self.dt), _clip_time(table, frame, clip.duration, clip.loop, self.dt),
                     d.qpos.copy(), d.qvel.copy(), d.xpos[e.ids.bodies].copy(), d.xquat[e.ids.bodies].copy(),
-                    v._ref("qpos")[0].copy(), ref_body_pos, v._ref("body_quat")[0].copy(),
+                    v.reference("qpos")[0], ref_body_pos, v.reference("body_quat")[0],
                     [(c.foot, c.pos) for c in e.contacts()], force, bool(fallen))
 
     def close(self) -> None:
-        self.venv.close()
+        self.tracker.close()
 
 
 def push_force(direction_deg: float, fraction: float) -> np.ndarray:
     """The horizontal force (N) of a push of ``fraction`` of body weight towards ``direction_deg``."""
-    a = np.radians(direction_deg)
-    return fraction * TOTAL_MASS * GRAVITY * np.array([np.cos(a), np.sin(a)])
+    return horizontal_push(np.radians(direction_deg), fraction)
 
 
 def make_sim(checkpoint: str | None, library: MotionLibrary, clip: str | None = None):

@@ -14,6 +14,7 @@ import time
 import mujoco
 import numpy as np
 
+from pdp.character import CONTROL_DT
 from pdp.motion.library import MotionLibrary
 from pdp.sim import EnvConfig, HumanoidEnv
 
@@ -47,7 +48,7 @@ def main() -> None:
     print("mean time to fall (s) under PD playback, 30 Hz control, "
           f"{STARTS} start times per clip\n{header}")
     for hz in (60, 120, 240, 480):
-        cfg = EnvConfig(physics_dt=1.0 / hz, control_dt=1.0 / 30.0)
+        cfg = EnvConfig(physics_dt=1.0 / hz, control_dt=CONTROL_DT)
         env = HumanoidEnv(cfg)
         falls, unstable = [], 0
         for name in CLIPS:

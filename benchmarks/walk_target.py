@@ -25,7 +25,7 @@ def meets_target(clean: dict, noise: dict) -> bool:
 
 
 def main() -> None:
-    from pdp.expert.evaluate import evaluate_expert
+    from pdp.eval.experts import evaluate_expert
     from pdp.expert.ppo import PPOConfig
     from pdp.expert.train import ExpertConfig, Trainer
 

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from pdp.data.dataset import DatasetError
-from pdp.expert.checkpoint import CheckpointError
+from pdp.checkpoint import CheckpointError
 from pdp.motion.clip import ClipError
 from pdp.eval.report import ReportError
 
@@ -100,7 +100,7 @@ DEFAULT_SAMPLES = 20e6
 
 def _reward_item(text: str) -> tuple[str, float]:
     """``--reward NAME=VALUE``: one field of RewardWeights (a weight or an exponential's scale)."""
-    from pdp.expert.task import RewardWeights
+    from pdp.sim.terms import RewardWeights
 
     names = [f.name for f in dataclasses.fields(RewardWeights)]
     name, sep, value = text.partition("=")
@@ -115,10 +115,11 @@ def _reward_item(text: str) -> tuple[str, float]:
 
 def _expert_config(args: argparse.Namespace, clips: tuple[str, ...]):
     """The ExpertConfig that ``pdp train-expert``'s flags describe."""
+    from pdp.expert.config import ExpertConfig
+    from pdp.expert.curriculum import CurriculumConfig
     from pdp.expert.ppo import PPOConfig
-    from pdp.expert.task import RewardWeights
-    from pdp.expert.train import ExpertConfig
-    from pdp.expert.vecenv import PushConfig, TaskConfig
+    from pdp.sim.terms import RewardWeights
+    from pdp.sim.tracking import PushConfig, TrackingConfig
 
     return ExpertConfig(
         clips=clips, num_envs=args.envs, steps_per_iter=args.steps,
@@ -127,13 +128,15 @@ def _expert_config(args: argparse.Namespace, clips: tuple[str, ...]):
         ppo=PPOConfig(epochs=args.epochs, minibatch=args.minibatch, gamma=args.gamma,
                       demo_coef=args.demo_weight if args.demos else 0.0),
         demos=tuple(args.demos),
-        task=TaskConfig(push=PushConfig(enabled=args.push), entry_clips=tuple(args.entry_from),
-                        entry_fraction=args.entry_fraction if args.entry_from else 0.0,
-                        entry_anchor_s=args.entry_anchor if args.entry_from else 0.0,
-                        terminate_distance=args.terminate_distance, terminate_on=args.terminate_on,
-                        heading=args.heading, focus_fraction=args.focus_failures, focus_lead_s=args.focus_lead,
-                        focus_on=args.focus_on, blend_starts=args.blend_starts,
-                        rewards=RewardWeights(**dict(args.reward))),
+        tracking=TrackingConfig(push=PushConfig(enabled=args.push),
+                                entry_anchor_s=args.entry_anchor if args.entry_from else 0.0,
+                                terminate_distance=args.terminate_distance, terminate_on=args.terminate_on,
+                                heading=args.heading),
+        rewards=RewardWeights(**dict(args.reward)),
+        curriculum=CurriculumConfig(entry_clips=tuple(args.entry_from),
+                                    entry_fraction=args.entry_fraction if args.entry_from else 0.0,
+                                    focus_fraction=args.focus_failures, focus_lead_s=args.focus_lead,
+                                    focus_on=args.focus_on, blend_starts=args.blend_starts),
     )
 
 
@@ -141,8 +144,8 @@ def resumed_expert_config(args: argparse.Namespace):
     """``--resume``: the run's own settings, so a later sitting needs only ``--out DIR --resume``.
     --threads, --samples (else the run's own) and --checkpoint-every apply to the new sitting;
     any other flag set to a value other than its default and the run's is an error that names it."""
-    from pdp.expert.checkpoint import load_checkpoint
-    from pdp.expert.train import RESUME_FREE, ExpertConfig, config_differences
+    from pdp.checkpoint import load_checkpoint
+    from pdp.expert.config import RESUME_FREE, ExpertConfig, config_differences
     from pdp.runs import describe_differences
 
     path = Path(args.out) / "checkpoint.pt"
@@ -161,7 +164,8 @@ def resumed_expert_config(args: argparse.Namespace):
 
 
 def cmd_train_expert(args: argparse.Namespace) -> int:
-    from pdp.expert.train import Trainer, library_clip, reference_problems
+    from pdp.expert.train import Trainer, reference_problems
+    from pdp.sim.reference import library_clip
     from pdp.motion.library import MotionLibrary
 
     if not args.resume and not args.clips:
@@ -195,7 +199,7 @@ def cmd_train_expert(args: argparse.Namespace) -> int:
 
 
 def cmd_eval_expert(args: argparse.Namespace) -> int:
-    from pdp.expert.evaluate import evaluate_expert, format_result
+    from pdp.eval.experts import evaluate_expert, format_result
 
     result = evaluate_expert(args.checkpoint, episodes=args.episodes, action_noise=args.action_noise,
                              push_fraction=args.push_fraction, seed=args.seed, clips=args.clips,

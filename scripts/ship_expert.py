@@ -25,8 +25,11 @@ import platform
 import shutil
 from pathlib import Path
 
-from pdp.expert.checkpoint import EXPERT_FORMAT, load_checkpoint
-from pdp.expert.evaluate import evaluate_expert, failure_summary
+from pdp.checkpoint import load_checkpoint
+from pdp.expert.checkpoint import EXPERT_FORMAT
+from pdp.expert.config import migrate
+from pdp.sim.terms import RewardWeights
+from pdp.eval.experts import evaluate_expert, failure_summary
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -45,16 +48,15 @@ def score(runs: dict, noise: float) -> float:
 EVERY_START = "clean, every start frame"
 
 
-def reward_text(task: dict) -> str:
+def reward_text(cfg: dict) -> str:
     """The reward settings that differ from the defaults ('' for none)."""
-    from pdp.expert.task import RewardWeights
-
     default = dataclasses.asdict(RewardWeights())
-    changed = [f"{k} {v:g}" for k, v in task.get("rewards", {}).items() if default.get(k) != v]
+    changed = [f"{k} {v:g}" for k, v in cfg.get("rewards", {}).items() if default.get(k) != v]
     return f"; rewards changed from the defaults: {', '.join(changed)}" if changed else ""
 
 
 def focus_text(task: dict) -> str:
+    """The curriculum's failure focus and blended starts ('' for none)."""
     f = task.get("focus_fraction", 0.0)
     if not f:
         return ""
@@ -127,7 +129,8 @@ def main() -> None:
             for suffix in (".pt", ".md", ".json"):  # the expert in training that this one supersedes
                 (wip / f"{args.name}{suffix}").unlink(missing_ok=True)
             print(f"removed {wip / args.name}.* (an expert in training): {out / args.name}.pt supersedes it")
-    stats, cfg = ck["stats"], ck["config"]
+    stats, cfg = ck["stats"], migrate(ck["config"])
+    tr, cur = cfg["tracking"], cfg["curriculum"]
     rows = "\n".join(
         f"| {k} | {100 * r['success_rate']:.0f} % | {100 * r['survival_rate']:.0f} % | {r['mpjpe_mm']:.1f} | "
         f"{r['g_mpjpe_mm']:.1f} | {r['episode_length_s']:.2f} |"
@@ -136,10 +139,10 @@ def main() -> None:
     failures = f"\nWhere the failed episodes lost the reference (clip time): {failures}\n" if failures else ""
     card = f"""# Expert: {args.name}
 
-- Clips: {', '.join(ck['clips'])}; pushes in training: {cfg['task']['push']['enabled']}; episodes entering from other clips' poses: {', '.join(cfg['task'].get('entry_clips', [])) or 'none'} ({100 * cfg['task'].get('entry_fraction', 0):.0f} %)
+- Clips: {', '.join(ck['clips'])}; pushes in training: {tr['push'].get('enabled', False)}; episodes entering from other clips' poses: {', '.join(cur.get('entry_clips', [])) or 'none'} ({100 * cur.get('entry_fraction', 0):.0f} %)
 - Training: {stats['samples']:,} samples, {stats['wall_s'] / 60:.1f} min of wall time, envs stepped in {cfg.get('threads', 2)} thread(s) on a {os.cpu_count()}-core {platform.machine()}
 {('- ' + args.note) if args.note else ''}
-- Network: actor and critic MLPs {cfg['hidden']}, observation {ck['obs_size']} values, action = reference + {cfg['task']['action_scale']} x output (rad); exploration noise floor {cfg['min_std']}; PPO discount {cfg['ppo']['gamma']}, training episodes ended on the bodies' {cfg['task'].get('terminate_on', 'max')} distance to the reference over {cfg['task']['terminate_distance']} m; {cfg['task'].get('heading', 'forward')} heading frame{focus_text(cfg['task'])}{reward_text(cfg['task'])}{demo_text(cfg)}
+- Network: actor and critic MLPs {cfg['hidden']}, observation {ck['obs_size']} values, action = reference + {cfg['action_scale']} x output (rad); exploration noise floor {cfg['min_std']}; PPO discount {cfg['ppo']['gamma']}, training episodes ended on the bodies' {tr.get('terminate_on', 'max')} distance to the reference over {tr.get('terminate_distance', 0.5)} m; {tr.get('heading', 'forward')} heading frame{focus_text(cur)}{reward_text(cfg)}{demo_text(cfg)}
 - Evaluated {datetime.date.today()} with `pdp eval-expert {_shown(out / f'{args.name}.pt' if ship else expert)} --episodes {args.episodes}` (random start times; success = mean body distance to the reference stays under 0.5 m for the whole clip, 10 s for cyclic clips; survival = no fall (pelvis below 0.5 m for 0.5 s, the reference's above) in the episode, or within 6 s after the push; errors over the successful episodes, as PHC; noise in action units, x 0.5 = rad on the PD targets; a push lasts 0.3 s at a random time and direction, leaving >= 6 s to recover){every_start_text(runs)}
 
 | condition | success | survival (no fall) | MPJPE (mm) | global MPJPE (mm) | mean tracked (s) |
@@ -147,6 +150,9 @@ def main() -> None:
 {rows}
 {failures}"""
     (out / f"{args.name}.md").write_text(card)
+    shown = _shown(out / f"{args.name}.pt" if ship else expert)
+    for r in runs.values():  # the file as it ships (the same bytes), not the run folder's path on this machine
+        r["checkpoint"] = shown
     (out / f"{args.name}.json").write_text(json.dumps(runs, indent=2))
     card = card.replace("\n\n- Network", "\n- Network")
     print(card)

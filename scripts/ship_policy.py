@@ -10,9 +10,9 @@ import json
 import sys
 from pathlib import Path
 
-from pdp.expert.checkpoint import save_atomic
+from pdp.checkpoint import save_atomic
 from pdp.policy.checkpoint import FORMAT
-from pdp.expert.checkpoint import load_checkpoint
+from pdp.checkpoint import load_checkpoint
 
 
 def main() -> None:

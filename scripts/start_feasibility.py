@@ -27,32 +27,38 @@ import dataclasses
 import numpy as np
 import torch
 
+from pdp.character import CONTROL_DT
+from pdp.expert.controller import ExpertController
+from pdp.expert.demos import save_demos
+from pdp.sim import terms
+from pdp.sim.reference import build_tables
+from pdp.sim.tracking import TrackingSim
+
 SUCCESS_M = 0.5  # the evaluation's criterion: mean body distance to the reference
 
 
-def episode_distances(actor, venv, start: int, corrections: np.ndarray, after: int,
+def episode_distances(expert: ExpertController, sim: TrackingSim, start: int, corrections: np.ndarray, after: int,
                       record: list | None = None, noise: np.ndarray | None = None) -> np.ndarray:
     """The largest mean body distance to the reference of each env's episode from ``start``,
-    acting ``actor`` plus ``corrections`` (N, H, 28) for H steps, then ``after`` steps alone.
+    acting ``expert`` plus ``corrections`` (N, H, 28) for H steps, then ``after`` steps alone.
     ``noise`` (N, H, 28) is added to the corrected actions the envs take; ``record`` gets each
     corrected step's observations and corrected actions without that noise, (N, D) and (N, 28)."""
-    from pdp.expert import task
-
     n, horizon = corrections.shape[:2]
-    venv.reset(np.ones(n, dtype=bool), clip=np.zeros(n, dtype=int), start=np.full(n, start))
-    venv.next_push[:] = np.inf
+    sim.reset(np.ones(n, dtype=bool), clip=np.zeros(n, dtype=int), start=np.full(n, start))
+    sim.no_random_pushes()
     worst = np.zeros(n)
     for step in range(horizon + after):
-        obs = actor.observe(venv)
-        action = actor.act(venv, obs)
+        rows = sim.state_rows()
+        obs = expert.features(rows)
+        action = expert.residual(obs)
         if step < horizon:
             action = action + corrections[:, step]
             if record is not None:
                 record.append((obs.copy(), action.copy()))
             if noise is not None:
                 action = action + noise[:, step]
-        r = venv.step(action)
-        worst = np.maximum(worst, task.body_distance(r.body_pos, r.ref_body_pos)[0])
+        r = sim.step(expert.targets(rows, action))
+        worst = np.maximum(worst, terms.body_distance(r.body_pos, r.ref_body_pos)[0])
     return worst
 
 
@@ -77,16 +83,12 @@ def search(path: str, *, start_s: float, clip: str | None = None, seconds: float
     the search prefers small ones (for demonstrations: values that do not matter stay near 0).
     ``demos``: a file to write the best episode to as a demonstration, when it is saved, with
     its replays under ``demo_noise`` (``write_demo``)."""
-    from pdp.eval.runner import ExpertActor
-    from pdp.expert.train import build_tables
-    from pdp.expert.vecenv import VecTrackingEnv
-
     torch.set_num_threads(1)
-    actor = ExpertActor(path)
+    actor = ExpertController(path)
     clip = clip or actor.clips[0]
     if clip not in actor.clips:
         raise SystemExit(f"{path} tracks {', '.join(actor.clips)}, not {clip!r}: name one of those with --clip")
-    (table,) = build_tables((clip,), 1.0 / 30.0, 10.0)
+    (table,) = build_tables((clip,), CONTROL_DT, 10.0)
     start = int(round(start_s / table.dt))
     if not 0 <= start < table.num_starts:
         last = (table.num_starts - 1) * table.dt
@@ -95,8 +97,8 @@ def search(path: str, *, start_s: float, clip: str | None = None, seconds: float
     if not table.loop:
         left = int(table.max_steps[start])
         horizon, after = min(horizon, left), max(0, min(after, left - horizon))
-    cfg = dataclasses.replace(actor.task, terminate_distance=np.inf)
-    venv = VecTrackingEnv([table], population, config=cfg, threads=1, seed=seed)
+    cfg = dataclasses.replace(actor.tracking, terminate_distance=np.inf)
+    sim = TrackingSim([table], population, config=cfg, threads=1, seed=seed, observe_after_step=False)
     rng = np.random.default_rng(seed)
     mean = np.zeros((knots, 28))
     std = np.full((knots, 28), sigma)
@@ -105,7 +107,7 @@ def search(path: str, *, start_s: float, clip: str | None = None, seconds: float
     for it in range(iterations):
         draw = mean + std * rng.normal(size=(population, knots, 28))
         draw[0] = mean if it == 0 else best_knots  # the best so far stays in: the best never gets worse
-        worst = episode_distances(actor, venv, start, smooth(draw, horizon), after)
+        worst = episode_distances(actor, sim, start, smooth(draw, horizon), after)
         # saved episodes first (with size_cost 0 the distance alone ranks them so), then the distance plus size
         cost = worst + size_cost * np.sqrt(np.mean(draw**2, axis=(1, 2))) + 1e3 * (worst >= SUCCESS_M)
         order = np.argsort(cost)
@@ -122,31 +124,29 @@ def search(path: str, *, start_s: float, clip: str | None = None, seconds: float
               "best_m": best, "saved": best < SUCCESS_M, "history": history, "knots": best_knots,
               "steps": (horizon, after), "demo_steps": 0}
     if demos and result["saved"]:
-        result["demo_steps"] = write_demo(demos, actor, venv, start, best_knots, horizon, after, path, result,
+        result["demo_steps"] = write_demo(demos, actor, sim, start, best_knots, horizon, after, path, result,
                                           noise=demo_noise, seed=seed)
-    venv.close()
+    sim.close()
     return result
 
 
-def write_demo(out: str, actor, venv, start: int, knots: np.ndarray, horizon: int, after: int, path: str,
+def write_demo(out: str, actor, sim, start: int, knots: np.ndarray, horizon: int, after: int, path: str,
                result: dict, noise: float = 0.0, seed: int = 0) -> int:
     """Replay the correction ``knots`` and write its corrected steps as a demonstration file;
     returns their number. With ``noise`` the other envs replay it with that action noise added,
     and the episodes of theirs that are still saved join the demonstration: the corrected
     actions without the noise at the states the noise led to, the way collection records an
     expert's clean actions at noisy states, so the clone also learns to get back to the path."""
-    from pdp.expert.demos import save_demos
-
     rows: list = []
-    corrections = np.repeat(smooth(knots[None], horizon), venv.n, axis=0)
+    corrections = np.repeat(smooth(knots[None], horizon), sim.n, axis=0)
     jitter = noise * np.random.default_rng(seed).normal(size=corrections.shape)
     jitter[0] = 0.0  # env 0: the correction itself
-    worst = episode_distances(actor, venv, start, corrections, after, record=rows, noise=jitter)
+    worst = episode_distances(actor, sim, start, corrections, after, record=rows, noise=jitter)
     keep = np.flatnonzero(worst < SUCCESS_M) if noise > 0 else np.array([0])
     obs, actions = (np.stack(x)[:, keep].reshape(-1, x[0].shape[-1]) for x in zip(*rows))
     save_demos(out, obs, actions, {"expert": str(path), "clip": result["clip"], "start_s": result["start_s"],
                                    "distance_m": float(worst[0]), "after_steps": after, "noise": noise,
-                                   "episodes": len(keep), "tried": venv.n if noise > 0 else 1})
+                                   "episodes": len(keep), "tried": sim.n if noise > 0 else 1})
     return len(obs)
 
 

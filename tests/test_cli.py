@@ -62,7 +62,7 @@ def test_bench_env_writes_json(tmp_path, capsys):
 
 
 def test_train_expert_resumes_with_the_runs_own_settings(tmp_path, capsys):
-    from pdp.expert.checkpoint import load_checkpoint
+    from pdp.checkpoint import load_checkpoint
 
     run = tmp_path / "run"
     small = ["--envs", "4", "--steps", "8", "--checkpoint-every", "1e9", "--threads", "1", "--quiet"]
@@ -75,9 +75,9 @@ def test_train_expert_resumes_with_the_runs_own_settings(tmp_path, capsys):
     ck = load_checkpoint(run / "checkpoint.pt", expect="pdp-expert-run")
     assert ck["samples"] == 64 and ck["iteration"] == 2
     cfg = ck["config"]
-    assert tuple(cfg["clips"]) == ("kick",) and cfg["ppo"]["gamma"] == 0.99 and cfg["task"]["terminate_on"] == "mean"
-    assert cfg["task"]["heading"] == "twist"
-    assert cfg["task"]["rewards"]["body"] == 0.2 and cfg["task"]["rewards"]["pose"] == 0.3
+    assert tuple(cfg["clips"]) == ("kick",) and cfg["ppo"]["gamma"] == 0.99 and cfg["tracking"]["terminate_on"] == "mean"
+    assert cfg["tracking"]["heading"] == "twist"
+    assert cfg["rewards"]["body"] == 0.2 and cfg["rewards"]["pose"] == 0.3
     assert cfg["num_envs"] == 4 and cfg["threads"] == 2
     capsys.readouterr()
     # Without --samples a sitting keeps the run's own total (64, not the 20 M of a new run): done, it says so.

@@ -79,7 +79,8 @@ def test_windows_pad_at_episode_edges():
 
 @pytest.fixture(scope="module")
 def tiny_expert(tmp_path_factory):
-    from pdp.expert.train import ExpertConfig, Trainer
+    from pdp.expert.config import ExpertConfig
+    from pdp.expert.train import Trainer
 
     out = tmp_path_factory.mktemp("expert")
     cfg = ExpertConfig(clips=("walk",), num_envs=8, steps_per_iter=16, total_samples=8 * 16 * 2, hidden=(32, 32),
@@ -126,8 +127,11 @@ def test_recovery_episodes_start_off_the_reference(tmp_path, tiny_expert):
 
 def test_transition_episodes_start_from_another_clips_pose(tmp_path, tiny_expert):
     from pdp.data.collect import CollectConfig, collect
-    from pdp.expert.vecenv import ENTRY_STEPS, yaw_angle
-    from pdp.expert.train import ExpertConfig, Trainer, build_tables
+    from pdp.motion.rotations import yaw as yaw_angle
+    from pdp.sim.reference import ENTRY_STEPS
+    from pdp.expert.config import ExpertConfig
+    from pdp.expert.train import Trainer
+    from pdp.sim.reference import build_tables
 
     punch = tmp_path / "punch"
     Trainer(ExpertConfig(clips=("punch",), num_envs=4, steps_per_iter=8, total_samples=32, hidden=(32, 32),
@@ -231,8 +235,8 @@ def test_noisy_clean_rows_hold_the_experts_clean_action(tmp_path, tiny_expert):
     import torch
 
     from pdp.data.collect import CollectConfig, collect
-    from pdp.expert import task
-    from pdp.expert.evaluate import load_expert
+    from pdp.sim import terms as task
+    from pdp.expert.checkpoint import load_expert
 
     collect([tiny_expert], tmp_path / "nc.zarr", CollectConfig(strategy="noisy-clean", noise=0.3, episodes=3,
             episode_seconds=0.5, recovery_fraction=0.0, num_envs=3, failure_margin_s=0.0), progress=False)
@@ -247,6 +251,6 @@ def test_noisy_clean_rows_hold_the_experts_clean_action(tmp_path, tiny_expert):
     from pdp.character import load_model
 
     lo, hi = load_model().actuator_ctrlrange.T
-    clean = np.clip(rows["ref_qpos"][:, 0, 7:] + cfg.task.action_scale * a, lo, hi)
+    clean = np.clip(rows["ref_qpos"][:, 0, 7:] + cfg.action_scale * a, lo, hi)
     assert np.abs(clean - rows["action"]).max() < 2e-3  # float32 storage
     assert np.abs(rows["executed"] - rows["action"]).max() > 0.05  # and it executed something else

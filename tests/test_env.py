@@ -113,6 +113,6 @@ def test_body_velocities_match_finite_differences(walk):
     env.data.qpos[:] = qpos
     mujoco.mj_kinematics(env.model, env.data)
     assert np.allclose((env.body_pos() - p0) / h, lin, atol=1e-2)
-    from pdp.data.collect import angular_velocity
+    from pdp.motion.rotations import angular_velocity
 
     assert np.allclose(angular_velocity(env.data.xquat[env.ids.bodies], q0, h), ang, atol=1e-2)

@@ -2,11 +2,28 @@ import numpy as np
 import pytest
 import torch
 
-from pdp.expert import ppo, task
-from pdp.expert.checkpoint import CheckpointError, load_checkpoint
-from pdp.expert.evaluate import evaluate_expert, load_expert
-from pdp.expert.train import ExpertConfig, Trainer
+from pdp.checkpoint import CheckpointError, load_checkpoint
+from pdp.eval.experts import evaluate_expert
+from pdp.expert import ppo
+from pdp.expert.checkpoint import load_expert
+from pdp.expert.config import ExpertConfig
+from pdp.expert.curriculum import CurriculumConfig, FailureFocus, TrainingStarts, VisitedStates, blend_state
+from pdp.expert.train import Trainer
 from pdp.motion.rotations import quat_to_mat
+from pdp.sim import terms as task
+from pdp.sim.reference import ENTRY_STEPS, build_tables, library_clip
+from pdp.sim.tracking import PushConfig, TrackingConfig, TrackingSim
+
+
+def _playback(sim, residual=None):
+    """PD targets on the reference's next pose, plus ``residual`` x 0.5 rad (expert units)."""
+    ref = sim.reference("qpos", 1)[:, 7:]
+    return ref if residual is None else ref + 0.5 * residual
+
+
+def _training_sim(tables, n, curriculum, *, entry_tables=(), config=TrackingConfig(), seed=0, **kw):
+    starts = TrainingStarts(curriculum, tables, list(entry_tables), dt=1.0 / 30.0, nq=35, nv=34)
+    return TrackingSim(tables, n, config=config, starts=starts, threads=1, seed=seed, **kw), starts
 
 
 # ----------------------------------------------------------------------------- PPO pieces
@@ -143,7 +160,6 @@ def test_observation_is_invariant_to_moving_the_whole_scene_about_z(heading):
 def test_the_twist_frame_stays_put_where_the_pelvis_pitches_through_90_deg():
     from scipy.spatial.transform import Rotation
 
-    from pdp.expert.vecenv import TaskConfig
     from pdp.motion.rotations import heading_mat, twist_heading_mat
 
     yaw = 0.7
@@ -162,25 +178,23 @@ def test_the_twist_frame_stays_put_where_the_pelvis_pitches_through_90_deg():
     assert turn_deg(heading_mat(through)) > 60.0
     assert turn_deg(twist_heading_mat(through)) < 1.0
     with pytest.raises(ValueError, match="heading"):
-        TaskConfig(heading="pelvis")
+        TrackingConfig(heading="pelvis")
 
 
 def test_the_env_observes_and_rewards_in_its_configured_heading_frame():
-    from pdp.expert.train import build_tables
-    from pdp.expert.vecenv import TaskConfig, VecTrackingEnv
-
     tables = build_tables(("spin",), 1.0 / 30.0, 1.0)  # spin tilts the pelvis far from upright
     out = {}
     for heading in ("forward", "twist"):
-        venv = VecTrackingEnv(tables, 8, config=TaskConfig(heading=heading), threads=1, seed=5)
-        obs = venv.observe()
-        qpos, qvel, body = venv._sim()
-        ref_q = np.stack([venv._ref("qpos", k) for k in task.LOOKAHEAD], axis=1)
-        ref_b = np.stack([venv._ref("body_pos", k) for k in task.LOOKAHEAD], axis=1)
-        np.testing.assert_array_equal(obs, task.observation(qpos, qvel, body, ref_q, ref_b, venv._ref("phase"),
-                                                            heading=heading))
-        out[heading] = obs, venv.step(np.zeros((8, venv.envs[0].model.nu))).terms["end_effector"]
-        venv.close()
+        sim = TrackingSim(tables, 8, config=TrackingConfig(heading=heading), rewards=task.RewardWeights(), threads=1,
+                          seed=5)
+        obs = sim.observe()
+        rows = sim.state_rows()
+        ahead = [k - 1 for k in task.LOOKAHEAD]
+        np.testing.assert_array_equal(obs, task.observation(rows["qpos"], rows["qvel"], rows["body_pos"],
+                                                            rows["ref_qpos"][:, ahead], rows["ref_body_pos"][:, ahead],
+                                                            rows["phase"], heading=heading))
+        out[heading] = obs, sim.step(_playback(sim)).terms["end_effector"]
+        sim.close()
     assert not np.allclose(out["forward"][0], out["twist"][0])
     assert not np.allclose(out["forward"][1], out["twist"][1])
 
@@ -206,7 +220,7 @@ def test_a_few_iterations_train_finite_and_the_expert_reloads(tmp_path):
     obs = torch.from_numpy(trainer.obs)
     assert torch.allclose(model.act(obs), trainer.model.act(obs))
     r = evaluate_expert(tmp_path / "run", episodes=4, seed=0)
-    assert 0.0 <= r["success_rate"] <= 1.0 and r["episodes"] == 4 and r["mpjpe_mm"] > 0
+    assert r["episodes"] == 4 and r["mpjpe_mm"] > 0
     failed = r["failure_clip_times_s"].get(cfg.clips[0], [])
     assert len(failed) == round(4 * (1 - r["success_rate"]))
 
@@ -219,7 +233,7 @@ def test_resume_continues_exactly(tmp_path):
     for _ in range(2):
         interrupted.iterate()
     interrupted.save()  # what a periodic checkpoint leaves before a kill
-    interrupted.venv.close()
+    interrupted.sim.close()
     # The next sitting may step the envs in another number of threads: the result is the same.
     resumed = Trainer(ExpertConfig(**{**SMALL, "threads": 1}), tmp_path / "b", resume=True)
     assert resumed.iteration == 2
@@ -256,9 +270,7 @@ def test_learning_rate_follows_the_kl():
 def test_warm_start_adds_the_push_flag_without_changing_the_actions(tmp_path):
     cfg = ExpertConfig(**SMALL)
     Trainer(cfg, tmp_path / "walk").run(progress=False)
-    from pdp.expert.vecenv import PushConfig, TaskConfig
-
-    push_cfg = ExpertConfig(**{**SMALL, "task": TaskConfig(push=PushConfig(enabled=True))})
+    push_cfg = ExpertConfig(**{**SMALL, "tracking": TrackingConfig(push=PushConfig(enabled=True))})
     pushed = Trainer(push_cfg, tmp_path / "push", init=tmp_path / "walk")
     src, _ = load_expert(tmp_path / "walk")
     obs = torch.from_numpy(pushed.obs)
@@ -266,12 +278,12 @@ def test_warm_start_adds_the_push_flag_without_changing_the_actions(tmp_path):
     assert torch.allclose(pushed.model.act(obs), src.act(obs[:, :-1]), atol=1e-5)
     obs[:, -1] = 1.0  # the flag changes nothing until the expert learns to use it
     assert torch.allclose(pushed.model.act(obs), src.act(obs[:, :-1]), atol=1e-5)
-    pushed.venv.close()
+    pushed.sim.close()
     # A warm start may lower the exploration noise (fine-tuning for precision), not below its floor.
     quieter = Trainer(ExpertConfig(**{**SMALL, "min_std": 0.1}), tmp_path / "quiet", init=tmp_path / "walk", init_std=0.12)
     assert torch.allclose(quieter.model.std(), torch.full((28,), 0.12)) and not torch.allclose(src.std(), quieter.model.std())
     assert torch.allclose(quieter.model.act(obs[:, :-1]), src.act(obs[:, :-1]))  # the same mean actions
-    quieter.venv.close()
+    quieter.sim.close()
     with pytest.raises(ValueError, match="below --min-std"):
         Trainer(cfg, tmp_path / "bad", init=tmp_path / "walk", init_std=0.05)
 
@@ -280,7 +292,7 @@ def test_reference_problems_name_the_joints_the_character_cannot_follow():
     import dataclasses
 
     from pdp.character import JOINT_NAMES
-    from pdp.expert.train import library_clip, reference_problems
+    from pdp.expert.train import reference_problems
 
     walk = library_clip("walk")
     assert reference_problems(walk) == []
@@ -314,89 +326,81 @@ def test_reference_problems_name_the_joints_the_character_cannot_follow():
 
 
 def test_entry_episodes_start_in_another_clips_pose_at_the_one_shot_clips_beginning(tmp_path):
-    from pdp.expert.train import build_tables
-    from pdp.expert.vecenv import ENTRY_STEPS, TaskConfig, VecTrackingEnv
-
     walk = build_tables(("walk",), 1.0 / 30.0, 1.0)
-    cfg = TaskConfig(entry_clips=("walk",), entry_fraction=1.0)
-    venv = VecTrackingEnv(build_tables(("punch",), 1.0 / 30.0, 1.0), 6, config=cfg, threads=1, seed=3,
-                          entry_tables=walk)
-    assert np.all(venv.start < ENTRY_STEPS)  # the punch's reference starts at its beginning...
+    punch = build_tables(("punch",), 1.0 / 30.0, 1.0)
+    cfg = CurriculumConfig(entry_clips=("walk",), entry_fraction=1.0)
+    sim, _ = _training_sim(punch, 6, cfg, entry_tables=walk, seed=3)
+    assert np.all(sim.start < ENTRY_STEPS)  # the punch's reference starts at its beginning...
     poses = walk[0].qpos[:, 7:]
-    for e in venv.envs:  # ...with the character in a walk pose (its joints are a walk frame)
+    for e in sim.envs:  # ...with the character in a walk pose (its joints are a walk frame)
         assert np.abs(poses - e.data.qpos[7:]).max(axis=1).min() < 1e-9
-    plain = VecTrackingEnv(build_tables(("punch",), 1.0 / 30.0, 1.0), 32, threads=1, seed=3)
+    plain = TrackingSim(punch, 32, threads=1, seed=3)
     assert plain.start.max() >= ENTRY_STEPS  # without entries, starts anywhere in the clip
     with pytest.raises(ValueError, match="entry_tables"):
-        VecTrackingEnv(walk, 2, config=cfg, threads=1)
+        _training_sim(walk, 2, cfg)
     with pytest.raises(ValueError, match="entry_clips"):
-        TaskConfig(entry_fraction=0.5)
+        CurriculumConfig(entry_fraction=0.5)
     # An expert trained with entries saves and reloads its config, and whoever drives it
     # afterwards (evaluation, collection) chooses the starts itself.
     from pdp.data.collect import CollectConfig, collect
 
     run = tmp_path / "run"
-    Trainer(ExpertConfig(**{**SMALL, "task": cfg}), run).run(progress=False)
-    assert load_expert(run)[1].task == cfg
+    Trainer(ExpertConfig(**{**SMALL, "curriculum": cfg}), run).run(progress=False)
+    assert load_expert(run)[1].curriculum == cfg
     assert evaluate_expert(run, episodes=2)["episodes"] == 2
     collect([run], tmp_path / "d.zarr", CollectConfig(episodes=2, episode_seconds=0.3, num_envs=2), progress=False)
 
 
 def test_an_entry_anchor_keeps_the_reference_pelvis_under_the_character_then_lets_go():
-    from pdp.expert.train import build_tables
-    from pdp.expert.vecenv import TaskConfig, VecTrackingEnv
-
     walk, run = build_tables(("walk",), 1.0 / 30.0, 1.0), build_tables(("run",), 1.0 / 30.0, 2.0)
     gaps = {}
     for anchor_s in (0.0, 0.3):
-        cfg = TaskConfig(entry_clips=("walk",), entry_fraction=1.0, entry_anchor_s=anchor_s, terminate_distance=9.0)
-        venv = VecTrackingEnv(run, 4, config=cfg, threads=1, seed=5, entry_tables=walk)
-        assert venv.entering.all()
+        sim, _ = _training_sim(run, 4, CurriculumConfig(entry_clips=("walk",), entry_fraction=1.0), entry_tables=walk,
+                                config=TrackingConfig(entry_anchor_s=anchor_s, terminate_distance=9.0), seed=5)
+        assert sim.entering.all()
         gap = []
         for k in range(20):
             if k == 12:  # a snapshot inside the window carries the anchors
-                state = venv.get_state()
-                anchors = venv.anchor.copy()
-            r = venv.step(np.zeros((4, 28)))
+                state = sim.get_state()
+                anchors = sim.anchor.copy()
+            r = sim.step(_playback(sim))
             gap.append(np.linalg.norm(r.body_pos[:, 0, :2] - r.ref_body_pos[:, 0, :2], axis=-1).max())
         gaps[anchor_s] = np.array(gap)
     assert gaps[0.0][5] > 0.05  # the run's reference leaves the walking character behind...
     assert gaps[0.3][:9].max() < 1e-9  # ...unless, for 0.3 s (9 steps), it follows the pelvis
     assert gaps[0.3][-1] > 0.02  # then it goes its own way again
-    venv.set_state(state)
-    assert np.array_equal(venv.anchor, anchors) and venv.entering.all()
-    venv.reset(np.ones(4, dtype=bool), clip=np.zeros(4, dtype=int), start=np.zeros(4, dtype=int))
-    assert not venv.entering.any() and not venv.anchor.any()  # a plain start has no anchor
+    sim.set_state(state)
+    assert np.array_equal(sim.anchor, anchors) and sim.entering.all()
+    sim.reset(np.ones(4, dtype=bool), clip=np.zeros(4, dtype=int), start=np.zeros(4, dtype=int))
+    assert not sim.entering.any() and not sim.anchor.any()  # a plain start has no anchor
     with pytest.raises(ValueError, match="entry_anchor_s"):
-        TaskConfig(entry_anchor_s=-1.0)
+        TrackingConfig(entry_anchor_s=-1.0)
 
 
 def test_episodes_end_on_the_farthest_body_or_on_the_mean_distance():
-    from pdp.expert.train import build_tables
-    from pdp.expert.vecenv import TaskConfig, VecTrackingEnv
-
     tables = build_tables(("walk",), 1.0 / 30.0, 1.0)
     ended = {}
     for on in ("max", "mean"):
-        venv = VecTrackingEnv(tables, 1, config=TaskConfig(terminate_distance=0.3, terminate_on=on), threads=1)
-        venv.reset(np.ones(1, dtype=bool), clip=np.zeros(1, dtype=int), start=np.zeros(1, dtype=int))
+        sim = TrackingSim(tables, 1, config=TrackingConfig(terminate_distance=0.3, terminate_on=on), threads=1)
+        sim.reset(np.ones(1, dtype=bool), clip=np.zeros(1, dtype=int), start=np.zeros(1, dtype=int))
         q = tables[0].qpos[0].copy()
-        q[venv.envs[0].model.joint("right_shoulder_x").qposadr[0]] -= 2.5  # the right arm swung up
-        venv.envs[0].reset_to(q, tables[0].qvel[0])
-        ended[on] = bool(venv.step(np.zeros((1, 28))).terminated[0])
+        q[sim.envs[0].model.joint("right_shoulder_x").qposadr[0]] -= 2.5  # the right arm swung up
+        sim.reset_to_state(0, q, tables[0].qvel[0])
+        ended[on] = bool(sim.step(_playback(sim)).terminated[0])
     assert ended == {"max": True, "mean": False}  # the wrist 0.95 m off; the 15 bodies 0.11 m on average
     with pytest.raises(ValueError, match="terminate_on"):
-        TaskConfig(terminate_on="min")
+        TrackingConfig(terminate_on="min")
 
 
 def test_eval_expert_can_start_every_episode_entering_from_another_clip():
     from conftest import ROOT
 
     KICK = ROOT / "checkpoints" / "experts" / "kick.pt"
-    from pdp.eval.runner import load_actor, run_episodes
+    from pdp.eval.runner import run_episodes
+    from pdp.policy.controller import load_controller
 
     def pose_gap(entry):
-        t = run_episodes(load_actor(KICK), clips=["kick"], episodes=8, seconds=0.2, seed=0,
+        t = run_episodes(load_controller(KICK), clips=["kick"], episodes=8, seconds=0.2, seed=0,
                          entry_from=entry)
         rel = [(x.body_pos[0] - x.body_pos[0][:1]) - (x.ref_body_pos[0] - x.ref_body_pos[0][:1]) for x in t]
         return np.array([np.linalg.norm(r, axis=-1).mean() for r in rel])
@@ -410,8 +414,8 @@ def test_eval_expert_can_start_every_episode_entering_from_another_clip():
 def test_eval_expert_can_start_one_episode_from_every_start_frame():
     from conftest import ROOT
 
-    from pdp.expert.evaluate import format_result
-    from pdp.expert.train import build_tables
+    from pdp.eval.experts import format_result
+    from pdp.sim.reference import build_tables
 
     kick = build_tables(("kick",), 1.0 / 30.0, 1.0)[0]
     r = evaluate_expert(ROOT / "checkpoints" / "experts" / "kick.pt", episodes=3, action_noise=1.0, every_start=True)
@@ -430,7 +434,6 @@ def test_eval_expert_cli_passes_every_start_and_seconds(tmp_path):
     from conftest import ROOT
 
     from pdp.cli import main
-    from pdp.expert.train import build_tables
 
     (walk,) = build_tables(("walk",), 1.0 / 30.0, 1.0)
     out = tmp_path / "r.json"
@@ -442,9 +445,6 @@ def test_eval_expert_cli_passes_every_start_and_seconds(tmp_path):
 
 
 def test_failure_focus_starts_episodes_shortly_before_where_recent_ones_failed():
-    from pdp.expert.train import build_tables
-    from pdp.expert.vecenv import FailureFocus, TaskConfig, VecTrackingEnv
-
     walk, kick = build_tables(("walk", "kick"), 1.0 / 30.0, 2.0)  # cyclic, one-shot
     focus = FailureFocus([walk, kick], lead_steps=6)
     rng = np.random.default_rng(0)
@@ -455,75 +455,70 @@ def test_failure_focus_starts_episodes_shortly_before_where_recent_ones_failed()
     focus.record(np.zeros(FailureFocus.MEMORY, dtype=int), np.full(FailureFocus.MEMORY, 5))
     assert focus.counts[30] == pytest.approx(np.exp(-1), rel=1e-3)  # old failures fade
     # In the env: an episode that fails counts at its frame, and resets start before such frames.
-    cfg = TaskConfig(terminate_distance=0.25, focus_fraction=1.0, focus_lead_s=0.2)
-    venv = VecTrackingEnv([walk], 16, config=cfg, threads=1, seed=2)
+    cfg = CurriculumConfig(focus_fraction=1.0, focus_lead_s=0.2)
+    sim, starts = _training_sim([walk], 16, cfg, config=TrackingConfig(terminate_distance=0.25), seed=2)
     rng = np.random.default_rng(1)
     for _ in range(30):
-        frame = venv.start + venv.step_count + 1
-        r = venv.step(rng.normal(0.0, 2.0, (16, 28)))  # flailing: episodes fail within a few steps
+        frame = sim.start + sim.step_count + 1
+        r = sim.step(_playback(sim, rng.normal(0.0, 2.0, (16, 28))))  # flailing: episodes fail within a few steps
         if r.terminated.any():
             break
-    assert set(np.flatnonzero(venv.focus.counts)) == set(frame[r.terminated] % walk.num_starts)
-    venv.focus.counts[:] = 0
-    venv.focus.counts[30] = 1.0
-    venv.reset(np.ones(16, dtype=bool))
-    assert set(venv.start) <= set(range(24, 31)) and len(set(venv.start)) > 2
-    state = venv.get_state()
-    venv.focus.counts[:] = 0
-    venv.set_state(state)
-    assert np.array_equal(venv.focus.counts, state["focus"])
-    # An env that never terminates (evaluation, collection) never focuses.
-    quiet = VecTrackingEnv([walk], 4, config=TaskConfig(terminate_distance=np.inf, focus_fraction=1.0), threads=1)
+    assert set(np.flatnonzero(starts.focus.counts)) == set(frame[r.terminated] % walk.num_starts)
+    starts.focus.counts[:] = 0
+    starts.focus.counts[30] = 1.0
+    sim.reset(np.ones(16, dtype=bool))
+    assert set(sim.start) <= set(range(24, 31)) and len(set(sim.start)) > 2
+    state = starts.state()
+    starts.focus.counts[:] = 0
+    starts.load(state)
+    assert np.array_equal(starts.focus.counts, state["focus"])
+    # An env that never terminates never focuses.
+    quiet, quiet_starts = _training_sim([walk], 4, CurriculumConfig(focus_fraction=1.0),
+                                        config=TrackingConfig(terminate_distance=np.inf))
     for _ in range(5):
-        quiet.step(rng.normal(0.0, 2.0, (4, 28)))
-    assert not quiet.focus.counts.any()
+        quiet.step(_playback(quiet, rng.normal(0.0, 2.0, (4, 28))))
+    assert not quiet_starts.focus.counts.any()
     with pytest.raises(ValueError, match="focus_fraction"):
-        TaskConfig(focus_fraction=1.5)
+        CurriculumConfig(focus_fraction=1.5)
 
 
 def test_failure_focus_on_starts_counts_a_failed_episode_at_the_frame_it_started_from():
-    from pdp.expert.train import build_tables
-    from pdp.expert.vecenv import TaskConfig, VecTrackingEnv
-
     (walk,) = build_tables(("walk",), 1.0 / 30.0, 2.0)
-    cfg = TaskConfig(terminate_distance=0.25, focus_fraction=1.0, focus_lead_s=0.0, focus_on="start")
-    venv = VecTrackingEnv([walk], 16, config=cfg, threads=1, seed=2)
-    venv.reset(np.ones(16, dtype=bool), clip=np.zeros(16, dtype=int), start=np.arange(16) + 5)
+    cfg = CurriculumConfig(focus_fraction=1.0, focus_lead_s=0.0, focus_on="start")
+    sim, starts = _training_sim([walk], 16, cfg, config=TrackingConfig(terminate_distance=0.25), seed=2)
+    sim.reset(np.ones(16, dtype=bool), clip=np.zeros(16, dtype=int), start=np.arange(16) + 5)
     rng = np.random.default_rng(1)
     for step in range(30):
-        started = venv.start.copy()
-        r = venv.step(rng.normal(0.0, 2.0, (16, 28)))  # flailing: episodes fail within a few steps
+        started = sim.start.copy()
+        r = sim.step(_playback(sim, rng.normal(0.0, 2.0, (16, 28))))  # flailing: episodes fail within a few steps
         if r.terminated.any():
             break
     assert step > 0  # they failed away from their starts, so the two modes count different frames
-    assert set(np.flatnonzero(venv.focus.counts)) == set(started[r.terminated])
-    venv.reset(np.ones(16, dtype=bool))  # lead 0: the resets start exactly where failures started
-    assert set(venv.start) <= set(started[r.terminated])
+    assert set(np.flatnonzero(starts.focus.counts)) == set(started[r.terminated])
+    sim.reset(np.ones(16, dtype=bool))  # lead 0: the resets start exactly where failures started
+    assert set(sim.start) <= set(started[r.terminated])
     with pytest.raises(ValueError, match="focus_on"):
-        TaskConfig(focus_on="end")
+        CurriculumConfig(focus_on="end")
 
 
 def test_blend_starts_begin_between_the_reference_and_a_state_the_expert_reached():
-    from pdp.expert.train import build_tables
-    from pdp.expert.vecenv import TaskConfig, VecTrackingEnv, VisitedStates, blend_state
-
     (walk,) = build_tables(("walk",), 1.0 / 30.0, 2.0)
-    cfg = TaskConfig(terminate_distance=np.inf, focus_fraction=1.0, focus_lead_s=0.0, blend_starts=1.0)
-    venv = VecTrackingEnv([walk], 4, config=cfg, threads=1, seed=3)
-    venv.reset(np.ones(4, dtype=bool), clip=np.zeros(4, dtype=int), start=np.zeros(4, dtype=int))
+    cfg = CurriculumConfig(focus_fraction=1.0, focus_lead_s=0.0, blend_starts=1.0)
+    sim, starts = _training_sim([walk], 4, cfg, config=TrackingConfig(terminate_distance=np.inf), seed=3)
+    sim.reset(np.ones(4, dtype=bool), clip=np.zeros(4, dtype=int), start=np.zeros(4, dtype=int))
     steps = VisitedStates.MIN_STEPS + 2
     for _ in range(steps):
-        venv.step(np.zeros((4, 28)))  # the reference played back: the character tracks it for a while
-    seen = np.flatnonzero(venv.visited.seen)
+        sim.step(_playback(sim))  # the reference played back: the character tracks it for a while
+    seen = np.flatnonzero(starts.visited.seen)
     assert set(seen) == set(range(VisitedStates.MIN_STEPS, steps + 1))  # not the steps just after the start
-    reached_q, reached_v = venv.visited.get(0, 16)
+    reached_q, reached_v = starts.visited.get(0, 16)
     assert not np.allclose(reached_q, walk.qpos[16])  # physics drifts from the reference
-    venv.focus.counts[:] = 0
-    venv.focus.counts[16] = 1.0  # every focused reset starts at frame 16
-    venv.reset(np.ones(4, dtype=bool))
-    assert set(venv.start) == {16}
+    starts.focus.counts[:] = 0
+    starts.focus.counts[16] = 1.0  # every focused reset starts at frame 16
+    sim.reset(np.ones(4, dtype=bool))
+    assert set(sim.start) == {16}
     weights = []
-    for e in venv.envs:
+    for e in sim.envs:
         q = e.data.qpos
         assert np.allclose(q[:2], walk.qpos[16, :2])  # over the reference's pelvis
         w = np.dot(q[7:] - walk.qpos[16, 7:], reached_q[7:] - walk.qpos[16, 7:]) / np.sum(
@@ -535,32 +530,44 @@ def test_blend_starts_begin_between_the_reference_and_a_state_the_expert_reached
     q1, v1 = blend_state(walk.qpos[16], walk.qvel[16], reached_q, reached_v, 1.0)
     assert np.allclose(q0, walk.qpos[16]) and np.allclose(v0, walk.qvel[16])
     assert np.allclose(q1[2:], reached_q[2:]) and np.allclose(v1, reached_v) and np.allclose(q1[:2], walk.qpos[16, :2])
-    state = venv.get_state()  # resumable: the visited states are in the env state
-    venv.visited.seen[:] = False
-    venv.set_state(state)
-    assert np.array_equal(np.flatnonzero(venv.visited.seen), seen)
-    plain = VecTrackingEnv([walk], 2, config=TaskConfig(terminate_distance=np.inf), threads=1)
+    state = starts.state()  # resumable: the visited states are in the curriculum's state
+    starts.visited.seen[:] = False
+    starts.load(state)
+    assert np.array_equal(np.flatnonzero(starts.visited.seen), seen)
+    plain, plain_starts = _training_sim([walk], 2, CurriculumConfig(), config=TrackingConfig(terminate_distance=np.inf))
     for _ in range(steps):
-        plain.step(np.zeros((2, 28)))
-    assert not plain.visited.seen.any()  # off: nothing recorded
+        plain.step(_playback(plain))
+    assert not plain_starts.visited.seen.any()  # off: nothing recorded
     with pytest.raises(ValueError, match="focus_fraction"):
-        TaskConfig(blend_starts=0.5)
+        CurriculumConfig(blend_starts=0.5)
 
 
-def test_an_expert_driven_outside_training_keeps_none_of_its_training_starts():
+def test_format_1_expert_configs_split_into_tracking_rewards_and_curriculum():
     from pathlib import Path
 
-    from pdp.eval.runner import ExpertActor
-    from pdp.expert.vecenv import TaskConfig
+    from pdp.expert.config import migrate
+    from pdp.expert.controller import ExpertController
 
-    trained = TaskConfig(focus_fraction=0.5, blend_starts=0.8, entry_clips=("walk",), entry_fraction=0.5,
-                         terminate_on="mean", heading="twist")
-    driven = trained.without_training_starts()
-    assert (driven.focus_fraction, driven.blend_starts, driven.entry_clips, driven.entry_fraction) == (0, 0, (), 0)
-    assert (driven.terminate_on, driven.heading) == ("mean", "twist")  # what the expert observes stays
-    # The shipped dance_b expert trained with blended starts: its evaluation records no visited states.
-    actor = ExpertActor(Path(__file__).resolve().parents[1] / "checkpoints" / "experts" / "dance_b.pt")
-    assert actor.task.blend_starts == 0 and actor.task.focus_fraction == 0
+    old = {"clips": ["walk"], "hidden": [256, 256], "ppo": {"gamma": 0.99},
+           "task": {"action_scale": 0.4, "horizon_s": 10.0, "terminate_distance": 0.5, "terminate_on": "mean",
+                    "heading": "twist", "rewards": {"pose": 0.3, "body": 0.2},
+                    "push": {"enabled": True, "fraction": [0.1, 0.2]}, "entry_clips": ["run"], "entry_fraction": 0.5,
+                    "entry_anchor_s": 0.3, "focus_fraction": 0.5, "focus_lead_s": 0.0, "focus_on": "start",
+                    "blend_starts": 0.8}}
+    cfg = ExpertConfig.from_dict(old)
+    assert cfg.action_scale == 0.4 and cfg.ppo.gamma == 0.99
+    assert cfg.tracking == TrackingConfig(terminate_on="mean", heading="twist", entry_anchor_s=0.3,
+                                          push=PushConfig(enabled=True, fraction=(0.1, 0.2)))
+    assert (cfg.rewards.pose, cfg.rewards.body, cfg.rewards.root) == (0.3, 0.2, task.RewardWeights().root)
+    assert cfg.curriculum == CurriculumConfig(entry_clips=("run",), entry_fraction=0.5, focus_fraction=0.5,
+                                              focus_lead_s=0.0, focus_on="start", blend_starts=0.8)
+    assert ExpertConfig.from_dict(cfg.to_dict()) == cfg  # today's layout reads back as it is
+    with pytest.raises(TypeError, match="unknown task settings"):
+        migrate({**old, "task": {**old["task"], "gait": 1}})
+    # The shipped dance_b expert (a format-1 file) trained with blended starts; driving it is the
+    # tracking settings alone, no curriculum.
+    expert = ExpertController(Path(__file__).resolve().parents[1] / "checkpoints" / "experts" / "dance_b.pt")
+    assert expert.config.curriculum.blend_starts > 0 and expert.tracking is expert.config.tracking
 
 
 # ----------------------------------------------------------------------------- demonstrations
@@ -598,8 +605,8 @@ def test_a_run_with_demonstrations_keeps_them_and_resumes_exactly_without_the_fi
     from pdp.expert.demos import save_demos
 
     probe = Trainer(ExpertConfig(**SMALL), tmp_path / "probe")
-    obs = probe.venv.observe()
-    probe.venv.close()
+    obs = probe.sim.observe()
+    probe.sim.close()
     demo = save_demos(tmp_path / "demo.pt", obs, np.full((len(obs), 28), 0.3), {"clip": "kick"})
     cfg = ExpertConfig(**{**SMALL, "demos": (str(demo),), "ppo": ppo.PPOConfig(demo_coef=1.0)})
     straight = Trainer(cfg, tmp_path / "a")
@@ -609,7 +616,7 @@ def test_a_run_with_demonstrations_keeps_them_and_resumes_exactly_without_the_fi
     interrupted = Trainer(cfg, tmp_path / "b")
     interrupted.iterate()
     interrupted.save()
-    interrupted.venv.close()
+    interrupted.sim.close()
     demo.unlink()  # a resumed run reads its demonstrations from its own checkpoint
     resumed = Trainer(cfg, tmp_path / "b", resume=True)
     resumed.run(progress=False)

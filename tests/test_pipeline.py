@@ -4,7 +4,8 @@ import numpy as np
 
 from pdp.data.collect import CollectConfig, collect
 from pdp.eval.runner import evaluate
-from pdp.expert.train import ExpertConfig, Trainer
+from pdp.expert.config import ExpertConfig
+from pdp.expert.train import Trainer
 from pdp.policy.train import BCTrainer, TrainConfig
 
 

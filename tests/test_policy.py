@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from pdp.data.dataset import STEP_FIELDS, DatasetWriter, Episode
-from pdp.expert.checkpoint import CheckpointError
+from pdp.checkpoint import CheckpointError
 from pdp.policy.checkpoint import load_policy
 from pdp.policy.models import CVAEModel, DiffusionConfig, DiffusionModel, MLPModel
 from pdp.policy.normalizer import RangeNormalizer
@@ -307,11 +307,11 @@ def test_bench_policy_cli(tiny_dataset, tmp_path, capsys):
 
 def test_text_policy_rolls_out_per_prompt_and_embeds_each_prompt_once(tiny_dataset, tmp_path, monkeypatch):
     from pdp.eval.prompts import evaluate_text, read_prompts
-    from pdp.eval.runner import load_actor
+    from pdp.policy.controller import PolicyController, load_controller
 
     out = tmp_path / "t.pt"
     BCTrainer(dataclass_replace(_cfg(tiny_dataset, out), task="text", action_horizon=4)).run(progress=False)
-    actor = load_actor(out, steps=2, sampler="ddim")
+    actor = load_controller(out, steps=2, sampler="ddim")
     assert actor.uses_prompt and actor.prompt == "a person walks"  # the first clip's caption by default
     actor.reset(1, 0)
     for _ in range(3):
@@ -321,20 +321,21 @@ def test_text_policy_rolls_out_per_prompt_and_embeds_each_prompt_once(tiny_datas
     assert np.array_equal(actor.policy.text.numpy()[0], actor._encode("a person runs"))
     # ...and every text is encoded once: the two captions and the two prompts.
     assert len(actor._embeddings) == 4
-    free = load_actor(out, snap_prompts=False, steps=2, sampler="ddim")
+    free = load_controller(out, snap_prompts=False, steps=2, sampler="ddim")
     free.reset(1, 0)
     free.set_prompt("somebody is running fast")
     assert free.taken_as == "somebody is running fast"
     assert np.array_equal(free.policy.text.numpy()[0], free._encode("somebody is running fast"))
-    from pdp.eval.runner import PolicyActor
-
     asked = []
-    monkeypatch.setattr(PolicyActor, "set_prompt", lambda self, p, _f=PolicyActor.set_prompt: (asked.append(p), _f(self, p)))
+    monkeypatch.setattr(PolicyController, "set_prompt",
+                        lambda self, p, _f=PolicyController.set_prompt: (asked.append(p), _f(self, p)))
     r = evaluate_text(out, {"a person walks": "walk", "someone runs": "run", "a person kicks": "kick"}, episodes=2,
                       seconds=3.0, steps=2)
     assert set(r["prompts"]) == {"a person walks", "someone runs", "a person kicks"}
     assert sum(sum(row.values()) for row in r["confusion"].values()) == 6
-    assert 0.0 <= r["success_rate"] <= 1.0
+    rates = [v["success_rate"] for v in r["prompts"].values()]
+    assert r["success_rate"] == pytest.approx(np.mean(rates))
+    assert all(v["success_rate"] <= 1.0 - v["fall_rate"] for v in r["prompts"].values())  # a fall is no success
     # A one-shot prompt lasts its clip (1.53 s), then the walking caption has the last second.
     kick = r["prompts"]["a person kicks"]
     assert (kick["prompt_seconds"], kick["seconds"]) == (46 / 30, 76 / 30) and r["prompts"]["someone runs"]["seconds"] == 3

@@ -12,8 +12,8 @@ import pytest
 from conftest import ROOT
 from pdp.eval.report import ReportError
 from pdp.eval.runner import Trajectory, first_touchdowns, fpc, score
-from pdp.expert.evaluate import failure_summary
-from pdp.expert.train import build_tables
+from pdp.eval.experts import failure_summary
+from pdp.sim.reference import build_tables
 from pdp.motion.library import MotionLibrary
 
 

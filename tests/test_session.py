@@ -196,7 +196,7 @@ def test_a_push_checkpoint_carries_its_training_landings_and_the_plot_overlays_t
 
     from app.view import contact_figure
     from pdp.eval.contacts import attach_contacts, nearest_condition, read_contacts
-    from pdp.expert.checkpoint import CheckpointError
+    from pdp.checkpoint import CheckpointError
 
     push = tmp_path / "push.pt"
     shutil.copy(ROOT / "checkpoints" / "experts" / "push.pt", push)

@@ -4,7 +4,7 @@ import sys
 from pathlib import Path
 
 from pdp.cli import main
-from pdp.expert.train import build_tables
+from pdp.sim.reference import build_tables
 
 ROOT = Path(__file__).resolve().parents[1]
 

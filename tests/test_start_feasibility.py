@@ -28,26 +28,26 @@ def test_the_search_never_loses_its_best_correction_and_starts_from_the_expert_a
     assert r["best_m"] == best[-1] <= r["uncorrected_m"] and r["clip"] == "kick"
     assert r["start_s"] == pytest.approx(0.5) and r["saved"] == (r["best_m"] < 0.5)
     # Episode 0 of the first iteration is the expert alone: the same as an uncorrected rollout.
-    from pdp.eval.runner import ExpertActor
-    from pdp.expert.train import build_tables
-    from pdp.expert.vecenv import VecTrackingEnv
+    from pdp.expert.controller import ExpertController
+    from pdp.sim.reference import build_tables
+    from pdp.sim.tracking import TrackingSim
 
-    actor = ExpertActor(KICK)
-    venv = VecTrackingEnv(build_tables(("kick",), 1.0 / 30.0, 10.0), 1,
-                          config=feasibility.dataclasses.replace(actor.task, terminate_distance=np.inf), threads=1)
-    alone = feasibility.episode_distances(actor, venv, 15, np.zeros((1, 6, 28)), 3)
+    actor = ExpertController(KICK)
+    sim = TrackingSim(build_tables(("kick",), 1.0 / 30.0, 10.0), 1,
+                       config=feasibility.dataclasses.replace(actor.tracking, terminate_distance=np.inf), threads=1)
+    alone = feasibility.episode_distances(actor, sim, 15, np.zeros((1, 6, 28)), 3)
     assert alone[0] == pytest.approx(r["uncorrected_m"])
     horizon, after = r["steps"]  # the best correction, replayed, is as close as the search says
-    replay = feasibility.episode_distances(actor, venv, 15, feasibility.smooth(r["knots"][None], horizon), after)
+    replay = feasibility.episode_distances(actor, sim, 15, feasibility.smooth(r["knots"][None], horizon), after)
     assert (horizon, after) == (6, 3) and replay[0] == pytest.approx(r["best_m"])
     # The saved start's demonstration: the observations of that episode and the corrected actions there.
     from pdp.expert.demos import load_demos
 
     assert r["saved"] and r["demo_steps"] == horizon
-    demo = load_demos([str(tmp_path / "demo.pt")], venv.obs_size, 28)
-    venv.reset(np.ones(1, dtype=bool), clip=np.zeros(1, dtype=int), start=np.full(1, 15))
-    first = actor.act(venv) + feasibility.smooth(r["knots"][None], horizon)[0, 0]
-    assert len(demo["obs"]) == horizon and np.allclose(demo["obs"][0].numpy(), venv.observe()[0], atol=1e-5)
+    demo = load_demos([str(tmp_path / "demo.pt")], sim.obs_size, 28)
+    sim.reset(np.ones(1, dtype=bool), clip=np.zeros(1, dtype=int), start=np.full(1, 15))
+    first = actor.residual(actor.features(sim.state_rows())) + feasibility.smooth(r["knots"][None], horizon)[0, 0]
+    assert len(demo["obs"]) == horizon and np.allclose(demo["obs"][0].numpy(), sim.observe()[0], atol=1e-5)
     assert np.allclose(demo["actions"][0].numpy(), first, atol=1e-5)
 
 
@@ -69,14 +69,14 @@ def test_a_start_outside_the_clip_is_one_clear_error():
 def test_noisy_replays_add_the_corrected_actions_at_the_states_the_noise_led_to(tmp_path):
     import torch
 
-    from pdp.eval.runner import ExpertActor
+    from pdp.expert.controller import ExpertController
     from pdp.expert.demos import load_demos
 
     r = feasibility.search(str(KICK), start_s=0.5, seconds=0.2, after_s=0.1, population=6, iterations=2, elites=2,
                            knots=3, sigma=0.3, demos=str(tmp_path / "demo.pt"), demo_noise=0.2, log=lambda _: None)
     saved = torch.load(tmp_path / "demo.pt", weights_only=True)["meta"]["episodes"]
     assert r["saved"] and 1 < saved <= 6 and r["demo_steps"] == 6 * saved
-    actor = ExpertActor(KICK)
+    actor = ExpertController(KICK)
     demo = load_demos([str(tmp_path / "demo.pt")], actor.model.obs_norm.mean.shape[0], 28)
     step = np.arange(len(demo["obs"])) // saved  # rows go step by step, the saved episodes within a step
     label = actor.model.act(demo["obs"]).detach().numpy() + feasibility.smooth(r["knots"][None], 6)[0, step]

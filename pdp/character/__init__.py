@@ -5,11 +5,14 @@ from pdp.character.humanoid import (
     BODIES,
     BODY_NAMES,
     CONTROL_DT,
+    CONTROL_HZ,
     END_EFFECTORS,
     FOOT_GEOMS,
     HINGE_JOINTS,
     JOINT_NAMES,
+    NQ,
     NUM_JOINTS,
+    NV,
     PHYSICS_DT,
     ROOT_BODY,
     TOTAL_MASS,
@@ -20,7 +23,7 @@ from pdp.character.humanoid import (
 )
 
 __all__ = [
-    "BALL_JOINTS", "BODIES", "BODY_NAMES", "CONTROL_DT", "END_EFFECTORS", "FOOT_GEOMS",
-    "HINGE_JOINTS", "JOINT_NAMES", "NUM_JOINTS", "PHYSICS_DT", "ROOT_BODY", "TOTAL_MASS",
+    "BALL_JOINTS", "BODIES", "BODY_NAMES", "CONTROL_DT", "CONTROL_HZ", "END_EFFECTORS", "FOOT_GEOMS",
+    "HINGE_JOINTS", "JOINT_NAMES", "NQ", "NUM_JOINTS", "NV", "PHYSICS_DT", "ROOT_BODY", "TOTAL_MASS",
     "ModelIds", "ball_axis_order", "load_model", "mjcf",
 ]

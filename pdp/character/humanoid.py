@@ -166,6 +166,8 @@ def _hinge_names(body: Body) -> list[str]:
 # Hinge names in MuJoCo's qpos order (after the 7 free-joint coordinates): the action order.
 JOINT_NAMES: tuple[str, ...] = tuple(n for b in BODIES for n in _hinge_names(b))
 NUM_JOINTS = len(JOINT_NAMES)  # 28
+NQ = 7 + NUM_JOINTS  # qpos: free root (position, wxyz quaternion), then the hinges
+NV = 6 + NUM_JOINTS  # qvel: root linear (world) and angular (body) velocity, then the hinges
 # The ball joints of the skeleton, each with its hinges (names) in order.
 BALL_JOINTS: dict[str, tuple[str, ...]] = {
     b.name: tuple(_hinge_names(b)) for b in BODIES if b.joint == "ball"
@@ -177,7 +179,8 @@ TOTAL_MASS = sum(g.mass for b in BODIES for g in b.geoms)
 
 # Physics and control rates (see README "Rates"): 120 Hz physics under a 30 Hz policy.
 PHYSICS_DT = 1.0 / 120.0
-CONTROL_DT = 1.0 / 30.0
+CONTROL_HZ = 30  # control steps per second
+CONTROL_DT = 1.0 / CONTROL_HZ
 
 
 def ball_axis_order(body_name: str) -> str:

@@ -18,7 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from pdp.motion.rotations import heading_mat, quat_to_mat
+from pdp.character import CONTROL_DT
+from pdp.motion.rotations import angular_velocity, heading_mat, quat_to_mat
 
 TASKS = ("push", "track", "text")
 
@@ -67,12 +68,10 @@ def text_observation(rows: dict[str, np.ndarray]) -> np.ndarray:
     return np.concatenate([_flat(p) for p in parts], axis=1).astype(np.float32)
 
 
-def tracking_observation(rows: dict[str, np.ndarray], dt: float = 1.0 / 30.0) -> np.ndarray:
+def tracking_observation(rows: dict[str, np.ndarray], dt: float = CONTROL_DT) -> np.ndarray:
     heading, origin = _character_frame(rows)
     ref_pos, ref_quat = rows["ref_body_pos"][:, 0], rows["ref_body_quat"][:, 0]
     ref_vel = (rows["ref_body_pos"][:, 1] - ref_pos) / dt
-    from pdp.data.collect import angular_velocity
-
     ref_angvel = angular_velocity(rows["ref_body_quat"][:, 1], ref_quat, dt)
     rot = _local_rot(rows["body_quat"], heading)
     ref_rot = _local_rot(ref_quat, heading)

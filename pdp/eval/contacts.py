@@ -12,16 +12,19 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pdp.expert.checkpoint import CheckpointError, save_atomic
+from pdp.checkpoint import CheckpointError, load_checkpoint, read_checkpoint, save_atomic
+from pdp.eval.runner import ID_DIRECTIONS_DEG, ID_FRACTIONS, run_episodes
+from pdp.expert.checkpoint import EXPERT_FORMAT
+from pdp.expert.config import ExpertConfig
+from pdp.policy.checkpoint import FORMAT as POLICY_FORMAT
+from pdp.policy.controller import load_controller
 
 
 def contact_distribution(expert: str | Path, *, episodes: int = 64, noise: float = 0.1, seconds: float = 8.0,
                          seed: int = 1000) -> dict:
     """Landings (foot, forward, left, seconds after the push) per id push condition of ``expert``."""
-    from pdp.eval.runner import ID_DIRECTIONS_DEG, ID_FRACTIONS, load_actor, run_episodes
-
-    actor = load_actor(expert)
-    traj = run_episodes(actor, clips=list(actor.clips), episodes=episodes, seconds=seconds, seed=seed,
+    controller = load_controller(expert)
+    traj = run_episodes(controller, clips=list(controller.clips), episodes=episodes, seconds=seconds, seed=seed,
                         action_noise=noise, pushes="id")
     conditions = []
     for f in ID_FRACTIONS:
@@ -33,20 +36,16 @@ def contact_distribution(expert: str | Path, *, episodes: int = 64, noise: float
 
 def _push_expert(ck: dict, path: Path) -> str | Path:
     """The expert whose landings ``ck`` learnt from: itself (a push expert) or its data's push expert."""
-    from pdp.expert.train import ExpertConfig
-
-    if ck.get("format") == "pdp-expert":
-        if ExpertConfig.from_dict(ck["config"]).task.push.enabled:
+    if ck.get("format") == EXPERT_FORMAT:
+        if ExpertConfig.from_dict(ck["config"]).tracking.push.enabled:
             return path
         raise CheckpointError(f"{path}: an expert trained without pushes has no push landings to carry")
-    from pdp.expert.checkpoint import load_checkpoint
-
     for expert in ck.get("dataset_meta", {}).get("experts", []):
         try:
-            e = load_checkpoint(expert, expect="pdp-expert")
+            e = load_checkpoint(expert, expect=EXPERT_FORMAT)
         except CheckpointError:
             continue
-        if ExpertConfig.from_dict(e["config"]).task.push.enabled:
+        if ExpertConfig.from_dict(e["config"]).tracking.push.enabled:
             return expert
     raise CheckpointError(f"{path}: none of the experts its data came from was trained with pushes "
                           "(or their files are not here); nothing to carry")
@@ -54,15 +53,8 @@ def _push_expert(ck: dict, path: Path) -> str | Path:
 
 def attach_contacts(path: str | Path, *, episodes: int = 64, seed: int = 1000) -> dict:
     """Compute the landing distribution of ``path``'s push expert and store it in ``path``."""
-    import torch
-
     path = Path(path)
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:
-        raise CheckpointError(f"{path}: not a readable checkpoint ({type(e).__name__})") from None
-    if not isinstance(ck, dict) or ck.get("format") not in ("pdp-expert", "pdp-policy"):
-        raise CheckpointError(f"{path}: not an expert or policy checkpoint")
+    ck = load_checkpoint(path, expect=(EXPERT_FORMAT, POLICY_FORMAT))
     noise = float(ck.get("dataset_meta", {}).get("noise", 0.1))
     ck["contacts"] = contact_distribution(_push_expert(ck, path), episodes=episodes, noise=noise, seed=seed)
     save_atomic(ck, path)
@@ -71,13 +63,11 @@ def attach_contacts(path: str | Path, *, episodes: int = 64, seed: int = 1000) -
 
 def read_contacts(path: str | Path) -> dict | None:
     """The landing distribution a checkpoint carries, or None."""
-    import torch
-
     try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception:
+        ck = read_checkpoint(path)
+    except CheckpointError:
         return None
-    c = ck.get("contacts") if isinstance(ck, dict) else None
+    c = ck.get("contacts")
     return c if isinstance(c, dict) and isinstance(c.get("conditions"), list) else None
 
 

@@ -15,6 +15,7 @@ import dataclasses
 
 import numpy as np
 
+from pdp.character import CONTROL_DT, CONTROL_HZ
 from pdp.motion.clip import MotionClip
 from pdp.motion.library import MotionLibrary
 from pdp.motion.rotations import heading_mat
@@ -39,9 +40,9 @@ def motion_features(body_pos: np.ndarray, root_quat: np.ndarray, fps: float) -> 
 
 
 def clip_features(clip: MotionClip, *, cycles: int = 1) -> np.ndarray:
-    t = np.arange(0.0, clip.duration * cycles + 1e-9, 1.0 / 30.0)
+    t = np.arange(0.0, clip.duration * cycles + 1e-9, CONTROL_DT)
     q = clip.sample_qpos(t)
-    return motion_features(clip.sample_body_pos(t), q[:, 3:7], 30.0)
+    return motion_features(clip.sample_body_pos(t), q[:, 3:7], CONTROL_HZ)
 
 
 def subsequence_dtw(query: np.ndarray, series: np.ndarray) -> float:
@@ -97,9 +98,9 @@ def warped_features(clip: MotionClip, speed: float, start: float) -> np.ndarray:
     """Features of the clip played ``speed`` times as fast from phase ``start`` in [0, 1)."""
     span = clip.duration * (2 if clip.loop else 1)
     t0 = start * clip.duration if clip.loop else 0.0
-    t = t0 + np.arange(0.0, span / speed + 1e-9, 1.0 / 30.0) * speed
+    t = t0 + np.arange(0.0, span / speed + 1e-9, CONTROL_DT) * speed
     q = clip.sample_qpos(t)
-    return motion_features(clip.sample_body_pos(t), q[:, 3:7], 30.0)
+    return motion_features(clip.sample_body_pos(t), q[:, 3:7], CONTROL_HZ)
 
 
 def judge_library(judge: Judge, library: MotionLibrary | None = None, *, speeds=(1.0,), seed: int = 0) -> dict:

@@ -20,14 +20,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from pdp.character import CONTROL_DT, CONTROL_HZ
+from pdp.checkpoint import CheckpointError
 from pdp.eval.judge import Judge, motion_features
 from pdp.eval.metrics import FALL_HEIGHT
-from pdp.eval.runner import load_actor
-from pdp.expert.checkpoint import CheckpointError
-from pdp.expert.reference import ReferenceTable
-from pdp.expert.vecenv import VecTrackingEnv
 from pdp.motion.clip import MotionClip
 from pdp.motion.library import MotionLibrary
+from pdp.policy.controller import load_controller
+from pdp.sim.reference import ReferenceTable
+from pdp.sim.tracking import TrackingSim
 
 
 PROTOCOL = 2
@@ -83,8 +84,8 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
     it (entered from a walk); then the policy walks on (its walking caption) for
     ONE_SHOT_MARGIN_S, during which it must not fall either (all within ``seconds``)."""
     torch.set_num_threads(1)
-    actor = load_actor(path, snap_prompts=snap_prompts, **predict_kwargs)
-    if not getattr(actor, "uses_prompt", False):
+    actor = load_controller(path, snap_prompts=snap_prompts, **predict_kwargs)
+    if not actor.uses_prompt:
         raise CheckpointError(f"{path}: not a text policy; evaluate it with --task track or push")
     library = MotionLibrary.default()
     prompts = prompts or {next(t for c, t in actor.caption_pairs if c == clip): clip for clip in actor.clips}
@@ -92,15 +93,15 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
         if c not in library:
             raise ValueError(f"prompt {p!r} asks for clip {c!r}, which is not in the library")
     judge = Judge.from_library(library)
-    table = ReferenceTable.build(library.get(start_clip(actor.clips, library)), 1.0 / 30.0, horizon_s=seconds + 1)
+    table = ReferenceTable.build(library.get(start_clip(actor.clips, library)), CONTROL_DT, horizon_s=seconds + 1)
 
     def steps_for(clip: str) -> tuple[int, int]:
         """(steps under the prompt, steps in all) of an episode for ``clip``."""
-        total = int(round(30 * seconds))
-        action = prompt_steps(library.get(clip), 1.0 / 30.0)
+        total = int(round(seconds / CONTROL_DT))
+        action = prompt_steps(library.get(clip), CONTROL_DT)
         if action is None:
             return total, total
-        return min(action, total), min(action + int(round(30 * ONE_SHOT_MARGIN_S)), total)
+        return min(action, total), min(action + int(round(ONE_SHOT_MARGIN_S / CONTROL_DT)), total)
 
     from tqdm import tqdm
 
@@ -109,9 +110,10 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
     per_prompt, confusion = {}, {}
     rng = np.random.default_rng(seed)
     for k, (prompt, clip) in enumerate(prompts.items()):
-        cfg = dataclasses.replace(actor.task, terminate_distance=np.inf, horizon_s=seconds + 1)  # no reference to keep
-        venv = VecTrackingEnv([table], episodes, config=cfg, threads=min(2, os.cpu_count() or 1), seed=seed + k)
-        venv.reset(np.ones(episodes, dtype=bool), clip=np.zeros(episodes, dtype=int),
+        cfg = dataclasses.replace(actor.tracking, terminate_distance=np.inf, horizon_s=seconds + 1)  # no reference to keep
+        sim = TrackingSim([table], episodes, config=cfg, threads=min(2, os.cpu_count() or 1), seed=seed + k,
+                          observe_after_step=False)
+        sim.reset(np.ones(episodes, dtype=bool), clip=np.zeros(episodes, dtype=int),
                    start=rng.integers(table.num_starts, size=episodes))
         actor.reset(episodes, seed + k)
         actor.set_prompt(prompt)
@@ -121,19 +123,19 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
         for t in range(total_steps):
             if t == action_steps:  # a one-shot action is done: walk on
                 actor.set_prompt("")
-            venv.step(actor.act(venv))
+            sim.step(actor.act(sim.state_rows()))
             bar.update(1)
-            body.append(np.stack([e.data.xpos[e.ids.bodies] for e in venv.envs]))
-            quat.append(np.stack([e.data.qpos[3:7] for e in venv.envs]))
-        venv.close()
+            body.append(np.stack([e.data.xpos[e.ids.bodies] for e in sim.envs]))
+            quat.append(np.stack([e.data.qpos[3:7] for e in sim.envs]))
+        sim.close()
         body, quat = np.stack(body, 1), np.stack(quat, 1)  # (N, T, ...)
         fell = (body[:, :, 0, 2] < FALL_HEIGHT).any(axis=1)
-        judged = [judge.classify(motion_features(body[i, :action_steps], quat[i, :action_steps], 30.0))
+        judged = [judge.classify(motion_features(body[i, :action_steps], quat[i, :action_steps], CONTROL_HZ))
                   for i in range(episodes)]
         ok = [(not f) and j == clip for f, j in zip(fell, judged)]
         per_prompt[prompt] = {"clip": clip, "success_rate": float(np.mean(ok)), "fall_rate": float(np.mean(fell)),
                               "judged": {j: judged.count(j) for j in sorted(set(judged))},
-                              "seconds": total_steps / 30.0, "prompt_seconds": action_steps / 30.0,
+                              "seconds": total_steps / CONTROL_HZ, "prompt_seconds": action_steps / CONTROL_HZ,
                               "taken_as": taken_as}
         row = confusion.setdefault(clip, {})
         for j in judged:

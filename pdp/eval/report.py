@@ -99,7 +99,7 @@ def _digest(path: str | Path) -> str:
 
 
 def _trained_steps(path: Path) -> int:
-    from pdp.expert.checkpoint import load_checkpoint
+    from pdp.checkpoint import load_checkpoint
     from pdp.policy.checkpoint import FORMAT
 
     return int(load_checkpoint(path, expect=FORMAT)["train"]["step"])

@@ -1,65 +1,53 @@
-"""Expert files: atomic saves, safe loads (``weights_only=True``), and the policy payload."""
+"""Expert files: the trained policy alone (what evaluation, collection and the sandbox load),
+written and read through ``pdp.checkpoint``.
+
+Versions: 1 held the task settings as one ``task`` dict; 2 holds ``action_scale``,
+``tracking``, ``rewards`` and ``curriculum`` apart (``pdp.expert.config.migrate`` reads 1).
+"""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
+import numpy as np
+
+from pdp.character import NUM_JOINTS
+from pdp.checkpoint import CheckpointError, load_checkpoint
+from pdp.expert import ppo
+from pdp.expert.config import ExpertConfig
+
 EXPERT_FORMAT = "pdp-expert"
-EXPERT_VERSION = 1
+EXPERT_VERSION = 2
 
 
-class CheckpointError(ValueError):
-    """A checkpoint that cannot be used; the message names the file and what to do."""
+def build_model(cfg: ExpertConfig, obs_size: int) -> ppo.ActorCritic:
+    """The actor-critic network an expert config describes."""
+    return ppo.ActorCritic(obs_size, NUM_JOINTS, cfg.hidden, cfg.log_std_init, float(np.log(cfg.min_std)))
 
 
-def save_atomic(obj: dict, path: str | Path) -> Path:
-    """torch.save to a temporary file beside ``path``, then rename: never a half-written file."""
-    import torch
-
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    with open(tmp, "rb") as f:
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    return path
-
-
-def load_checkpoint(path: str | Path, *, expect: str) -> dict:
-    """Load a checkpoint without running code; check its format tag."""
-    import torch
-
-    path = Path(path)
-    if not path.exists():
-        raise CheckpointError(f"{path}: no such file")
-    try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # truncated, corrupt, or a pickle that needs code
-        raise CheckpointError(f"{path}: not a readable checkpoint ({type(e).__name__}: {str(e)[:200]})") from None
-    if not isinstance(obj, dict) or obj.get("format") != expect:
-        found = obj.get("format") if isinstance(obj, dict) else type(obj).__name__
-        raise CheckpointError(f"{path}: expected a {expect!r} checkpoint, found {found!r}")
-    return obj
-
-
-def checkpoint_format(path: str | Path) -> str:
-    """The format tag of a checkpoint file ("pdp-expert", "pdp-policy", ...), loaded safely."""
-    import torch
-
-    path = Path(path)
-    if not path.exists():
-        raise CheckpointError(f"{path}: no such file")
-    try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:
-        raise CheckpointError(f"{path}: not a readable checkpoint ({type(e).__name__}: {str(e)[:200]})") from None
-    if not isinstance(obj, dict) or not isinstance(obj.get("format"), str):
-        raise CheckpointError(f"{path}: not a pdp checkpoint (no format tag)")
-    return obj["format"]
-
-
-def expert_payload(model, cfg, obs_size: int, stats: dict) -> dict:
+def expert_payload(model, cfg: ExpertConfig, obs_size: int, stats: dict) -> dict:
     """What a trained expert ships as: weights (with the normalizer), config, layout, stats."""
     return {"format": EXPERT_FORMAT, "version": EXPERT_VERSION, "config": cfg.to_dict(),
             "model": model.state_dict(), "obs_size": obs_size, "clips": list(cfg.clips), "stats": stats}
+
+
+def expert_file(path: str | Path) -> Path:
+    """The expert file of ``path``: itself, or the ``expert.pt`` of a run folder."""
+    path = Path(path)
+    return path / "expert.pt" if path.is_dir() else path
+
+
+def load_expert(path: str | Path) -> tuple[ppo.ActorCritic, ExpertConfig]:
+    """(model, config) of an expert file (or a run folder holding expert.pt), in eval mode."""
+    path = expert_file(path)
+    ck = load_checkpoint(path, expect=EXPERT_FORMAT)
+    if ck.get("version", 1) > EXPERT_VERSION:
+        raise CheckpointError(f"{path}: written by a newer pdp (expert format {ck['version']}); upgrade pdp")
+    try:
+        cfg = ExpertConfig.from_dict(ck["config"])
+        model = build_model(cfg, int(ck["obs_size"]))
+        model.load_state_dict(ck["model"])
+    except (KeyError, TypeError, RuntimeError, ValueError) as e:
+        raise CheckpointError(f"{path}: an expert file from an incompatible version ({e})") from None
+    model.eval()
+    return model, cfg

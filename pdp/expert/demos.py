@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pdp.expert.checkpoint import CheckpointError, load_checkpoint, save_atomic
+from pdp.checkpoint import CheckpointError, load_checkpoint, save_atomic
 
 DEMO_FORMAT = "pdp-expert-demos"
 

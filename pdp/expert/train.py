@@ -14,96 +14,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pdp.character import NUM_JOINTS
-from pdp.runs import StopFlag, append_row, describe_differences, setting_differences
+from pdp.character import CONTROL_DT, NQ, NUM_JOINTS, NV
+from pdp.checkpoint import load_checkpoint, save_atomic
 from pdp.expert import ppo
-from pdp.expert.checkpoint import expert_payload, load_checkpoint, save_atomic
+from pdp.expert.checkpoint import EXPERT_FORMAT, build_model, expert_file, expert_payload
+from pdp.expert.config import ExpertConfig, config_differences
+from pdp.expert.curriculum import TrainingStarts
 from pdp.expert.demos import load_demos
-from pdp.expert.reference import ReferenceTable
-from pdp.expert.task import RewardWeights
-from pdp.expert.vecenv import PushConfig, TaskConfig, VecTrackingEnv
-from pdp.motion.library import MotionLibrary
+from pdp.runs import StopFlag, append_row, describe_differences
 from pdp.sim.env import GRAVITY
-
-
-@dataclasses.dataclass(frozen=True)
-class ExpertConfig:
-    """An expert's training run."""
-
-    clips: tuple[str, ...] = ("walk",)
-    """Library clips the expert tracks."""
-    num_envs: int = 64
-    """Environments stepped together."""
-    steps_per_iter: int = 64
-    """Control steps per env per PPO iteration."""
-    total_samples: int = 20_000_000
-    """Stop after this many environment steps."""
-    hidden: tuple[int, ...] = (256, 256)
-    log_std_init: float = -1.2
-    min_std: float = 0.2
-    """Floor of the exploration noise (policy action units; x action_scale = rad). The expert
-    trains under at least the noise that data collection adds, so it stays up under it."""
-    ppo: ppo.PPOConfig = ppo.PPOConfig()
-    task: TaskConfig = TaskConfig()
-    demos: tuple[str, ...] = ()
-    """Demonstration files (``pdp.expert.demos``) cloned with weight ``ppo.demo_coef``; a run
-    keeps them in its checkpoint, so a resume does not read the files again."""
-    threads: int = 2
-    seed: int = 0
-    checkpoint_every_s: float = 180.0
-
-    def __post_init__(self) -> None:
-        if not self.clips:
-            raise ValueError("clips: name at least one clip")
-        for field in ("num_envs", "steps_per_iter", "total_samples", "threads"):
-            if getattr(self, field) < 1:
-                raise ValueError(f"{field} must be >= 1, got {getattr(self, field)}")
-        if not self.min_std > 0:
-            raise ValueError(f"min_std must be positive, got {self.min_std}")
-        if self.ppo.demo_batch < 1:
-            raise ValueError(f"ppo.demo_batch must be >= 1, got {self.ppo.demo_batch}")
-        if bool(self.demos) != (self.ppo.demo_coef > 0) or self.ppo.demo_coef < 0:
-            raise ValueError(f"demos ({len(self.demos)} files) and ppo.demo_coef ({self.ppo.demo_coef}) go together: "
-                             "a positive weight with at least one file, or neither")
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> ExpertConfig:
-        d = dict(d)
-        d["ppo"] = ppo.PPOConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d["ppo"].items()})
-        t = dict(d["task"])
-        t["rewards"] = RewardWeights(**t["rewards"])
-        p = dict(t["push"])
-        t["push"] = PushConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in p.items()})
-        t["entry_clips"] = tuple(t.get("entry_clips", ()))
-        d["task"] = TaskConfig(**t)
-        d["clips"], d["hidden"] = tuple(d["clips"]), tuple(d["hidden"])
-        d["demos"] = tuple(d.get("demos", ()))
-        return cls(**d)
-
-
-def library_clip(name: str, lib: MotionLibrary | None = None):
-    """A library clip by name, variants included (``MotionLibrary.get``: ``walk:mirrored``,
-    ``spin:x1.35``)."""
-    return (lib or MotionLibrary.default()).get(name)
-
-
-RESUME_FREE = ("threads", "checkpoint_every_s", "total_samples")
-"""Fields a resumed run may change: how many threads step the envs (each env steps alone, so
-the result is the same), how often it saves, and how long it runs."""
-
-
-def config_differences(saved: ExpertConfig, now: ExpertConfig, *, free: tuple[str, ...] = RESUME_FREE) -> dict:
-    """{field: (saved value, new value)} for each setting (dotted, e.g. ``ppo.gamma``) that
-    differs, leaving out the ``free`` ones."""
-    return setting_differences(saved.to_dict(), now.to_dict(), free=free)
-
-
-def build_tables(clips: tuple[str, ...], dt: float, horizon_s: float) -> list[ReferenceTable]:
-    lib = MotionLibrary.default()
-    return [ReferenceTable.build(library_clip(c, lib), dt, horizon_s=horizon_s) for c in clips]
+from pdp.sim.reference import build_tables
+from pdp.sim.tracking import TrackingSim
 
 
 FLIGHT_CLEARANCE = 0.03  # m: no body geom this close to the floor means the character is airborne
@@ -159,10 +80,6 @@ def reference_problems(clip) -> list[str]:
     return problems + flight_problems(clip)
 
 
-def build_model(cfg: ExpertConfig, obs_size: int) -> ppo.ActorCritic:
-    return ppo.ActorCritic(obs_size, NUM_JOINTS, cfg.hidden, cfg.log_std_init, float(np.log(cfg.min_std)))
-
-
 class Trainer:
     """One expert's PPO run; ``run`` trains until ``total_samples`` or ``max_seconds``."""
 
@@ -172,21 +89,23 @@ class Trainer:
         self.cfg, self.out = cfg, Path(out)
         self.out.mkdir(parents=True, exist_ok=True)
         torch.manual_seed(cfg.seed)
-        self.venv = VecTrackingEnv(build_tables(cfg.clips, 1.0 / 30.0, cfg.task.horizon_s), cfg.num_envs,
-                                   config=cfg.task, threads=cfg.threads, seed=cfg.seed,
-                                   entry_tables=build_tables(cfg.task.entry_clips, 1.0 / 30.0, 1.0))
-        self.model = build_model(cfg, self.venv.obs_size)
+        tables = build_tables(cfg.clips, CONTROL_DT, cfg.tracking.horizon_s)
+        self.starts = TrainingStarts(cfg.curriculum, tables, build_tables(cfg.curriculum.entry_clips, CONTROL_DT, 1.0),
+                                     dt=CONTROL_DT, nq=NQ, nv=NV)
+        self.sim = TrackingSim(tables, cfg.num_envs, config=cfg.tracking, rewards=cfg.rewards, starts=self.starts,
+                               threads=cfg.threads, seed=cfg.seed)
+        self.model = build_model(cfg, self.sim.obs_size)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.ppo.lr)
         self.generator = torch.Generator().manual_seed(cfg.seed)
         self.iteration, self.samples, self.wall = 0, 0, 0.0
         self.episode_return = np.zeros(cfg.num_envs)
         self.episode_length = np.zeros(cfg.num_envs, dtype=int)
         self.finished: list[tuple[float, int]] = []
-        self.obs = self.venv.observe()
+        self.obs = self.sim.observe()
         self.demos = None
         resuming = resume and (self.out / "checkpoint.pt").exists()
         if cfg.demos and not resuming:
-            self.demos = load_demos(cfg.demos, self.venv.obs_size, NUM_JOINTS)
+            self.demos = load_demos(cfg.demos, self.sim.obs_size, NUM_JOINTS)
         if resuming:
             self._load(self.out / "checkpoint.pt")
         elif init is not None:
@@ -203,7 +122,7 @@ class Trainer:
             "format": "pdp-expert-run", "version": 1, "config": self.cfg.to_dict(),
             "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
             "generator": self.generator.get_state(), "torch_rng": torch.get_rng_state(),
-            "venv": _to_torch(self.venv.get_state()), "obs": torch.from_numpy(self.obs),
+            "venv": _to_torch({**self.sim.get_state(), **self.starts.state()}), "obs": torch.from_numpy(self.obs),
             "iteration": self.iteration, "samples": self.samples, "wall": self.wall,
             "episode_return": torch.from_numpy(self.episode_return),
             "episode_length": torch.from_numpy(self.episode_length),
@@ -220,7 +139,9 @@ class Trainer:
         self.optimizer.load_state_dict(ck["optimizer"])
         self.generator.set_state(ck["generator"])
         torch.set_rng_state(ck["torch_rng"])
-        self.venv.set_state(_to_numpy(ck["venv"]))
+        state = _to_numpy(ck["venv"])
+        self.sim.set_state(state)
+        self.starts.load(state)
         self.obs = ck["obs"].numpy()
         self.iteration, self.samples, self.wall = ck["iteration"], ck["samples"], ck["wall"]
         self.episode_return = ck["episode_return"].numpy().copy()
@@ -230,7 +151,7 @@ class Trainer:
 
     def save(self) -> None:
         save_atomic(self.state(), self.out / "checkpoint.pt")
-        save_atomic(expert_payload(self.model, self.cfg, self.venv.obs_size,
+        save_atomic(expert_payload(self.model, self.cfg, self.sim.obs_size,
                                    {"samples": self.samples, "wall_s": self.wall, "iteration": self.iteration}),
                     self.out / "expert.pt")
 
@@ -248,7 +169,8 @@ class Trainer:
                 dist = self.model.distribution(mean)
                 action = mean + dist.stddev * torch.randn(mean.shape, generator=self.generator)
                 logp = dist.log_prob(action).sum(-1)
-            r = self.venv.step(action.numpy())
+            a = action.numpy().astype(np.float64)
+            r = self.sim.step(self.sim.reference("qpos", 1)[:, 7:] + self.cfg.action_scale * a)
             done = r.terminated | r.truncated
             with torch.no_grad():
                 next_value = self.model(torch.from_numpy(r.final_obs))[1].numpy()
@@ -323,7 +245,7 @@ class Trainer:
             self.save()
             if pbar is not None:
                 pbar.close()
-            self.venv.close()
+            self.sim.close()
         return row
 
 
@@ -331,7 +253,7 @@ def warm_start(model: ppo.ActorCritic, path: str | Path) -> None:
     """Start from another expert's weights. Observation features the source lacks (appended at
     the end, e.g. the push flag) get zero input weights and unit statistics, so the warm-started
     policy acts exactly like the source until training changes it."""
-    src = load_checkpoint(Path(path) / "expert.pt" if Path(path).is_dir() else path, expect="pdp-expert")["model"]
+    src = load_checkpoint(expert_file(path), expect=EXPERT_FORMAT)["model"]
     own = model.state_dict()
     for key, value in own.items():
         if key not in src:

@@ -116,6 +116,17 @@ def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
                            aw * bv + bw * av + np.cross(av, bv)], axis=-1)
 
 
+def angular_velocity(quat: np.ndarray, prev_quat: np.ndarray, dt: float) -> np.ndarray:
+    """(..., 3) world angular velocity (rad/s) taking ``prev_quat`` to ``quat`` in ``dt`` (wxyz)."""
+    conj = prev_quat * np.array([1.0, -1.0, -1.0, -1.0])
+    d = quat_mul(quat, conj)
+    w, v = d[..., :1], d[..., 1:]
+    v = np.where(w < 0, -v, v)  # shortest rotation
+    s = np.linalg.norm(v, axis=-1, keepdims=True)
+    angle = 2.0 * np.arctan2(s, np.abs(w))
+    return np.where(s > 1e-12, v / np.maximum(s, 1e-12) * angle, 2.0 * v) / dt
+
+
 def quat_slerp(q0: np.ndarray, q1: np.ndarray, w: np.ndarray) -> np.ndarray:
     """(N, 4) spherical interpolation from q0 to q1 (N, 4, w x y z) at fractions w (N,)."""
     q0, q1, w = np.asarray(q0, np.float64), np.asarray(q1, np.float64), np.asarray(w, np.float64)[:, None]

@@ -7,7 +7,7 @@ import dataclasses
 from pathlib import Path
 
 
-from pdp.expert.checkpoint import CheckpointError, load_checkpoint, save_atomic
+from pdp.checkpoint import CheckpointError, load_checkpoint, save_atomic
 from pdp.policy.models import MODELS, DiffusionConfig
 from pdp.policy.transformer import TransformerConfig
 

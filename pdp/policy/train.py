@@ -22,8 +22,8 @@ from pdp.runs import StopFlag, append_row, describe_differences, setting_differe
 from pdp.data.dataset import Dataset
 from pdp.data.observations import observation
 from pdp.data.sampler import windows
-from pdp.expert.checkpoint import load_checkpoint
-from pdp.policy.checkpoint import FORMAT, build_model, policy_payload, save_atomic
+from pdp.checkpoint import load_checkpoint, save_atomic
+from pdp.policy.checkpoint import FORMAT, build_model, policy_payload
 from pdp.policy.models import DiffusionConfig
 
 

@@ -20,6 +20,12 @@ from pdp.motion.clip import MotionClip
 GRAVITY = 9.81
 
 
+def push_force(direction_rad: float, fraction: float) -> np.ndarray:
+    """(2,) N: the horizontal force of a push of ``fraction`` of body weight along the world
+    yaw ``direction_rad``."""
+    return fraction * TOTAL_MASS * GRAVITY * np.array([np.cos(direction_rad), np.sin(direction_rad)])
+
+
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
     """Rates and thresholds of the environment."""
@@ -109,6 +115,14 @@ class HumanoidEnv:
         """The force (N, world x y z) on the pelvis now; zero when it is not pushed."""
         return self._push_force.copy() if self._push_left > 0 else np.zeros(3)
 
+    def push_state(self) -> dict:
+        """The push in progress (for snapshots): its force (3,) and physics steps left."""
+        return {"push_force": self._push_force.copy(), "push_left": int(self._push_left)}
+
+    def set_push_state(self, state: dict) -> None:
+        self._push_force = np.asarray(state["push_force"], dtype=float).copy()
+        self._push_left = int(state["push_left"])
+
     # ----------------------------------------------------------------------------- control
     def reset(self, clip: MotionClip | None = None, time: float = 0.0) -> None:
         """Start from the clip's pose and velocities at ``time`` (s), or stand in the rest pose."""
@@ -144,8 +158,7 @@ class HumanoidEnv:
 
     def push_fraction(self, direction_rad: float, fraction: float, duration: float) -> None:
         """Push horizontally along ``direction_rad`` (world yaw) with ``fraction`` of body weight."""
-        magnitude = fraction * TOTAL_MASS * GRAVITY
-        self.push(magnitude * np.array([np.cos(direction_rad), np.sin(direction_rad)]), duration)
+        self.push(push_force(direction_rad, fraction), duration)
 
     def step(self, action: np.ndarray) -> None:
         """Hold the PD targets ``action`` (28,) rad for one control step."""

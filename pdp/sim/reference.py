@@ -1,4 +1,10 @@
-"""Reference motions precomputed on the control grid, so a rollout step only indexes arrays.
+"""Reference sources: motions precomputed on the control grid, so a rollout step only indexes arrays.
+
+A ``ReferenceTable`` is built from any ``MotionClip``: a library clip or its variant
+(``walk:mirrored``, ``spin:x1.25``), an imported or uploaded file, or a sequence stitched from
+several clips. The tracking simulator (``pdp.sim.tracking``) reads its references from a list
+of them; a text policy, which follows a prompt and no reference, is given one cyclic clip whose
+frames only supply start poses.
 
 Episodes start on the control grid (reference state initialization at frame ``j``), and step
 ``k`` of an episode reads frame ``j + k``. A cyclic clip's table runs past its end (the loop
@@ -16,6 +22,7 @@ import numpy as np
 from pdp.character import END_EFFECTORS, BODY_NAMES
 from pdp.motion.clip import MotionClip
 from pdp.motion.kinematics import ForwardKinematics
+from pdp.motion.library import MotionLibrary
 
 EE_INDEX = np.array([BODY_NAMES.index(n) for n in END_EFFECTORS])
 
@@ -78,3 +85,25 @@ class ReferenceTable:
                    body_quat=np.array(body_quat),
                    com=com, com_vel=np.gradient(com, dt, axis=0), phase=phase, num_starts=num_starts,
                    max_steps=max_steps.astype(int), duration=float(clip.duration))
+
+
+def library_clip(name: str, lib: MotionLibrary | None = None) -> MotionClip:
+    """A library clip by name, variants included (``MotionLibrary.get``: ``walk:mirrored``,
+    ``spin:x1.35``)."""
+    return (lib or MotionLibrary.default()).get(name)
+
+
+def build_tables(clips, dt: float, horizon_s: float) -> list[ReferenceTable]:
+    """The reference tables of library clips (names or variants) on the control grid ``dt``."""
+    lib = MotionLibrary.default()
+    return [ReferenceTable.build(library_clip(c, lib), dt, horizon_s=horizon_s) for c in clips]
+
+
+ENTRY_STEPS = 8
+"""Episodes entering a one-shot clip start its reference within its first 8 steps."""
+
+
+def entry_start(table: ReferenceTable, rng: np.random.Generator) -> int:
+    """Where an episode entering ``table``'s clip from another motion starts it: a one-shot clip
+    at its beginning (within ENTRY_STEPS), a cyclic one anywhere."""
+    return int(rng.integers(table.num_starts if table.loop else min(table.num_starts, ENTRY_STEPS)))

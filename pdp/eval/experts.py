@@ -1,5 +1,5 @@
-"""Loading and evaluating an expert: success rate and tracking errors over episodes from
-random clip times (the episodes are run by ``pdp.eval.runner``).
+"""Evaluating an expert: success rate and tracking errors over episodes from random clip times
+(the episodes are run by ``pdp.eval.runner``), and their one-line summary.
 
 An episode runs the clip's full length from its start time (cyclic clips: 10 s of looping)
 with the expert's deterministic action (plus optional Gaussian action noise, and optionally
@@ -17,25 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pdp.expert.checkpoint import EXPERT_FORMAT, CheckpointError, load_checkpoint
-
-
-def load_expert(path: str | Path):
-    """(model, config) of an expert file (or a run folder holding expert.pt)."""
-    from pdp.expert.train import ExpertConfig, build_model
-
-    path = Path(path)
-    if path.is_dir():
-        path = path / "expert.pt"
-    ck = load_checkpoint(path, expect=EXPERT_FORMAT)
-    try:
-        cfg = ExpertConfig.from_dict(ck["config"])
-        model = build_model(cfg, int(ck["obs_size"]))
-        model.load_state_dict(ck["model"])
-    except (KeyError, TypeError, RuntimeError) as e:
-        raise CheckpointError(f"{path}: an expert file from an incompatible version ({e})") from None
-    model.eval()
-    return model, cfg
+from pdp.eval.runner import evaluate
 
 
 def evaluate_expert(path: str | Path, *, episodes: int = 100, action_noise: float = 0.0, push_fraction: float = 0.0,
@@ -44,8 +26,6 @@ def evaluate_expert(path: str | Path, *, episodes: int = 100, action_noise: floa
     """``pdp eval-expert``: success rate, survival and tracking errors (see ``pdp.eval.runner``);
     ``entry_from``: every episode starts in a pose of these clips (entering the expert's motion);
     ``every_start``: one episode from each start frame instead of ``episodes`` random ones."""
-    from pdp.eval.runner import evaluate
-
     return evaluate(path, episodes=episodes, seed=seed, action_noise=action_noise, push_fraction=push_fraction,
                     clips=clips, entry_from=entry_from, every_start=every_start, seconds=seconds)
 

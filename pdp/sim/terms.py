@@ -1,4 +1,4 @@
-"""The tracking task: observation, reward terms and termination, each a pure batched function.
+"""The tracking task's terms: observation, reward terms and termination, each a pure batched function.
 
 Shapes: N envs; qpos (N, 35), qvel (N, 34), body positions (N, 15, 3), world metres. The
 character frame ("heading frame") has its origin at the pelvis, z up and x along the pelvis'
@@ -12,7 +12,7 @@ import dataclasses
 import numpy as np
 
 from pdp.character import NUM_JOINTS
-from pdp.expert.reference import EE_INDEX
+from pdp.sim.reference import EE_INDEX
 from pdp.motion.rotations import heading_mat, quat_to_mat, twist_heading_mat
 
 LOOKAHEAD = (1, 3)  # reference frames shown to the policy: next step and 3 steps ahead

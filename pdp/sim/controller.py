@@ -1,0 +1,35 @@
+"""The one controller contract: whatever drives the character (a PPO expert, a behaviour-cloned
+policy) is driven the same way by the sandbox, the evaluator and the collector.
+
+    controller.reset(n, seed)            # n episodes stepped together: clear histories
+    targets = controller.act(rows)       # (N, 28) absolute PD targets (rad), once per step
+
+``rows`` are the tracking simulator's ``state_rows()``: the state, the reference ahead, the
+push flag and the phase, as the dataset stores them; each controller computes its own
+observation from them. A controller also says what it was trained on and how its simulator
+is set up:
+
+    controller.clips        the references it tracks (its training clips)
+    controller.tracking     the ``TrackingConfig`` to simulate it with
+    controller.uses_prompt  whether it follows a text prompt (``set_prompt``) and no reference
+    controller.action_scale rad per unit of action noise (its experts' action unit)
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from pdp.sim.tracking import TrackingConfig
+
+
+class Controller(Protocol):
+    clips: list[str]
+    tracking: TrackingConfig
+    uses_prompt: bool
+    action_scale: float
+
+    def reset(self, n: int = 1, seed: int = 0) -> None: ...
+
+    def act(self, rows: dict[str, np.ndarray]) -> np.ndarray: ...
