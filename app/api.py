@@ -17,8 +17,8 @@ from fastapi.responses import HTMLResponse
 from pydantic import BaseModel
 
 from app import commands as cmd
-from app.recording import RecordingError
 from app.sessions import SessionError, SessionManager
+from app.store import RecordingError
 
 WEB_DIR = Path(__file__).resolve().parents[1] / "web"
 FORMATS = ("npz", "bvh", "mp4")

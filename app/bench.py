@@ -90,7 +90,7 @@ def bench_sandbox(checkpoint: str | None, *, seconds: float = 10.0, sessions: in
                   load_seconds: float = 60.0, prompts: list[str] | None = None) -> dict:
     import torch
 
-    from app.recording import RecordingStore
+    from app.store import RecordingStore
 
     torch.set_num_threads(1)
     server = _server()

@@ -39,9 +39,9 @@ def main(argv: list[str] | None = None) -> int:
     import viser
 
     from app.api import ApiServer, create_api
-    from app.recording import RecordingStore
     from app.session import SessionConfig, checkpoint_names
     from app.sessions import SessionManager
+    from app.store import RecordingStore
     from pdp.checkpoint import CheckpointError
     from pdp.motion.library import MotionLibrary
 

@@ -21,8 +21,9 @@ from pdp.motion.library import MotionLibrary
 
 from app import commands as cmd
 from app.loop import PacedPlayer
-from app.recording import Recorder, RecordingStore
+from app.recorder import Recorder
 from app.sim import KinematicSim, PhysicsSim, push_force
+from app.store import RecordingStore
 
 PROMPT_SETTLE_S = 0.4  # a prompt typed in the GUI applies once typing pauses this long
 

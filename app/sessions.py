@@ -15,8 +15,8 @@ import viser
 
 from pdp.motion.library import MotionLibrary
 
-from app.recording import RecordingStore
 from app.session import Session, SessionConfig
+from app.store import RecordingStore
 from app.view import SessionView
 
 

@@ -5,6 +5,7 @@ driven by a loaded expert or policy. Both expose the same small interface (``res
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from pathlib import Path
 
@@ -12,7 +13,9 @@ import mujoco
 import numpy as np
 
 from pdp.character import CONTROL_DT, ModelIds, load_model
-from pdp.eval.contacts import read_contacts
+from pdp.checkpoint import read_checkpoint
+from pdp.eval.contacts import carried_contacts
+from pdp.expert.checkpoint import expert_file
 from pdp.eval.metrics import down
 from pdp.eval.prompts import prompt_steps, start_clip
 from pdp.motion.library import MotionLibrary
@@ -42,10 +45,23 @@ class Pose:
     fallen: bool = False
 
 
+def checkpoint_contents(path: str | Path) -> dict:
+    """A checkpoint file's dict, read once per server for all its sessions (again only when the
+    file changed: its modification time or size)."""
+    path = expert_file(path)
+    stat = path.stat() if path.exists() else None
+    return _read_once(str(path.resolve()), (stat.st_mtime_ns, stat.st_size) if stat else None)
+
+
+@functools.lru_cache(maxsize=32)
+def _read_once(path: str, stamp: tuple[int, int] | None) -> dict:
+    return read_checkpoint(path)
+
+
 def load_controller(path: str | Path):
     """The controller of an expert file or a policy checkpoint, with a fast sampler for policies
     (DDIM in 3 steps)."""
-    controller = controller_of(path, steps=3, sampler="ddim")
+    controller = controller_of(path, contents=checkpoint_contents(path), steps=3, sampler="ddim")
     controller.reset(1, 0)
     return controller
 
@@ -120,7 +136,8 @@ class PhysicsSim:
         self.checkpoint = str(checkpoint)
         self.name = Path(checkpoint).stem
         self.controller = load_controller(checkpoint)
-        self.training_contacts = read_contacts(checkpoint)  # landings after pushes it learnt from, if carried
+        # The landings after pushes it learnt from, if it carries them.
+        self.training_contacts = carried_contacts(checkpoint_contents(checkpoint))
         self.uses_prompt = self.controller.uses_prompt
         self.clips = list(self.controller.clips)
         if self.uses_prompt:

@@ -58,3 +58,53 @@ def load_checkpoint(path: str | Path, *, expect: str | tuple[str, ...]) -> dict:
 def checkpoint_format(path: str | Path) -> str:
     """The format tag of a checkpoint file ("pdp-expert", "pdp-policy", ...), loaded safely."""
     return read_checkpoint(path)["format"]
+
+
+# ----------------------------------------------------------------------------- lineage
+def file_digest(path: str | Path) -> str:
+    """SHA-256 (hex) of a file's bytes."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def parent_of(path: str | Path | None) -> dict | None:
+    """The lineage's record of the file a checkpoint was made from: its name (no folder, so no
+    path of this machine) and SHA-256."""
+    if path is None:
+        return None
+    path = Path(path)
+    return {"file": path.name if path.name != "expert.pt" else f"{path.parent.name}/expert.pt",
+            "sha256": file_digest(path)}
+
+
+def lineage_of(ck: dict) -> dict:
+    """A checkpoint's lineage, with every field present (files written before lineage: empty).
+
+    parent: ``parent_of`` the file it was warm-started from, or None;
+    sittings: one dict per training sitting (date, settings, samples or steps from and to, wall s);
+    machine: where it trained, in words; notes: lines for its card;
+    evaluation: {"date", "protocol", "runs": [``pdp.eval.cards.evaluation``, ...]}.
+    """
+    lineage = dict(ck.get("lineage") or {})
+    lineage.setdefault("parent", None)
+    lineage.setdefault("sittings", [])
+    lineage.setdefault("machine", "")
+    lineage.setdefault("notes", [])
+    lineage["evaluation"] = {"date": "", "protocol": "", "runs": [], **(lineage.get("evaluation") or {})}
+    return lineage
+
+
+def sitting(config: dict, *, counter: str, start: int, end: int, wall_s: float) -> dict:
+    """One training sitting: when, with which settings, from and to which ``counter`` value
+    ("samples" for experts, "steps" for policies), and how long."""
+    import datetime
+    import os
+    import platform
+
+    return {"date": datetime.date.today().isoformat(), "config": config, "counter": counter, "from": int(start),
+            "to": int(end), "wall_s": round(float(wall_s), 1), "machine": f"{os.cpu_count()}-core {platform.machine()}"}

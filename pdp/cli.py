@@ -63,12 +63,19 @@ def cmd_import(args: argparse.Namespace) -> int:
 def cmd_export(args: argparse.Namespace) -> int:
     from pdp.motion.bvh import write_bvh
     from pdp.motion.io import save_npz
+    from pdp.motion.render import RenderError, write_mp4
 
     clip = _clip_from_name_or_file(args.clip)
     fmt = args.format or Path(args.out).suffix.lstrip(".").lower()
-    if fmt not in ("bvh", "npz"):
-        raise ClipError(f"{args.out}: unknown export format {fmt!r}; use --format bvh or npz")
-    (write_bvh if fmt == "bvh" else save_npz)(clip, args.out)
+    if fmt not in ("bvh", "npz", "mp4"):
+        raise ClipError(f"{args.out}: unknown export format {fmt!r}; use --format bvh, npz or mp4")
+    if fmt == "mp4":
+        try:  # every frame of the clip at its own rate, as the BVH and npz keep them
+            write_mp4(clip.qpos, clip.fps, args.out)
+        except RenderError as e:  # no GL backend, or ffmpeg failed: one line, like the other export errors
+            raise ClipError(f"{args.out}: {e}") from None
+    else:
+        (write_bvh if fmt == "bvh" else save_npz)(clip, args.out)
     print(f"{args.out}: {clip.name} as {fmt}, {clip.num_frames} frames")
     return 0
 
@@ -290,6 +297,18 @@ def cmd_contacts(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_card(args: argparse.Namespace) -> int:
+    from pdp.eval.cards import write_card
+
+    for path in args.checkpoints:
+        try:
+            written = write_card(path, args.out)
+        except ValueError as e:
+            raise CheckpointError(str(e)) from None
+        print(" ".join(str(w) for w in written))
+    return 0
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from pdp.eval.report import Report, ReportConfig
 
@@ -318,6 +337,15 @@ def cmd_bench_policy(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    # Each stage's flags take their defaults from its config dataclass (``pdp.configs.add_field``).
+    from pdp.configs import add_field
+    from pdp.data.collect import CollectConfig
+    from pdp.expert.config import ExpertConfig
+    from pdp.expert.curriculum import CurriculumConfig
+    from pdp.expert.ppo import PPOConfig
+    from pdp.policy.train import TrainConfig
+    from pdp.sim.tracking import PushConfig, TrackingConfig
+
     p = argparse.ArgumentParser(prog="pdp", description="PDP Sandbox offline pipeline.")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -334,7 +362,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("export", help="write a library clip or clip file as BVH or npz")
     s.add_argument("clip", help="library clip name (see `pdp clips`) or a clip file")
-    s.add_argument("--format", choices=("bvh", "npz"), help="default: from the --out suffix")
+    s.add_argument("--format", choices=("bvh", "npz", "mp4"),
+                   help="default: from the --out suffix; mp4 renders the clip offscreen with MuJoCo")
     s.add_argument("--out", required=True, help="output file")
     s.set_defaults(func=cmd_export)
 
@@ -351,38 +380,39 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--samples", type=float, default=None,
                    help=f"total environment steps (default {DEFAULT_SAMPLES:.0e}; a --resume keeps the run's own)")
     s.add_argument("--max-minutes", type=float, help="stop this sitting after this long (resume later)")
-    s.add_argument("--envs", type=int, default=64, help="environments stepped together")
-    s.add_argument("--steps", type=int, default=64, help="steps per env per PPO iteration")
-    s.add_argument("--epochs", type=int, default=5, help="PPO epochs per iteration")
-    s.add_argument("--minibatch", type=int, default=1024, help="PPO minibatch size")
-    s.add_argument("--min-std", type=float, default=0.2, help="floor of the exploration noise (action units)")
-    s.add_argument("--gamma", type=float, default=0.95,
-                   help="discount per control step (0.99 weighs a fall or a drift seconds ahead)")
-    s.add_argument("--push", action="store_true", help="random pelvis pushes (the perturbation expert)")
+    add_field(s, "--envs", ExpertConfig, "num_envs", help="environments stepped together")
+    add_field(s, "--steps", ExpertConfig, "steps_per_iter", help="steps per env per PPO iteration")
+    add_field(s, "--epochs", PPOConfig, "epochs", help="PPO epochs per iteration")
+    add_field(s, "--minibatch", PPOConfig, "minibatch", help="PPO minibatch size")
+    add_field(s, "--min-std", ExpertConfig, "min_std", help="floor of the exploration noise (action units)")
+    add_field(s, "--gamma", PPOConfig, "gamma",
+              help="discount per control step (0.99 weighs a fall or a drift seconds ahead)")
+    add_field(s, "--push", PushConfig, "enabled", help="random pelvis pushes (the perturbation expert)")
     s.add_argument("--entry-from", nargs="+", default=[], metavar="CLIP",
                    help="start --entry-fraction of the episodes in poses of these clips (a one-shot clip's reference "
                         "then starts at its beginning): the expert learns to enter its motion from theirs")
     s.add_argument("--entry-fraction", type=float, default=0.3)
-    s.add_argument("--entry-anchor", type=float, default=0.0, metavar="S",
-                   help="for S seconds after an entry the reference's pelvis follows the character's in x, y "
-                        "(a faster motion entered from a slower one)")
-    s.add_argument("--terminate-distance", type=float, default=0.5, help="metres from the reference that end an episode")
-    s.add_argument("--terminate-on", default="max", choices=("max", "mean"),
-                   help="max: any body that far; mean: the bodies' mean distance (lets hard motions train past a slip)")
-    s.add_argument("--heading", default="forward", choices=("forward", "twist"),
-                   help="character frame: the pelvis x axis's heading, or its twist about the vertical "
-                        "(defined when the pelvis pitches through 90 deg: getups, rolls, spin)")
-    s.add_argument("--focus-failures", type=float, default=0.0, metavar="F",
-                   help="start this fraction of the episodes up to --focus-lead seconds before frames where "
-                        "recent episodes failed, in proportion to the failures there (the rest start uniformly)")
-    s.add_argument("--focus-lead", type=float, default=1.0, metavar="S")
-    s.add_argument("--focus-on", default="failure", choices=("failure", "start"),
-                   help="count a failed episode at the frame where it lost the reference, or at the frame it "
-                        "started from (for starts that fail however the expert gets there)")
-    s.add_argument("--blend-starts", type=float, default=0.0, metavar="F",
-                   help="begin this fraction of the focused episodes between the reference's state at their start "
-                        "and a state the expert itself reached there, at a random weight (starts whose reference "
-                        "state the expert cannot recover from; needs --focus-failures)")
+    add_field(s, "--entry-anchor", TrackingConfig, "entry_anchor_s", metavar="S",
+              help="for S seconds after an entry the reference's pelvis follows the character's in x, y "
+                   "(a faster motion entered from a slower one)")
+    add_field(s, "--terminate-distance", TrackingConfig, "terminate_distance",
+              help="metres from the reference that end an episode")
+    add_field(s, "--terminate-on", TrackingConfig, "terminate_on", choices=("max", "mean"),
+              help="max: any body that far; mean: the bodies' mean distance (lets hard motions train past a slip)")
+    add_field(s, "--heading", TrackingConfig, "heading", choices=("forward", "twist"),
+              help="character frame: the pelvis x axis's heading, or its twist about the vertical "
+                   "(defined when the pelvis pitches through 90 deg: getups, rolls, spin)")
+    add_field(s, "--focus-failures", CurriculumConfig, "focus_fraction", metavar="F",
+              help="start this fraction of the episodes up to --focus-lead seconds before frames where "
+                   "recent episodes failed, in proportion to the failures there (the rest start uniformly)")
+    add_field(s, "--focus-lead", CurriculumConfig, "focus_lead_s", metavar="S")
+    add_field(s, "--focus-on", CurriculumConfig, "focus_on", choices=("failure", "start"),
+              help="count a failed episode at the frame where it lost the reference, or at the frame it "
+                   "started from (for starts that fail however the expert gets there)")
+    add_field(s, "--blend-starts", CurriculumConfig, "blend_starts", metavar="F",
+              help="begin this fraction of the focused episodes between the reference's state at their start "
+                   "and a state the expert itself reached there, at a random weight (starts whose reference "
+                   "state the expert cannot recover from; needs --focus-failures)")
     s.add_argument("--demos", nargs="+", default=[], metavar="FILE",
                    help="demonstrations to clone beside PPO: corrected episodes from starts the expert does not "
                         "recover from, recorded by scripts/start_feasibility.py --demos")
@@ -394,9 +424,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "body weighs the bodies' pelvis-relative positions in world axes (the MPJPE's error; "
                         "0 by default); the other weights default to pose 0.5, velocity 0.05, end_effector "
                         "0.15, root 0.2, com 0.1")
-    s.add_argument("--threads", type=int, default=2, help="threads stepping the envs")
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--checkpoint-every", type=float, default=180.0, help="seconds between checkpoints")
+    add_field(s, "--threads", ExpertConfig, "threads", help="threads stepping the envs")
+    add_field(s, "--seed", ExpertConfig, "seed")
+    add_field(s, "--checkpoint-every", ExpertConfig, "checkpoint_every_s", help="seconds between checkpoints")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_train_expert, defaults=s.parse_args(["--out", "-"]))
 
@@ -419,15 +449,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("collect", help="roll experts out with action noise into a dataset")
     s.add_argument("--experts", nargs="+", required=True, help="expert files or run folders")
-    s.add_argument("--strategy", default="noisy-clean", choices=("noisy-clean", "clean-clean", "noisy-noisy"))
-    s.add_argument("--noise", type=float, default=0.1, help="action noise (expert action units; 0.1 = 0.05 rad)")
-    s.add_argument("--episodes", type=int, default=100, help="episodes in all")
-    s.add_argument("--episode-seconds", type=float, default=5.0)
-    s.add_argument("--recovery-fraction", type=float, default=0.2, help="share of episodes from an offset root")
-    s.add_argument("--transition-fraction", type=float, default=0.0,
-                   help="share of episodes from a pose of another clip of the collection (text data)")
-    s.add_argument("--envs", type=int, default=32)
-    s.add_argument("--seed", type=int, default=0)
+    add_field(s, "--strategy", CollectConfig, "strategy", choices=("noisy-clean", "clean-clean", "noisy-noisy"))
+    add_field(s, "--noise", CollectConfig, "noise", help="action noise (expert action units; 0.1 = 0.05 rad)")
+    add_field(s, "--episodes", CollectConfig, "episodes", help="episodes in all")
+    add_field(s, "--episode-seconds", CollectConfig, "episode_seconds")
+    add_field(s, "--recovery-fraction", CollectConfig, "recovery_fraction",
+              help="share of episodes from an offset root")
+    add_field(s, "--transition-fraction", CollectConfig, "transition_fraction",
+              help="share of episodes from a pose of another clip of the collection (text data)")
+    add_field(s, "--envs", CollectConfig, "num_envs")
+    add_field(s, "--seed", CollectConfig, "seed")
     s.add_argument("--out", required=True, help="dataset folder (zarr); appends if it exists")
     s.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
                    help="run the rollout workers as Ray tasks: on a cluster (ADDRESS: auto, ray://host:10001) or, "
@@ -438,29 +469,29 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("train", help="behaviour cloning of a policy on a dataset (resumable; torchrun for DDP)")
     s.add_argument("--dataset", required=True)
-    s.add_argument("--policy", default="diffusion", choices=("diffusion", "mlp", "cvae"))
-    s.add_argument("--beta", type=float, default=1e-3, help="C-VAE KL weight")
-    s.add_argument("--task", default="track", choices=("track", "push", "text"))
+    add_field(s, "--policy", TrainConfig, "policy", choices=("diffusion", "mlp", "cvae"))
+    add_field(s, "--beta", TrainConfig, "beta", help="C-VAE KL weight")
+    add_field(s, "--task", TrainConfig, "task", choices=("track", "push", "text"))
     s.add_argument("--out", required=True, help="checkpoint file (.pt)")
     s.add_argument("--resume", action="store_true")
-    s.add_argument("--obs-horizon", type=int, default=4)
-    s.add_argument("--action-horizon", type=int, default=1, help="actions per plan (the paper: 12 for text)")
-    s.add_argument("--emb", type=int, default=128)
-    s.add_argument("--encoder-layers", type=int, default=2)
-    s.add_argument("--decoder-layers", type=int, default=2)
-    s.add_argument("--dropout", type=float, default=0.0,
-                   help="transformer dropout (attention, feed-forward); runs before this option had 0.1")
-    s.add_argument("--batch", type=int, default=256)
-    s.add_argument("--steps", type=int, default=20000)
-    s.add_argument("--lr", type=float, default=1e-4)
-    s.add_argument("--diffusion-steps", type=int, default=10)
-    s.add_argument("--text-encoder", default="minilm", help="minilm, clip, or clip:/path/to/weights.pt")
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--checkpoint-every", type=float, default=120.0, help="seconds")
+    add_field(s, "--obs-horizon", TrainConfig, "obs_horizon")
+    add_field(s, "--action-horizon", TrainConfig, "action_horizon", help="actions per plan (the paper: 12 for text)")
+    add_field(s, "--emb", TrainConfig, "emb")
+    add_field(s, "--encoder-layers", TrainConfig, "encoder_layers")
+    add_field(s, "--decoder-layers", TrainConfig, "decoder_layers")
+    add_field(s, "--dropout", TrainConfig, "dropout",
+              help="transformer dropout (attention, feed-forward); runs before this option had 0.1")
+    add_field(s, "--batch", TrainConfig, "batch")
+    add_field(s, "--steps", TrainConfig, "steps")
+    add_field(s, "--lr", TrainConfig, "lr")
+    add_field(s, "--diffusion-steps", TrainConfig, "diffusion_steps")
+    add_field(s, "--text-encoder", TrainConfig, "text_encoder", help="minilm, clip, or clip:/path/to/weights.pt")
+    add_field(s, "--seed", TrainConfig, "seed")
+    add_field(s, "--checkpoint-every", TrainConfig, "checkpoint_every_s", help="seconds")
     s.add_argument("--max-minutes", type=float)
-    s.add_argument("--threads", type=int, default=0, help="torch threads (0: cores / processes)")
-    s.add_argument("--precision", default="fp32", choices=("fp32", "bf16"),
-                   help="bf16: forward pass under bfloat16 autocast (faster on CPUs with bf16 units)")
+    add_field(s, "--threads", TrainConfig, "threads", help="torch threads (0: cores / processes)")
+    add_field(s, "--precision", TrainConfig, "precision", choices=("fp32", "bf16"),
+              help="bf16: forward pass under bfloat16 autocast (faster on CPUs with bf16 units)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_train)
 
@@ -486,6 +517,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("checkpoint", help="a push expert, or a policy trained on a push expert's data")
     s.add_argument("--episodes", type=int, default=64, help="pushed episodes of the expert (8 conditions)")
     s.set_defaults(func=cmd_contacts)
+
+    s = sub.add_parser("card", help="write an expert file's card (NAME.md, NAME.json) from the lineage it carries")
+    s.add_argument("checkpoints", nargs="+", metavar="CHECKPOINT")
+    s.add_argument("--out", help="folder to write the cards to (default: beside each file)")
+    s.set_defaults(func=cmd_card)
 
     s = sub.add_parser("report", help="run the experiments a config lists; write markdown tables and figures")
     s.add_argument("--config", required=True, help="TOML report config (see configs/)")

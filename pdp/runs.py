@@ -1,9 +1,10 @@
-"""What long runs share: CSV logs flushed as they are written, a clean stop on a signal, and
-the settings a resume compares."""
+"""What long runs share: training curves (CSV rows flushed as they are written, and TensorBoard
+event files beside them), a clean stop on a signal, and the settings a resume compares."""
 
 from __future__ import annotations
 
 import csv
+import math
 import os
 import signal
 import threading
@@ -20,6 +21,29 @@ def append_row(path: Path, row: dict) -> None:
         w.writerow(row)
         f.flush()
         os.fsync(f.fileno())
+
+
+class RunLog:
+    """A run's training curve: each row appended to a CSV file (fsynced) and its numbers written as
+    TensorBoard scalars to the folder beside it named like it with ``.tb`` (``log.csv`` ->
+    ``log.tb/``; ``tensorboard --logdir RUN``), at the row's ``step_key`` as the global step. A
+    resumed run adds an event file there."""
+
+    def __init__(self, csv_path: Path, step_key: str) -> None:
+        from torch.utils.tensorboard import SummaryWriter  # tensorboard is heavy: only for runs that log
+
+        self.csv, self.step_key = Path(csv_path), step_key
+        self.tb = SummaryWriter(str(self.csv.with_suffix(".tb")))
+
+    def add(self, row: dict) -> None:
+        append_row(self.csv, row)
+        step = int(row[self.step_key])
+        for name, value in row.items():
+            if name != self.step_key and isinstance(value, (int, float)) and math.isfinite(value):
+                self.tb.add_scalar(name, value, step)
+
+    def close(self) -> None:
+        self.tb.close()
 
 
 def setting_differences(saved: dict, now: dict, *, free: tuple[str, ...] = ()) -> dict:

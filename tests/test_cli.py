@@ -1,4 +1,5 @@
 import json
+import os
 import subprocess
 import sys
 
@@ -32,6 +33,26 @@ def test_export_and_import_round_trip(tmp_path, capsys):
     ref = MotionLibrary.default().get("kick")
     assert np.abs(clip.sample_body_pos(0.5) - ref.sample_body_pos(0.5)).max() < 1e-3
     assert main(["export", "walk", "--format", "npz", "--out", str(tmp_path / "walk.npz")]) == 0
+
+
+def test_export_mp4_renders_every_frame_of_the_clip(tmp_path, capsys):
+    imageio = pytest.importorskip("imageio.v2")
+    out = tmp_path / "x.mp4"
+    code = main(["export", "walk", "--format", "mp4", "--out", str(out)])
+    err = capsys.readouterr().err
+    if code != 0 and "offscreen rendering" in err and os.environ.get("CI") != "true":
+        pytest.skip(err.strip())  # no EGL or OSMesa on this machine; CI must render
+    assert code == 0, err
+    walk = MotionLibrary.default().get("walk")
+    with imageio.get_reader(out) as reader:
+        frames = [f for f in reader]
+        assert reader.get_meta_data()["codec"] == "h264"
+        assert reader.get_meta_data()["fps"] == pytest.approx(walk.fps, rel=1e-3)
+    assert len(frames) == round(walk.duration * walk.fps) + 1 == walk.num_frames
+    assert frames[0].shape == (480, 640, 3) and frames[0].std() > 5  # not a blank image
+    assert [p.name for p in tmp_path.iterdir()] == ["x.mp4"]  # no temp file left
+    assert main(["export", "walk", "--out", str(tmp_path / "x.gif")]) == 2
+    assert "mp4" in capsys.readouterr().err
 
 
 def test_bad_input_is_one_line_and_exit_2(tmp_path):
@@ -103,3 +124,26 @@ def test_train_expert_resumes_with_the_runs_own_settings(tmp_path, capsys):
     # Clip variants train like clips; an unknown one is one clear error.
     assert main(["train-expert", "--clips", "kick:slow", "--out", str(tmp_path / "z")]) == 2
     assert "unknown clip variant 'slow'" in capsys.readouterr().err
+
+
+def test_flags_take_their_defaults_and_help_from_the_config_dataclasses():
+    from pdp.cli import _expert_config, build_parser
+    from pdp.configs import field_docs
+    from pdp.data.collect import CollectConfig
+    from pdp.expert.config import ExpertConfig
+    from pdp.policy.train import TrainConfig
+
+    parser = build_parser()
+    args = parser.parse_args(["train-expert", "--clips", "walk", "--out", "x"])
+    assert _expert_config(args, ("walk",)) == ExpertConfig(clips=("walk",), total_samples=20_000_000)
+    collect = parser.parse_args(["collect", "--experts", "e.pt", "--out", "d.zarr"])
+    assert (collect.noise, collect.episodes, collect.envs, collect.recovery_fraction) == (
+        CollectConfig.noise, CollectConfig.episodes, CollectConfig.num_envs, CollectConfig.recovery_fraction)
+    train = parser.parse_args(["train", "--dataset", "d", "--out", "p.pt"])
+    assert (train.steps, train.emb, train.lr, train.checkpoint_every) == (
+        TrainConfig.steps, TrainConfig.emb, TrainConfig.lr, TrainConfig.checkpoint_every_s)
+    # A field's docstring is its flag's help, with the default.
+    assert field_docs(ExpertConfig)["num_envs"] == "Environments stepped together."
+    help_text = parser._subparsers._group_actions[0].choices["collect"].format_help()
+    assert "Share of episodes that start from a pose of another clip" not in help_text  # the flag's own help wins
+    assert "(default: 0.1)" in help_text

@@ -215,8 +215,19 @@ def test_a_few_iterations_train_finite_and_the_expert_reloads(tmp_path):
     for key in ("reward", "policy_loss", "value_loss", "reward_pose", "reward_com"):
         assert np.isfinite(row[key]), key
     assert (tmp_path / "run" / "log.csv").read_text().count("\n") == 4  # header + 3 iterations
+    # The same curve as TensorBoard scalars beside the CSV, at the samples trained.
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    tb = EventAccumulator(str(tmp_path / "run" / "log.tb"))
+    tb.Reload()
+    rewards = tb.Scalars("reward")
+    assert [e.step for e in rewards] == [128, 256, 384] and rewards[-1].value == pytest.approx(row["reward"], rel=1e-5)
     model, cfg2 = load_expert(tmp_path / "run" / "expert.pt")
     assert cfg2 == cfg
+    lineage = torch.load(tmp_path / "run" / "expert.pt", weights_only=True)["lineage"]
+    assert lineage["parent"] is None  # trained from scratch, in one sitting of 3 iterations
+    assert [(x["counter"], x["from"], x["to"]) for x in lineage["sittings"]] == [("samples", 0, 384)]
+    assert lineage["sittings"][0]["config"] == cfg.to_dict()
     obs = torch.from_numpy(trainer.obs)
     assert torch.allclose(model.act(obs), trainer.model.act(obs))
     r = evaluate_expert(tmp_path / "run", episodes=4, seed=0)
@@ -272,6 +283,9 @@ def test_warm_start_adds_the_push_flag_without_changing_the_actions(tmp_path):
     Trainer(cfg, tmp_path / "walk").run(progress=False)
     push_cfg = ExpertConfig(**{**SMALL, "tracking": TrackingConfig(push=PushConfig(enabled=True))})
     pushed = Trainer(push_cfg, tmp_path / "push", init=tmp_path / "walk")
+    from pdp.checkpoint import file_digest
+
+    assert pushed.lineage["parent"] == {"file": "walk/expert.pt", "sha256": file_digest(tmp_path / "walk" / "expert.pt")}
     src, _ = load_expert(tmp_path / "walk")
     obs = torch.from_numpy(pushed.obs)
     assert obs.shape[1] == src.obs_norm.mean.shape[0] + 1

@@ -153,6 +153,15 @@ def test_checkpoint_holds_everything_and_loads_safely(tiny_dataset, tmp_path):
     assert ck["format"] == "pdp-policy" and ck["task"] == "push" and ck["policy"] == "diffusion"
     assert {"model", "ema", "net", "diffusion", "dataset_meta", "train"} <= set(ck)
     assert "obs_norm.lo" in ck["model"] and ck["dataset_meta"]["strategy"] == "noisy-clean"
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    tb = EventAccumulator(str(tmp_path / "p.tb"))  # the loss curve beside p.csv, for TensorBoard
+    tb.Reload()
+    assert [e.step for e in tb.Scalars("loss")] == [8]
+    lineage = ck["lineage"]  # what it was made from and how: the dataset and one sitting of 8 steps
+    assert lineage["parent"]["file"] == Path(tiny_dataset).name
+    assert [(x["counter"], x["from"], x["to"]) for x in lineage["sittings"]] == [("steps", 0, 8)]
+    assert lineage["sittings"][0]["config"]["steps"] == 8
     model, _ = load_policy(out)
     raw, _ = load_policy(out, ema=False)
     assert not torch.equal(next(model.parameters()), next(raw.parameters()))  # EMA differs from raw weights

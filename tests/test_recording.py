@@ -8,19 +8,12 @@ import time
 import numpy as np
 import pytest
 
-from app.recording import (
-    FORMAT,
-    VERSION,
-    Recorder,
-    RecordingError,
-    RecordingStore,
-    load_recording,
-    offscreen_backend,
-    video_timing,
-)
+from app.recorder import Recorder
+from app.store import FORMAT, VERSION, RecordingError, RecordingStore, load_recording, video_timing
 from pdp.character import CONTROL_DT, JOINT_NAMES
 from pdp.motion.bvh import load_bvh
 from pdp.motion.library import MotionLibrary
+from pdp.motion.render import RenderError, offscreen_backend
 
 STEPS = 60
 ARRAYS = ("time", "qpos", "qvel", "action", "push_force", "prompt_index", "prompts",
@@ -183,7 +176,7 @@ def test_mp4_export(store, recorder, tmp_path):
     imageio = pytest.importorskip("imageio.v2")
     try:
         offscreen_backend()
-    except RecordingError as e:
+    except RenderError as e:
         if os.environ.get("CI") == "true":
             pytest.fail(f"CI needs offscreen rendering: {e}")
         pytest.skip(str(e))

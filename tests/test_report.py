@@ -102,17 +102,20 @@ def test_report_on_the_tiny_config_writes_every_table_and_the_figure(tmp_path):
     assert (out / "foot_contacts.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     results = json.loads((out / "results.json").read_text())
     assert len(results["datasets"]) == 7  # 3 strategies x 2 tasks, and the text data
-    evals = list((work / "evals").glob("push-*-id.json"))
+    evals = list((work / "evals").glob("push-*-id-*.json"))
     assert evals and all(np.isfinite(json.loads(e.read_text())["fpc_mm"]) for e in evals)
-    # A second run reuses every artifact: nothing is trained again; a text evaluation made
-    # under an older protocol of the prompt evaluation is made again.
+    # A second run reuses every artifact: nothing is trained again; a text evaluation whose
+    # stamp says it was made under an older protocol of the prompt evaluation is made again.
     policies = {p: p.stat().st_mtime for p in (work / "policies").glob("*.pt")}
     assert len(policies) == 14  # 11 for pushes and tracking, a larger tracking net, MLP and PDP for text
-    older = sorted((work / "evals").glob("*-prompts.json"))[0]
-    older.write_text(json.dumps({**json.loads(older.read_text()), "protocol": 1}))
+    older = sorted((work / "evals").glob("*-prompts-*.json"))[0]
+    for f in (older, older.with_suffix(".done")):
+        f.write_text(json.dumps({**json.loads(f.read_text()), "protocol": 1}))
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert r.returncode == 0 and {p: p.stat().st_mtime for p in policies} == policies
     assert json.loads(older.read_text())["protocol"] == 2
+    assert json.loads((out / "results.json").read_text())["config"]["collect"] == {
+        "episodes": 4, "episode_seconds": 2.0, "num_envs": 4, "recovery_fraction": 0.25}  # as the TOML sets it
 
 
 def test_a_bad_config_is_one_clear_error(tmp_path):
@@ -155,7 +158,7 @@ def test_a_changed_config_recollects_and_retrains_instead_of_reusing_stale_artif
     stamp = first.stat().st_mtime_ns
     assert report(2, 2).policy("track").stat().st_mtime_ns == stamp  # same settings: reused
     again = report(3, 2).policy("track")  # more episodes: new data, so a new policy
-    assert Dataset(tmp_path / "work/data/track-noisy-clean-n0.1.zarr").num_episodes == 3
+    assert Dataset(report(3, 2).dataset("track", "noisy-clean")).num_episodes == 3
     assert again.stat().st_mtime_ns != stamp
     import torch
 
@@ -168,22 +171,147 @@ def test_a_changed_config_recollects_and_retrains_instead_of_reusing_stale_artif
     assert report(3, 4).policy("track").stat().st_mtime_ns != stamp  # its data collected again, then trained
 
 
-def test_older_stamps_are_read_as_what_they_meant():
+def test_table_renderers_write_the_exact_rows_of_known_results():
+    from pdp.eval import report_tables as t
+
+    track = {"success_rate": 0.875, "g_mpjpe_mm": 78.84, "mpjpe_mm": 23.8, "vel_mm": 9.411, "acc_mm": 7.96}
+    assert t.strategy_row("noisy-clean", track, {"survival_rate": 0.9, "fpc_mm": 45.66}) == \
+        "| noisy | clean | 87.5 | 78.8 | 23.8 | 9.41 | 7.96 | 90.0 | 45.7 |"
+    assert t.strategy_row("clean-clean", {**track, "mpjpe_mm": float("nan")}, {}) == \
+        "| clean | clean | 87.5 | 78.8 | – | 9.41 | 7.96 | – | – |"  # no push experts, no finite error
+    assert t.baselines_table([("C-VAE", "0.001", {"survival_rate": 0.85, "fpc_mm": 57.24}, {"survival_rate": 1.0}),
+                              ("MLP", "–", {"survival_rate": 0.875}, {"survival_rate": 0.925})]) == (
+        "| Method | Beta | Success ID (%) ↑ | Success OOD (%) ↑ | FPC (mm) ↓ |\n|---|---|---|---|---|\n"
+        "| C-VAE | 0.001 | 85.0 | 100.0 | 57.2 |\n| MLP | – | 87.5 | 92.5 | – |")
+    assert t.ablation_table([("0.1", "4", {"survival_rate": 0.5, "fpc_mm": 117.6}, {"survival_rate": 0.25})]).split(
+        "\n")[0::2] == ["| Noise level | Horizon | Success ID (%) ↑ | Success OOD (%) ↑ | FPC (mm) ↓ |",
+                        "| 0.1 | 4 | 50.0 | 25.0 | 117.6 |"]
+    lost = {"success_rate": 0.0, "g_mpjpe_mm": None, "mpjpe_mm": None, "vel_mm": None, "acc_mm": None}
+    assert t.tracking_table([("PDP", "mirrored (held out)", ["walk:mirrored"], lost)]).split("\n")[2] == \
+        "| PDP | mirrored (held out): walk:mirrored | 0.0 | – | – | – | – |"
+    bench = {"parameters": 110_000, "samples_per_s": 3556.2, "final_loss": 0.48181, "ms_per_action": 5.0}
+    assert t.network_row((48, 1, 1), bench, {"success_rate": 0.5, "mpjpe_mm": 23.84, "g_mpjpe_mm": 78.8}) == \
+        "| 48, 1 + 1 | 0.11 M | 3,556 | 0.4818 | 5.00 | 50.0 | 23.8 | 78.8 |"
+    mlp = {"success_rate": 0.25, "prompts": {"a person walks": {"success_rate": 0.5}}}
+    pdp = {"success_rate": 0.75, "confusion": {"walk": {"walk": 2}, "kick": {"kick": 3, "walk": 1}},
+           "prompts": {"a person walks": {"clip": "walk", "success_rate": 1.0, "fall_rate": 0.0, "judged": {"walk": 2},
+                                          "taken_as": "a person is walking"},
+                       "someone kicks": {"clip": "kick", "success_rate": 0.5, "fall_rate": 0.5,
+                                         "judged": {"walk": 1, "kick": 3}}}}
+    page = t.text_to_motion_table(mlp, pdp, episodes=2, seconds=2.0,
+                                  captions={"walk": ["a person is walking"], "kick": ["someone kicks"]}).split("\n")
+    assert page[0].startswith("2 episodes of 2 s per prompt")
+    assert page[4:7] == ["| a person walks * | a person is walking | walk | 50.0 | 100.0 | 0.0 | walk 2 |",
+                         "| someone kicks | = | kick | – | 50.0 | 50.0 | kick 3, walk 1 |",
+                         "| **all** | | | 25.0 | 75.0 | | |"]
+    assert page[-4:] == ["| prompted → judged | kick | walk |", "|---|---|---|", "| walk | 0 | 2 |",
+                         "| kick | 3 | 1 |"]
+    assert t.datasets_table({"a.zarr": {"rows": 20000, "episodes": 150, "strategy": "noisy-clean", "noise": 0.1}}) \
+        .split("\n")[2] == "| a.zarr | 20,000 | 150 | noisy-clean | 0.1 |"
+
+
+def test_the_figure_draws_hand_made_landings(tmp_path):
+    from pdp.eval.report_figure import foot_contacts_figure
+
+    truth = {(90.0, 0.15): np.array([[0.5, 0.2], [0.6, 0.1]]), (0.0, 0.3): np.array([[0.1, 0.0]])}
+    md = foot_contacts_figure(truth, [("PDP", {"90/0.15": [[0.5, 0.3]]}), ("MLP", {})], tmp_path / "f.png")
+    assert md == "![Left-foot landings after a 15 % push](f.png)"
+    assert (tmp_path / "f.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_an_artifact_key_changes_exactly_when_a_setting_does(tmp_path):
+    import dataclasses
+
+    from pdp.eval.report import ReportConfig
+    from pdp.eval.report_cache import settings_key
+
+    data = {"experts": ["walk.pt"], "expert_files": {"walk.pt": "ab"}, "episodes": 3, "noise": 0.1}
+    assert settings_key(data) == settings_key(dict(reversed(data.items())))  # the same settings, in any order
+    assert settings_key({**data, "episodes": 4}) != settings_key(data)
+    assert settings_key({**data, "expert_files": {"walk.pt": "cd"}}) != settings_key(data)  # an expert retrained
+
+    def key(**collect) -> str:
+        c = ReportConfig(collect=collect).collect_config("track", "noisy-clean")
+        return settings_key(dataclasses.asdict(c))
+
+    assert key() == key(episodes=100)  # CollectConfig's default, written out or not: the same dataset
+    assert key(episodes=101) != key() and key(noise=0.2) != key()
+
+
+def test_the_cache_reuses_an_artifact_remakes_a_changed_one_and_continues_a_stopped_one(tmp_path):
     import json
 
-    from pdp.eval.report import _same_settings
+    from pdp.eval.report_cache import ArtifactCache
 
-    data = {"experts": ["walk.pt"], "episodes": 3}
-    new_data = json.dumps({**data, "expert_files": {"walk.pt": "ab"}}, sort_keys=True)
-    assert _same_settings("", new_data)  # an unstamped artifact is trusted once
-    assert _same_settings(json.dumps(data, sort_keys=True), new_data)  # no digests yet: the files as they are
-    assert not _same_settings(json.dumps({**data, "expert_files": {"walk.pt": "cd"}}), new_data)  # retrained
-    assert not _same_settings(json.dumps({**data, "episodes": 4}), new_data)
-    policy = {"task": "track", "action_horizon": 1, "dataset_settings": new_data}
-    old_policy = {**policy, "action_horizon": None, "dataset_settings": json.dumps(data, sort_keys=True)}
-    assert _same_settings(json.dumps(old_policy), json.dumps(policy, sort_keys=True))
-    text = {**policy, "task": "text"}
-    assert not _same_settings(json.dumps({**old_policy, "task": "text"}), json.dumps(text))  # it planned 12
-    # Before the dropout option every policy trained with 0.1: so does a stamp without it.
-    assert _same_settings(json.dumps(old_policy), json.dumps({**policy, "dropout": 0.1}, sort_keys=True))
-    assert not _same_settings(json.dumps(old_policy), json.dumps({**policy, "dropout": 0.0}, sort_keys=True))
+    cache, made = ArtifactCache(tmp_path), []
+
+    def make(path):
+        made.append(path.exists())
+        path.write_text("partial" if len(made) == 3 else "done")
+        if len(made) == 3:
+            raise KeyboardInterrupt("stopped")
+
+    a = cache.fetch("policies", "p", {"steps": 2}, ".pt", make)
+    assert cache.fetch("policies", "p", {"steps": 2}, ".pt", make) == a and made == [False]  # reused
+    b = cache.fetch("policies", "p", {"steps": 4}, ".pt", make)  # a changed setting: another artifact
+    assert b != a and made == [False, False] and a.exists()
+    with pytest.raises(KeyboardInterrupt):
+        cache.fetch("policies", "p", {"steps": 8}, ".pt", make)
+    c = cache.fetch("policies", "p", {"steps": 8}, ".pt", make)  # the stopped one is made again where it stopped
+    assert made == [False, False, False, True] and c.read_text() == "done"
+    assert json.loads(c.with_suffix(".done").read_text()) == {"steps": 8}
+    c.with_suffix(".done").write_text(json.dumps({"steps": 7}))  # a stamp of other settings is not trusted
+    cache.fetch("policies", "p", {"steps": 8}, ".pt", make)
+    assert len(made) == 5
+    assert cache.fetch_json("evals", "e", {"n": 1}, lambda: {"success_rate": 0.5}) == {"success_rate": 0.5}
+    assert cache.fetch_json("evals", "e", {"n": 1}, lambda: pytest.fail("made again")) == {"success_rate": 0.5}
+
+
+def test_a_bad_key_or_value_names_the_file_section_and_key(tmp_path):
+    from pdp.eval.report import ReportConfig
+
+    bad = tmp_path / "bad.toml"
+    for toml, words in [('[collect]\nepisode = 3\n', ("[collect]", "'episode'", "episodes")),
+                        ('[experts]\ntext = ["w.pt"]\n[text]\nprompts = "p.txt"\n[text.collect]\ntransition = 0.2\n',
+                         ("[text.collect]", "'transition'")),
+                        ('[experts]\nwalk = ["w.pt"]\n', ("[experts]", "'walk'")),
+                        ('[eval]\nepisodes = 0\n', ("[eval] episodes must be >= 1, got 0",)),
+                        ('[train]\nsteps = "many"\n', ("[train] steps must be an integer, got 'many'",)),
+                        ('[tables]\nstrategies = ["noisy-clean", "clean"]\n', ("[tables] strategies", "'clean'")),
+                        ('[collect]\nrecovery_fraction = 1.5\n', ("[collect] recovery_fraction", "1.5"))]:
+        bad.write_text(toml)
+        with pytest.raises(ReportError) as e:
+            ReportConfig.load(bad)
+        assert str(e.value).startswith(f"{bad}: ") and all(w in str(e.value) for w in words), (toml, str(e.value))
+
+
+def test_the_config_sections_are_typed_frozen_and_cover_the_configs_they_feed():
+    import dataclasses
+
+    from pdp.data.collect import CollectConfig
+    from pdp.eval.report import ReportConfig
+    from pdp.eval.report_config import CollectSection, TrainSection
+    from pdp.policy.train import TrainConfig
+
+    cfg = ReportConfig.load(ROOT / "configs" / "report_reduced.toml")
+    assert cfg.tables.network_sizes == ((128, 2, 2), (256, 2, 4)) and cfg.tables.baseline_betas[0] == 1e-4
+    text = cfg.collect_config("text", "noisy-clean")
+    assert (text.episodes, text.transition_fraction, text.num_envs, text.noise) == (1500, 0.4, 32, 0.1)
+    assert cfg.train_config("text", "mlp").steps == 10000 and cfg.train_config("push", "mlp").steps == 3000
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.eval.episodes = 3
+    assert ReportConfig(collect={"noise": 0}).collect.noise == 0.0  # a TOML integer for a float setting
+    # Every CollectConfig / TrainConfig field a report does not set per artifact is a [collect] / [train] key.
+    assert {f.name for f in dataclasses.fields(CollectSection)} == \
+        {f.name for f in dataclasses.fields(CollectConfig)} - {"strategy", "seed"}
+    assert {f.name for f in dataclasses.fields(TrainSection)} == \
+        {f.name for f in dataclasses.fields(TrainConfig)} - {"dataset", "out", "policy", "task", "seed"}
+
+
+def test_the_commands_are_the_cli_calls_with_the_settings_off_their_defaults():
+    from pdp.eval.report_commands import train_command
+    from pdp.policy.train import TrainConfig
+
+    cfg = TrainConfig(dataset="d.zarr", out="p.pt", policy="cvae", task="push", steps=20, checkpoint_every_s=600.0)
+    assert train_command(cfg) == ("pdp train --dataset d.zarr --policy cvae --task push --steps 20 "
+                                  "--checkpoint-every 600 --beta 0.001 --seed 0 --out p.pt")

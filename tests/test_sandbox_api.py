@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from app.recording import load_recording
+from app.store import load_recording
 from conftest import ROOT, Sandbox
 
 EXPERT = ROOT / "checkpoints" / "experts" / "walk.pt"

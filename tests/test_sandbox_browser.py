@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from app.recording import load_recording
+from app.store import load_recording
 from conftest import CHROMIUM_ARGS, ROOT, Sandbox
 
 EXPERT = ROOT / "checkpoints" / "experts" / "walk.pt"

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from app import commands as cmd
-from app.recording import RecordingStore, load_recording
 from app.session import ContactLog, Session, SessionConfig, checkpoint_names, heading
+from app.store import RecordingStore, load_recording
 from conftest import ROOT
 from pdp.motion.library import MotionLibrary
 
@@ -233,3 +233,21 @@ def test_a_getup_expert_lying_at_its_start_is_not_fallen():
         assert not sim.env.fallen and not sim.pose().fallen
     finally:
         sim.close()
+
+
+def test_the_sandbox_reads_a_checkpoint_once_for_its_check_and_all_its_sessions(monkeypatch):
+    import torch
+
+    from app import sim
+    from pdp.motion.library import MotionLibrary
+
+    sim._read_once.cache_clear()
+    reads = []
+    load = torch.load
+    monkeypatch.setattr(torch, "load", lambda f, *a, **k: (reads.append(str(f)), load(f, *a, **k))[1])
+    library = MotionLibrary.default()
+    walk = ROOT / "checkpoints" / "experts" / "walk.pt"
+    sim.load_controller(walk)  # the start-up check
+    sessions = [sim.PhysicsSim(walk, library), sim.PhysicsSim(walk, library)]
+    assert reads == [str(walk.resolve())]
+    assert sessions[0].controller is not sessions[1].controller  # each session keeps its own state

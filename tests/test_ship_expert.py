@@ -54,11 +54,7 @@ def test_ship_expert_writes_a_card_and_never_replaces_a_better_shipped_expert(tm
 
 
 def test_the_card_names_the_focus_its_lead_the_blended_starts_and_the_demonstrations():
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("ship_expert", ROOT / "scripts" / "ship_expert.py")
-    ship = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(ship)
+    from pdp.eval import cards as ship
     assert ship.focus_text({"focus_fraction": 0.0}) == ""
     assert ship.focus_text({"focus_fraction": 0.5, "focus_lead_s": 1.0}) == (
         "; 50 % of the training episodes started up to 1.0 s before recent failures")

@@ -62,11 +62,15 @@ def attach_contacts(path: str | Path, *, episodes: int = 64, seed: int = 1000) -
 
 
 def read_contacts(path: str | Path) -> dict | None:
-    """The landing distribution a checkpoint carries, or None."""
+    """The landing distribution a checkpoint file carries, or None."""
     try:
-        ck = read_checkpoint(path)
+        return carried_contacts(read_checkpoint(path))
     except CheckpointError:
         return None
+
+
+def carried_contacts(ck: dict) -> dict | None:
+    """The landing distribution in a checkpoint's contents ``ck``, or None."""
     c = ck.get("contacts")
     return c if isinstance(c, dict) and isinstance(c.get("conditions"), list) else None
 

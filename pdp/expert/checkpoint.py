@@ -25,10 +25,12 @@ def build_model(cfg: ExpertConfig, obs_size: int) -> ppo.ActorCritic:
     return ppo.ActorCritic(obs_size, NUM_JOINTS, cfg.hidden, cfg.log_std_init, float(np.log(cfg.min_std)))
 
 
-def expert_payload(model, cfg: ExpertConfig, obs_size: int, stats: dict) -> dict:
-    """What a trained expert ships as: weights (with the normalizer), config, layout, stats."""
+def expert_payload(model, cfg: ExpertConfig, obs_size: int, stats: dict, lineage: dict | None = None) -> dict:
+    """What a trained expert ships as: weights (with the normalizer), config, layout, stats and
+    its lineage (``pdp.checkpoint.lineage_of``)."""
     return {"format": EXPERT_FORMAT, "version": EXPERT_VERSION, "config": cfg.to_dict(),
-            "model": model.state_dict(), "obs_size": obs_size, "clips": list(cfg.clips), "stats": stats}
+            "model": model.state_dict(), "obs_size": obs_size, "clips": list(cfg.clips), "stats": stats,
+            "lineage": lineage or {}}
 
 
 def expert_file(path: str | Path) -> Path:
@@ -40,7 +42,11 @@ def expert_file(path: str | Path) -> Path:
 def load_expert(path: str | Path) -> tuple[ppo.ActorCritic, ExpertConfig]:
     """(model, config) of an expert file (or a run folder holding expert.pt), in eval mode."""
     path = expert_file(path)
-    ck = load_checkpoint(path, expect=EXPERT_FORMAT)
+    return expert_from(load_checkpoint(path, expect=EXPERT_FORMAT), path)
+
+
+def expert_from(ck: dict, path: str | Path) -> tuple[ppo.ActorCritic, ExpertConfig]:
+    """(model, config) of an expert file's contents ``ck`` (read from ``path``), in eval mode."""
     if ck.get("version", 1) > EXPERT_VERSION:
         raise CheckpointError(f"{path}: written by a newer pdp (expert format {ck['version']}); upgrade pdp")
     try:

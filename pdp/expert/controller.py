@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pdp.expert.checkpoint import load_expert
+from pdp.checkpoint import load_checkpoint
+from pdp.expert.checkpoint import EXPERT_FORMAT, expert_file, expert_from
 from pdp.sim import terms
 
 
@@ -19,9 +20,12 @@ class ExpertController:
 
     uses_prompt = False
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, *, contents: dict | None = None) -> None:
+        """``contents``: the file's dict when the caller read it already (else it is read)."""
+        path = expert_file(path)
         self.path = str(path)
-        self.model, self.config = load_expert(path)
+        ck = load_checkpoint(path, expect=EXPERT_FORMAT) if contents is None else contents
+        self.model, self.config = expert_from(ck, path)
         self.clips = list(self.config.clips)
         self.tracking = self.config.tracking
         self.action_scale = self.config.action_scale

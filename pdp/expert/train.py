@@ -15,13 +15,13 @@ import numpy as np
 import torch
 
 from pdp.character import CONTROL_DT, NQ, NUM_JOINTS, NV
-from pdp.checkpoint import load_checkpoint, save_atomic
+from pdp.checkpoint import load_checkpoint, parent_of, save_atomic, sitting
 from pdp.expert import ppo
 from pdp.expert.checkpoint import EXPERT_FORMAT, build_model, expert_file, expert_payload
 from pdp.expert.config import ExpertConfig, config_differences
 from pdp.expert.curriculum import TrainingStarts
 from pdp.expert.demos import load_demos
-from pdp.runs import StopFlag, append_row, describe_differences
+from pdp.runs import RunLog, StopFlag, describe_differences
 from pdp.sim.env import GRAVITY
 from pdp.sim.reference import build_tables
 from pdp.sim.tracking import TrackingSim
@@ -102,6 +102,9 @@ class Trainer:
         self.episode_length = np.zeros(cfg.num_envs, dtype=int)
         self.finished: list[tuple[float, int]] = []
         self.obs = self.sim.observe()
+        self.lineage = {"parent": parent_of(expert_file(init)) if init is not None and not resume else None,
+                        "sittings": []}
+        self._sitting: tuple[int, float] | None = None  # (samples, wall s) when this sitting began
         self.demos = None
         resuming = resume and (self.out / "checkpoint.pt").exists()
         if cfg.demos and not resuming:
@@ -126,8 +129,18 @@ class Trainer:
             "iteration": self.iteration, "samples": self.samples, "wall": self.wall,
             "episode_return": torch.from_numpy(self.episode_return),
             "episode_length": torch.from_numpy(self.episode_length),
+            "lineage": self.lineage_now(),
             **({"demos": self.demos} if self.demos is not None else {}),
         }
+
+    def lineage_now(self) -> dict:
+        """The run's lineage with the sitting in progress (``pdp.checkpoint.sitting``) in it."""
+        sittings = list(self.lineage["sittings"])
+        if self._sitting is not None:
+            samples, wall = self._sitting
+            sittings.append(sitting(self.cfg.to_dict(), counter="samples", start=samples, end=self.samples,
+                                    wall_s=self.wall - wall))
+        return {**self.lineage, "sittings": sittings}
 
     def _load(self, path: Path) -> None:
         ck = load_checkpoint(path, expect="pdp-expert-run")
@@ -146,13 +159,15 @@ class Trainer:
         self.iteration, self.samples, self.wall = ck["iteration"], ck["samples"], ck["wall"]
         self.episode_return = ck["episode_return"].numpy().copy()
         self.episode_length = ck["episode_length"].numpy().copy()
+        self.lineage = ck.get("lineage", self.lineage)  # runs started before lineage: none recorded
         if self.cfg.demos:
             self.demos = ck["demos"]
 
     def save(self) -> None:
         save_atomic(self.state(), self.out / "checkpoint.pt")
         save_atomic(expert_payload(self.model, self.cfg, self.sim.obs_size,
-                                   {"samples": self.samples, "wall_s": self.wall, "iteration": self.iteration}),
+                                   {"samples": self.samples, "wall_s": self.wall, "iteration": self.iteration},
+                                   self.lineage_now()),
                     self.out / "expert.pt")
 
     # ----------------------------------------------------------------------------- loop
@@ -218,7 +233,7 @@ class Trainer:
         return row
 
     def run(self, *, max_seconds: float | None = None, progress: bool = True) -> dict[str, float]:
-        log = self.out / "log.csv"
+        log = RunLog(self.out / "log.csv", "samples")
         pbar = None
         if progress:
             from tqdm import tqdm
@@ -228,10 +243,11 @@ class Trainer:
         last_save = time.perf_counter()
         row: dict[str, float] = {}
         stop = StopFlag()
+        self._sitting = (self.samples, self.wall)
         try:
             while self.samples < self.cfg.total_samples and not stop.requested:
                 row = self.iterate()
-                append_row(log, row)
+                log.add(row)
                 if pbar is not None:
                     pbar.update(self.cfg.num_envs * self.cfg.steps_per_iter)
                     pbar.set_postfix(reward=f"{row['reward']:.3f}", ep_len=f"{row['episode_length']:.0f}")
@@ -242,7 +258,9 @@ class Trainer:
                     break
         finally:
             stop.restore()
+            self.lineage, self._sitting = self.lineage_now(), None
             self.save()
+            log.close()
             if pbar is not None:
                 pbar.close()
             self.sim.close()

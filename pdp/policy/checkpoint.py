@@ -40,7 +40,11 @@ def build_model(kind: str, net: dict, diffusion: dict | None = None, cvae: dict 
 
 def load_policy(path: str | Path, *, ema: bool = True):
     """(model, checkpoint dict) of a policy file; the EMA weights by default."""
-    ck = load_checkpoint(path, expect=FORMAT)
+    return policy_from(load_checkpoint(path, expect=FORMAT), path, ema=ema)
+
+
+def policy_from(ck: dict, path: str | Path, *, ema: bool = True):
+    """(model, ``ck``) of a policy file's contents ``ck`` (read from ``path``); the EMA weights by default."""
     if ck.get("version", 0) > VERSION:
         raise CheckpointError(f"{path}: written by a newer pdp (policy format {ck['version']}); upgrade pdp")
     try:
@@ -51,4 +55,4 @@ def load_policy(path: str | Path, *, ema: bool = True):
     return model.eval(), ck
 
 
-__all__ = ["CheckpointError", "load_policy", "policy_payload", "save_atomic"]
+__all__ = ["CheckpointError", "load_policy", "policy_from", "policy_payload", "save_atomic"]

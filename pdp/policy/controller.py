@@ -13,12 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
-from pdp.checkpoint import CheckpointError, checkpoint_format
+from pdp.checkpoint import CheckpointError, load_checkpoint, read_checkpoint
 from pdp.data.observations import observation
 from pdp.expert.checkpoint import EXPERT_FORMAT, expert_file
 from pdp.expert.controller import ExpertController
 from pdp.policy.checkpoint import FORMAT as POLICY_FORMAT
-from pdp.policy.checkpoint import load_policy
+from pdp.policy.checkpoint import policy_from
 from pdp.policy.policy import SequencePolicy
 from pdp.policy.text import caption_pairs, check_encoder, text_encoder
 from pdp.sim.tracking import DEFAULT_ACTION_SCALE, TrackingConfig
@@ -28,8 +28,11 @@ class PolicyController:
     """A policy checkpoint for a batch of episodes stepped together (one batched prediction per
     step, behind ``SequencePolicy``'s history and action queue)."""
 
-    def __init__(self, path: str | Path, *, snap_prompts: bool = True, **predict_kwargs) -> None:
-        self.model, ck = load_policy(path)
+    def __init__(self, path: str | Path, *, contents: dict | None = None, snap_prompts: bool = True,
+                 **predict_kwargs) -> None:
+        """``contents``: the file's dict when the caller read it already (else it is read)."""
+        ck = load_checkpoint(path, expect=POLICY_FORMAT) if contents is None else contents
+        self.model, _ = policy_from(ck, path)
         self.path = str(path)
         self.task_name = ck["task"]
         meta = ck["dataset_meta"]
@@ -93,13 +96,15 @@ class PolicyController:
         return self.policy.act(observation(self.task_name, rows))
 
 
-def load_controller(path: str | Path, **predict_kwargs) -> ExpertController | PolicyController:
-    """The controller of an expert file, a run folder or a policy checkpoint; ``predict_kwargs``
-    (``steps``, ``sampler``) set a policy's sampling."""
+def load_controller(path: str | Path, *, contents: dict | None = None,
+                    **predict_kwargs) -> ExpertController | PolicyController:
+    """The controller of an expert file, a run folder or a policy checkpoint, reading the file
+    once (or not at all when ``contents``, its dict, is given); ``predict_kwargs`` (``steps``,
+    ``sampler``) set a policy's sampling."""
     path = expert_file(path)
-    fmt = checkpoint_format(path)
-    if fmt == EXPERT_FORMAT:
-        return ExpertController(path)
-    if fmt == POLICY_FORMAT:
-        return PolicyController(path, **predict_kwargs)
-    raise CheckpointError(f"{path}: a {fmt!r} file is neither an expert nor a policy")
+    ck = read_checkpoint(path) if contents is None else contents
+    if ck["format"] == EXPERT_FORMAT:
+        return ExpertController(path, contents=ck)
+    if ck["format"] == POLICY_FORMAT:
+        return PolicyController(path, contents=ck, **predict_kwargs)
+    raise CheckpointError(f"{path}: a {ck['format']!r} file is neither an expert nor a policy")

@@ -18,11 +18,11 @@ import numpy as np
 import torch
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
-from pdp.runs import StopFlag, append_row, describe_differences, setting_differences
+from pdp.runs import RunLog, StopFlag, describe_differences, setting_differences
 from pdp.data.dataset import Dataset
 from pdp.data.observations import observation
 from pdp.data.sampler import windows
-from pdp.checkpoint import load_checkpoint, save_atomic
+from pdp.checkpoint import load_checkpoint, parent_of, save_atomic, sitting
 from pdp.policy.checkpoint import FORMAT, build_model, policy_payload
 from pdp.policy.models import DiffusionConfig
 
@@ -159,6 +159,10 @@ class BCTrainer:
         self.gen = torch.Generator().manual_seed(cfg.seed * 1000 + self.rank)
         self.step = 0
         self.out = Path(cfg.out)
+        # What it was made from: the dataset (by name) and the experts that collected it (name, SHA-256).
+        experts = [parent_of(e) for e in ds.meta.get("experts", []) if Path(e).is_file()]
+        self.lineage = {"parent": {"file": Path(cfg.dataset).name, "experts": experts}, "sittings": []}
+        self._sitting: tuple[int, float] | None = None  # (step, time) when this sitting began
         if resume and self.out.exists():
             self._load()
 
@@ -201,8 +205,18 @@ class BCTrainer:
                        "ema_full": self.ema.state_dict()}
         payload = policy_payload(self.model, self.ema.module.state_dict(), task=self.cfg.task,
                                  text_encoder=self.text_info, dataset_meta=self.dataset_meta, train_state=train_state)
+        payload["lineage"] = self.lineage_now()
         self.out.parent.mkdir(parents=True, exist_ok=True)
         save_atomic(payload, self.out)
+
+    def lineage_now(self) -> dict:
+        """The policy's lineage with the sitting in progress (``pdp.checkpoint.sitting``) in it."""
+        sittings = list(self.lineage["sittings"])
+        if self._sitting is not None:
+            step, began = self._sitting
+            sittings.append(sitting(dataclasses.asdict(self.cfg), counter="steps", start=step, end=self.step,
+                                    wall_s=time.perf_counter() - began))
+        return {**self.lineage, "sittings": sittings}
 
     def _load(self) -> None:
         ck = load_checkpoint(self.out, expect=FORMAT)
@@ -218,6 +232,7 @@ class BCTrainer:
         self.gen.set_state(t["generator"])
         torch.set_rng_state(t["torch_rng"])
         self.step = int(t["step"])
+        self.lineage = ck.get("lineage", self.lineage)  # files trained before lineage: none recorded
 
     # ----------------------------------------------------------------------------- loop
     def train_step(self) -> float:
@@ -235,13 +250,14 @@ class BCTrainer:
         return loss.item()
 
     def run(self, *, progress: bool = True, max_seconds: float | None = None) -> dict:
-        log = self.out.with_suffix(".csv")
+        log = RunLog(self.out.with_suffix(".csv"), "step") if self.rank == 0 else None
         bar = None
         if progress and self.rank == 0:
             from tqdm import tqdm
 
             bar = tqdm(total=self.cfg.steps, initial=self.step, unit="steps")
         start = last_save = time.perf_counter()
+        self._sitting = (self.step, start)
         losses: list[float] = []
         stop = StopFlag()
         try:
@@ -250,9 +266,9 @@ class BCTrainer:
                 if bar is not None:
                     bar.update(1)
                     bar.set_postfix(loss=f"{np.mean(losses[-50:]):.4f}")
-                if self.rank == 0 and self.step % 50 == 0:
-                    append_row(log, {"step": self.step, "loss": float(np.mean(losses[-50:])),
-                                  "lr": self.sched.get_last_lr()[0], "wall_s": round(time.perf_counter() - start, 2)})
+                if log is not None and self.step % 50 == 0:
+                    log.add({"step": self.step, "loss": float(np.mean(losses[-50:])),
+                             "lr": self.sched.get_last_lr()[0], "wall_s": round(time.perf_counter() - start, 2)})
                 if time.perf_counter() - last_save > self.cfg.checkpoint_every_s:
                     self.save()
                     last_save = time.perf_counter()
@@ -260,9 +276,12 @@ class BCTrainer:
                     break
         finally:
             stop.restore()
-            if self.rank == 0 and losses and self.step % 50:  # the log ends where the training stopped
-                append_row(log, {"step": self.step, "loss": float(np.mean(losses[-50:])),
-                                 "lr": self.sched.get_last_lr()[0], "wall_s": round(time.perf_counter() - start, 2)})
+            if log is not None and losses and self.step % 50:  # the log ends where the training stopped
+                log.add({"step": self.step, "loss": float(np.mean(losses[-50:])),
+                         "lr": self.sched.get_last_lr()[0], "wall_s": round(time.perf_counter() - start, 2)})
+            if log is not None:
+                log.close()
+            self.lineage, self._sitting = self.lineage_now(), None
             self.save()
             if bar is not None:
                 bar.close()

@@ -1,0 +1,148 @@
+"""Model cards: the ``NAME.md`` and ``NAME.json`` beside a shipped checkpoint, generated from
+the file alone (``pdp card FILE``), so a card never drifts from what ships and names no path of
+the machine that trained it.
+
+A checkpoint carries its lineage under ``"lineage"`` (``pdp.checkpoint.lineage_of``): the file
+it was warm-started from (name and SHA-256), every training sitting's settings, notes, and the
+evaluations it shipped with, each with its command and seed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+from pdp.checkpoint import lineage_of, read_checkpoint
+from pdp.eval.experts import failure_summary
+from pdp.expert.checkpoint import EXPERT_FORMAT
+from pdp.expert.config import migrate
+from pdp.sim.terms import RewardWeights
+
+EVERY_START = "clean, every start frame"
+"""The card's name of the run with one episode from each start frame (``--every-start``)."""
+
+EXPERT_PROTOCOL = ("random start times; success = mean body distance to the reference stays under 0.5 m for the "
+                   "whole clip, 10 s for cyclic clips; survival = no fall (pelvis below 0.5 m for 0.5 s, the "
+                   "reference's above) in the episode, or within 6 s after the push; errors over the successful "
+                   "episodes, as PHC; noise in action units, x 0.5 = rad on the PD targets; a push lasts 0.3 s at a "
+                   "random time and direction, leaving >= 6 s to recover")
+"""What an expert card's numbers mean (the evaluation of ``pdp eval-expert``)."""
+
+
+def expert_command(shown: str, result: dict) -> str:
+    """The ``pdp eval-expert`` line that gives ``result`` for the file ``shown``, from the
+    settings the result records."""
+    seed = result.get("seed", 0)
+    if result.get("every_start"):
+        return f"pdp eval-expert {shown} --every-start --seed {seed}"
+    line = f"pdp eval-expert {shown} --episodes {result['episodes']}"
+    if result.get("action_noise"):
+        line += f" --action-noise {result['action_noise']:g}"
+    if result.get("push_fraction"):
+        line += f" --push-fraction {result['push_fraction']:g}"
+    if result.get("entry_from"):
+        line += f" --entry-from {' '.join(result['entry_from'])}"
+    return f"{line} --seed {seed}"
+
+
+def evaluation(name: str, shown: str, result: dict) -> dict:
+    """One evaluation a checkpoint ships with: its card row ``name``, the command that gives it
+    (with the shipped file's name), its seed and its result (the JSON of ``--json``)."""
+    return {"name": name, "command": expert_command(shown, result), "seed": result.get("seed", 0), "result": result}
+
+
+# ----------------------------------------------------------------------------- expert text
+def reward_text(cfg: dict) -> str:
+    """The reward settings that differ from the defaults ('' for none)."""
+    default = dataclasses.asdict(RewardWeights())
+    changed = [f"{k} {v:g}" for k, v in cfg.get("rewards", {}).items() if default.get(k) != v]
+    return f"; rewards changed from the defaults: {', '.join(changed)}" if changed else ""
+
+
+def focus_text(curriculum: dict) -> str:
+    """The curriculum's failure focus and blended starts ('' for none)."""
+    f = curriculum.get("focus_fraction", 0.0)
+    if not f:
+        return ""
+    where = "the starts of recent failed episodes" if curriculum.get("focus_on") == "start" else "recent failures"
+    blend = curriculum.get("blend_starts", 0.0)
+    blend = (f", {100 * blend:.0f} % of those between the reference's state and one the expert reached there"
+             if blend else "")
+    when = f"up to {curriculum['focus_lead_s']} s before" if curriculum.get("focus_lead_s") else "at"
+    return f"; {100 * f:.0f} % of the training episodes started {when} {where}{blend}"
+
+
+def demo_text(cfg: dict) -> str:
+    demos = cfg.get("demos", ())
+    return (f"; behaviour cloning (weight {cfg['ppo']['demo_coef']:g}) of {len(demos)} corrected episodes "
+            f"from starts it failed ({', '.join(Path(d).stem for d in demos)}; scripts/start_feasibility.py --demos)"
+            if demos else "")
+
+
+def every_start_text(runs: dict) -> str:
+    r = runs.get(EVERY_START)
+    return (f"; the every-start row: `--every-start`, one episode from each of the {r['episodes']} start frames"
+            if r else "")
+
+
+def result_rows(runs: dict) -> str:
+    return "\n".join(
+        f"| {k} | {100 * r['success_rate']:.0f} % | {100 * r['survival_rate']:.0f} % | {r['mpjpe_mm']:.1f} | "
+        f"{r['g_mpjpe_mm']:.1f} | {r['episode_length_s']:.2f} |"
+        for k, r in runs.items())
+
+
+def expert_card(ck: dict, name: str, shown: str) -> str:
+    """The markdown card of an expert file's contents ``ck``, shipped as ``shown``."""
+    lineage = lineage_of(ck)
+    cfg, stats = migrate(ck["config"]), ck["stats"]
+    tr, cur = cfg["tracking"], cfg["curriculum"]
+    ev = lineage["evaluation"]
+    runs = {e["name"]: e["result"] for e in ev["runs"]}
+    episodes = next((e["result"]["episodes"] for e in ev["runs"] if e["name"] != EVERY_START), 100)
+    failures = "; ".join(f"{k}: {where}" for k, r in runs.items() if (where := failure_summary(r)))
+    failures = f"\nWhere the failed episodes lost the reference (clip time): {failures}\n" if failures else ""
+    notes = "".join(f"- {n}\n" for n in lineage["notes"])
+    commands = "; ".join(f"{e['name']}: `{e['command']}`" for e in ev["runs"])
+    return f"""# Expert: {name}
+
+- Clips: {', '.join(ck['clips'])}; pushes in training: {tr['push'].get('enabled', False)}; episodes entering from other clips' poses: {', '.join(cur.get('entry_clips', [])) or 'none'} ({100 * cur.get('entry_fraction', 0):.0f} %)
+- Training: {stats['samples']:,} samples, {stats['wall_s'] / 60:.1f} min of wall time{lineage['machine']}
+{notes}- Network: actor and critic MLPs {tuple(cfg['hidden'])}, observation {ck['obs_size']} values, action = reference + {cfg['action_scale']} x output (rad); exploration noise floor {cfg['min_std']}; PPO discount {cfg['ppo']['gamma']}, training episodes ended on the bodies' {tr.get('terminate_on', 'max')} distance to the reference over {tr.get('terminate_distance', 0.5)} m; {tr.get('heading', 'forward')} heading frame{focus_text(cur)}{reward_text(cfg)}{demo_text(cfg)}{parent_text(lineage)}
+- Evaluated {ev['date']} with `pdp eval-expert {shown} --episodes {episodes}` ({ev.get('protocol') or EXPERT_PROTOCOL}){every_start_text(runs)}
+
+| condition | success | survival (no fall) | MPJPE (mm) | global MPJPE (mm) | mean tracked (s) |
+|---|---|---|---|---|---|
+{result_rows(runs)}
+{failures}
+Commands and seeds: {commands}
+"""
+
+
+def parent_text(lineage: dict) -> str:
+    p = lineage.get("parent")
+    return f"; warm-started from {p['file']} (SHA-256 {p['sha256'][:12]})" if p else ""
+
+
+def card(path: str | Path, *, shown: str | None = None) -> tuple[str, dict]:
+    """(markdown, JSON results) of a shipped checkpoint's card, from the file alone."""
+    path = Path(path)
+    ck = read_checkpoint(path)
+    if ck["format"] != EXPERT_FORMAT:
+        raise ValueError(f"{path}: cards are generated for expert files; a {ck['format']!r} file keeps its card")
+    if not lineage_of(ck)["evaluation"]["runs"]:
+        raise ValueError(f"{path}: carries no evaluation to write a card of (scripts/ship_expert.py adds them)")
+    md = expert_card(ck, path.stem, shown or path.as_posix())
+    return md, {e["name"]: e["result"] for e in lineage_of(ck)["evaluation"]["runs"]}
+
+
+def write_card(path: str | Path, out_dir: str | Path | None = None, *, shown: str | None = None) -> list[Path]:
+    """Write ``NAME.md`` and ``NAME.json`` of ``path`` into ``out_dir`` (default: beside it)."""
+    path = Path(path)
+    out = Path(out_dir) if out_dir is not None else path.parent
+    md, runs = card(path, shown=shown)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{path.stem}.md").write_text(md)
+    (out / f"{path.stem}.json").write_text(json.dumps(runs, indent=2))
+    return [out / f"{path.stem}.md", out / f"{path.stem}.json"]
