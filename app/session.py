@@ -18,6 +18,7 @@ import numpy as np
 
 from pdp.character import BODY_NAMES
 from pdp.motion.library import MotionLibrary
+from pdp.motion.rotations import yaw
 
 from app import commands as cmd
 from app.loop import PacedPlayer
@@ -35,9 +36,8 @@ class SessionConfig:
 
 
 def heading(quat: np.ndarray) -> float:
-    """Yaw (rad) of a wxyz orientation."""
-    w, x, y, z = quat
-    return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+    """Yaw (rad) of a wxyz orientation (its x axis's on the ground)."""
+    return float(yaw(quat))
 
 
 class ContactLog:

@@ -27,7 +27,8 @@ def meets_target(clean: dict, noise: dict) -> bool:
 def main() -> None:
     from pdp.eval.experts import evaluate_expert
     from pdp.expert.ppo import PPOConfig
-    from pdp.expert.train import ExpertConfig, Trainer
+    from pdp.expert.config import ExpertConfig
+    from pdp.expert.train import Trainer
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--minutes", type=float, default=30.0, help="training minutes at most")

@@ -80,6 +80,27 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_stitch(args: argparse.Namespace) -> int:
+    from pdp.motion.io import save_npz
+    from pdp.motion.library import MotionLibrary
+    from pdp.motion.stitch import StitchConfig, random_sequence, stitch
+
+    lib = MotionLibrary.default()
+    if args.plan:
+        seq = stitch(lib, [(c, args.segment[1]) for c in args.clips], name=Path(args.out).stem)
+    else:
+        try:
+            cfg = StitchConfig(seconds=args.seconds, segment_s=tuple(args.segment))
+        except ValueError as e:
+            raise ClipError(str(e)) from None
+        seq = random_sequence(lib, args.clips, cfg, seed=args.seed, name=Path(args.out).stem)
+    save_npz(seq, args.out)
+    bridges = sum(s.bridge for s in seq.segments)
+    print(f"{args.out}: {seq.duration:.1f} s, {len(seq.segments) - bridges} clips and {bridges} bridges: "
+          + " ".join(s.clip for s in seq.segments if not s.bridge))
+    return 0
+
+
 def cmd_bench_env(args: argparse.Namespace) -> int:
     from pdp.sim.bench import bench_env, format_table
 
@@ -208,6 +229,15 @@ def cmd_train_expert(args: argparse.Namespace) -> int:
 def cmd_eval_expert(args: argparse.Namespace) -> int:
     from pdp.eval.experts import evaluate_expert, format_result
 
+    if args.stitched:
+        from pdp.eval.stitched import evaluate_stitched, format_stitched
+
+        result = evaluate_stitched(args.checkpoint, sequences=args.stitched, seconds=args.seconds, seed=args.seed,
+                                   clips=args.clips, action_noise=args.action_noise)
+        print(format_stitched(result))
+        if args.json:
+            Path(args.json).write_text(json.dumps(result, indent=2))
+        return 0
     result = evaluate_expert(args.checkpoint, episodes=args.episodes, action_noise=args.action_noise,
                              push_fraction=args.push_fraction, seed=args.seed, clips=args.clips,
                              entry_from=args.entry_from, every_start=args.every_start, seconds=args.seconds)
@@ -367,6 +397,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="output file")
     s.set_defaults(func=cmd_export)
 
+    s = sub.add_parser("stitch", help="write a reference sequence stitched from library clips through bridges")
+    s.add_argument("--clips", nargs="+", required=True, metavar="CLIP",
+                   help="library clips (or variants, walk:mirrored) the sequence draws from")
+    s.add_argument("--seconds", type=float, default=30.0, help="length of the sequence")
+    s.add_argument("--segment", type=float, nargs=2, default=(2.0, 5.0), metavar=("MIN", "MAX"),
+                   help="seconds a cyclic clip plays between transitions, drawn uniformly")
+    s.add_argument("--plan", action="store_true",
+                   help="play --clips in the order given (each cyclic one --segment MAX seconds) instead of a "
+                        "random walk through the allowed transitions")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--out", required=True, help="sequence file (.npz; `pdp export` turns it into BVH)")
+    s.set_defaults(func=cmd_stitch)
+
     s = sub.add_parser("train-expert", help="train a tracking expert with PPO (resumable)")
     s.add_argument("--clips", nargs="+", help="library clips the expert tracks (a --resume takes the run's)")
     s.add_argument("--out", required=True, help="run folder (checkpoint.pt, expert.pt, log.csv)")
@@ -442,7 +485,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="one episode from every start frame of each clip instead of --episodes random starts "
                         "(the JSON's failure_start_times_s then lists the starts it cannot recover from)")
     s.add_argument("--seconds", type=float, default=10.0,
-                   help="episode length for cyclic clips (one-shot clips run to their end)")
+                   help="episode length for cyclic clips (one-shot clips run to their end); with --stitched, "
+                        "each sequence's")
+    s.add_argument("--stitched", type=int, default=0, metavar="N",
+                   help="track N random stitched sequences of --clips (default the expert's) instead, one episode "
+                        "along each; the JSON counts the failures per transition (pdp stitch makes them alike)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--json", metavar="OUT", help="also write the result as JSON")
     s.set_defaults(func=cmd_eval_expert)
@@ -518,7 +565,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--episodes", type=int, default=64, help="pushed episodes of the expert (8 conditions)")
     s.set_defaults(func=cmd_contacts)
 
-    s = sub.add_parser("card", help="write an expert file's card (NAME.md, NAME.json) from the lineage it carries")
+    s = sub.add_parser("card", help="write a shipped expert's or policy's card (NAME.md, NAME.json) from the "
+                                    "lineage and evaluations its file carries")
     s.add_argument("checkpoints", nargs="+", metavar="CHECKPOINT")
     s.add_argument("--out", help="folder to write the cards to (default: beside each file)")
     s.set_defaults(func=cmd_card)

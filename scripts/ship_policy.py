@@ -1,67 +1,51 @@
 """Copy a trained policy into checkpoints/ without its training state (optimizer, schedule), with
-a card of measured numbers passed as JSON files from `pdp eval --json`.
+the evaluations it ships with stored in the file and its card written from the file
+(`pdp card`): pass the JSON files of `pdp eval --json` runs of it.
 
-    python scripts/ship_policy.py runs/track_walk_nc.pt checkpoints/track_walk.pt runs/eval_nc.json ...
+    python scripts/ship_policy.py runs/track_walk_nc.pt checkpoints/track_walk.pt runs/eval_nc.json ... [--note TEXT]
 """
 
 from __future__ import annotations
 
+import argparse
+import datetime
 import json
-import sys
 from pathlib import Path
 
-from pdp.checkpoint import save_atomic
+from pdp.checkpoint import lineage_of, load_checkpoint, save_atomic
+from pdp.eval.cards import policy_evaluation, write_card
 from pdp.policy.checkpoint import FORMAT
-from pdp.checkpoint import load_checkpoint
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _shown(path: Path) -> str:
+    """``path`` as the card shows it: relative to the project when inside it."""
+    path = path.resolve()
+    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
 
 
 def main() -> None:
-    src, dst, *evals = sys.argv[1:]
-    ck = load_checkpoint(src, expect=FORMAT)
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("src", type=Path, help="the trained policy (pdp train --out)")
+    p.add_argument("dst", type=Path, help="where it ships, e.g. checkpoints/push.pt")
+    p.add_argument("evals", nargs="+", type=Path, help="`pdp eval --json` results of it")
+    p.add_argument("--note", action="append", default=[], help="a paragraph for the card (repeatable)")
+    args = p.parse_args()
+    ck = load_checkpoint(args.src, expect=FORMAT)
     train = ck["train"]
     ck["train"] = {"step": train["step"], "config": train["config"]}  # what produced it, not how to resume it
-    save_atomic(ck, dst)
-    cfg, net, meta = train["config"], ck["net"], ck["dataset_meta"]
-    head = f"""# Policy: {Path(dst).stem}
-
-- {ck['policy']} policy, task {ck['task']}; emb {net['emb']}, {net['encoder_layers']}+{net['decoder_layers']} layers, To={net['obs_horizon']}, Ta={net['action_horizon']}{', text encoder ' + ck['text_encoder']['name'] if ck.get('text_encoder') else ''}
-- Trained {train['step']} steps of batch {cfg['batch']} on `{cfg['dataset']}` (strategy {meta['strategy']}, noise {meta['noise']}, clips {', '.join(meta['clips'])}, experts {', '.join(meta['experts'])})
-"""
-    results = [json.loads(Path(path).read_text()) for path in evals]
-    if ck["task"] == "text":
-        card = head + text_table(dst, results)
-    else:
-        card = head + motion_table(dst, results)
-    Path(dst).with_suffix(".md").write_text(card)
-    print(card)
-
-
-def motion_table(dst: str, results: list[dict]) -> str:
-    rows = [f"| {r['pushes'] or 'none'} | {r['episodes']} | {100 * r['success_rate']:.1f} % | "
-            f"{100 * r['survival_rate']:.1f} % | {r['g_mpjpe_mm']:.1f} | {r['mpjpe_mm']:.1f} | "
-            f"{r['vel_mm']:.2f} | {r['acc_mm']:.2f} |" for r in results]
-    return f"""- Evaluated with `pdp eval --checkpoint {dst} --task track|push --episodes N --seconds 10 --sampler ddim --sampling-steps 3` (10 s episodes from random clip times; success: mean body distance to the reference under 0.5 m throughout; survival: no fall, or none within 6 s of the push; errors over successful episodes)
-
-| pushes | episodes | success | survival | E_g-mpjpe (mm) | E_mpjpe (mm) | E_vel (mm/frame) | E_acc (mm/frame^2) |
-|---|---|---|---|---|---|---|---|
-""" + "\n".join(rows) + "\n"
-
-
-def text_table(dst: str, results: list[dict]) -> str:
-    out = []
+    shown = _shown(args.dst)
+    results = [json.loads(path.read_text()) for path in args.evals]
     for r in results:
-        out.append(f"""- Evaluated with `pdp eval --checkpoint {dst} --task text --episodes {r['episodes_per_prompt']} --seed {r.get('seed', 0)} --seconds {r['seconds']:g} --prompts configs/prompts_text.txt` ({r['episodes_per_prompt']} episodes per prompt from random times of the walk clip, {r['seconds']:g} s, or a one-shot clip's length under the prompt and 1 s of walking after it; success: no fall and the judge names the prompted clip; each prompt conditions the policy through its nearest training caption): {100 * r['success_rate']:.1f} % over all prompts
-
-| prompt | taken as | clip | seconds | success | falls | judged as |
-|---|---|---|---|---|---|---|
-""")
-        for prompt, v in r["prompts"].items():
-            judged = ", ".join(f"{c} {n}" for c, n in sorted(v["judged"].items(), key=lambda kv: -kv[1]))
-            taken = v.get("taken_as", prompt)
-            out.append(f"| {prompt} | {'=' if taken == prompt else taken} | {v['clip']} | {v.get('seconds', r['seconds']):.1f} | "
-                       f"{100 * v['success_rate']:.0f} % | {100 * v['fall_rate']:.0f} % | {judged} |\n")
-        out.append("\n")
-    return "".join(out)
+        r["checkpoint"] = shown  # the same weights, under the name they ship with
+    lineage = lineage_of(ck)
+    lineage["notes"] = list(args.note)
+    lineage["evaluation"] = {"date": datetime.date.today().isoformat(), "protocol": "",
+                             "runs": [policy_evaluation(shown, r) for r in results]}
+    save_atomic({**ck, "lineage": lineage}, args.dst)
+    md, _ = write_card(args.dst, shown=shown)
+    print(md.read_text())
 
 
 if __name__ == "__main__":

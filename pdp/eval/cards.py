@@ -17,6 +17,7 @@ from pdp.checkpoint import lineage_of, read_checkpoint
 from pdp.eval.experts import failure_summary
 from pdp.expert.checkpoint import EXPERT_FORMAT
 from pdp.expert.config import migrate
+from pdp.policy.checkpoint import FORMAT as POLICY_FORMAT
 from pdp.sim.terms import RewardWeights
 
 EVERY_START = "clean, every start frame"
@@ -125,16 +126,89 @@ def parent_text(lineage: dict) -> str:
     return f"; warm-started from {p['file']} (SHA-256 {p['sha256'][:12]})" if p else ""
 
 
+# ----------------------------------------------------------------------------- policies
+def policy_command(shown: str, result: dict) -> str:
+    """The ``pdp eval`` line that gives ``result`` (a ``pdp eval --json``) for the policy ``shown``."""
+    if "prompts" in result:
+        return (f"pdp eval --checkpoint {shown} --task text --episodes {result['episodes_per_prompt']} "
+                f"--seed {result.get('seed', 0)} --seconds {result['seconds']:g} --prompts configs/prompts_text.txt")
+    task = "push" if result.get("pushes") else "track"
+    pushes = f" --pushes {result['pushes']}" if result.get("pushes") else ""
+    return (f"pdp eval --checkpoint {shown} --task {task}{pushes} --episodes {result['episodes']} "
+            f"--seconds {result.get('seconds', 10):g} --seed {result.get('seed', 0)}")
+
+
+def policy_evaluation(shown: str, result: dict) -> dict:
+    """One evaluation a policy ships with (``evaluation`` for ``pdp eval`` results)."""
+    name = "text" if "prompts" in result else (result.get("pushes") or "none")
+    return {"name": name, "command": policy_command(shown, result), "seed": result.get("seed", 0), "result": result}
+
+
+def motion_rows(results: list[dict]) -> str:
+    return "\n".join(f"| {r['pushes'] or 'none'} | {r['episodes']} | {100 * r['success_rate']:.1f} % | "
+                     f"{100 * r['survival_rate']:.1f} % | {r['g_mpjpe_mm']:.1f} | {r['mpjpe_mm']:.1f} | "
+                     f"{r['vel_mm']:.2f} | {r['acc_mm']:.2f} |" for r in results)
+
+
+def text_section(command: str, r: dict) -> str:
+    rows = []
+    for prompt, v in r["prompts"].items():
+        judged = ", ".join(f"{c} {n}" for c, n in sorted(v["judged"].items(), key=lambda kv: -kv[1]))
+        taken = v.get("taken_as", prompt)
+        rows.append(f"| {prompt} | {'=' if taken == prompt else taken} | {v['clip']} | "
+                    f"{v.get('seconds', r['seconds']):.1f} | {100 * v['success_rate']:.0f} % | "
+                    f"{100 * v['fall_rate']:.0f} % | {judged} |")
+    return (f"- Evaluated with `{command}` ({r['episodes_per_prompt']} episodes per prompt from random times of the "
+            f"walk clip, {r['seconds']:g} s, or a one-shot clip's length under the prompt and 1 s of walking after "
+            "it; success: no fall (pelvis below 0.5 m for 0.5 s) and the judge names the prompted clip; each prompt "
+            f"conditions the policy through its nearest training caption): {100 * r['success_rate']:.1f} % over all "
+            "prompts\n\n| prompt | taken as | clip | seconds | success | falls | judged as |\n"
+            "|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
+
+
+def policy_card(ck: dict, name: str, shown: str) -> str:
+    """The markdown card of a policy file's contents ``ck``, shipped as ``shown``."""
+    lineage = lineage_of(ck)
+    train, net, meta = ck["train"], ck["net"], ck["dataset_meta"]
+    cfg = train["config"]
+    encoder = f", text encoder {ck['text_encoder']['name']}" if ck.get("text_encoder") else ""
+    experts = ", ".join(Path(e).as_posix() for e in meta.get("experts", []))
+    head = (f"# Policy: {name}\n\n- {ck['policy']} policy, task {ck['task']}; emb {net['emb']}, "
+            f"{net['encoder_layers']}+{net['decoder_layers']} layers, To={net['obs_horizon']}, "
+            f"Ta={net['action_horizon']}{encoder}\n"
+            f"- Trained {train['step']} steps of batch {cfg['batch']} on `{Path(cfg['dataset']).name}` (strategy "
+            f"{meta['strategy']}, noise {meta['noise']}, clips {', '.join(meta['clips'])}, experts {experts})\n")
+    runs = lineage["evaluation"]["runs"]
+    motion = [e for e in runs if e["name"] != "text"]
+    body = ""
+    if motion:
+        commands = "; ".join(f"{e['name']}: `{e['command']}`" for e in motion)
+        body += ("- Evaluated with DDIM in 3 steps (10 s episodes from random clip times, or the push task's; "
+                 "success: mean body distance to the reference under 0.5 m throughout; survival: no fall, or none "
+                 "within 6 s of the push; errors over successful episodes)\n\n"
+                 "| pushes | episodes | success | survival | E_g-mpjpe (mm) | E_mpjpe (mm) | E_vel (mm/frame) | "
+                 "E_acc (mm/frame^2) |\n|---|---|---|---|---|---|---|---|\n"
+                 f"{motion_rows([e['result'] for e in motion])}\n\nCommands and seeds: {commands}\n")
+    for e in runs:
+        if e["name"] == "text":
+            body += "\n" + text_section(e["command"], e["result"])
+    notes = "".join(f"\n{n}\n" for n in lineage["notes"])
+    return head + body + notes
+
+
 def card(path: str | Path, *, shown: str | None = None) -> tuple[str, dict]:
     """(markdown, JSON results) of a shipped checkpoint's card, from the file alone."""
     path = Path(path)
     ck = read_checkpoint(path)
-    if ck["format"] != EXPERT_FORMAT:
-        raise ValueError(f"{path}: cards are generated for expert files; a {ck['format']!r} file keeps its card")
-    if not lineage_of(ck)["evaluation"]["runs"]:
-        raise ValueError(f"{path}: carries no evaluation to write a card of (scripts/ship_expert.py adds them)")
-    md = expert_card(ck, path.stem, shown or path.as_posix())
-    return md, {e["name"]: e["result"] for e in lineage_of(ck)["evaluation"]["runs"]}
+    if ck["format"] not in (EXPERT_FORMAT, POLICY_FORMAT):
+        raise ValueError(f"{path}: a {ck['format']!r} file has no card")
+    runs = lineage_of(ck)["evaluation"]["runs"]
+    if not runs:
+        raise ValueError(f"{path}: carries no evaluation to write a card of (scripts/ship_expert.py and "
+                         "scripts/ship_policy.py add them)")
+    render = expert_card if ck["format"] == EXPERT_FORMAT else policy_card
+    md = render(ck, path.stem, shown or path.as_posix())
+    return md, {e["name"]: e["result"] for e in runs}
 
 
 def write_card(path: str | Path, out_dir: str | Path | None = None, *, shown: str | None = None) -> list[Path]:

@@ -1,6 +1,6 @@
 """Text-to-motion evaluation: rollouts of a text policy per prompt, judged automatically.
 
-A prompt succeeds in an episode when the character does not fall (pelvis below 0.5 m) and the
+A prompt succeeds in an episode when the character does not fall (pelvis below 0.5 m for 0.5 s) and the
 judge (``pdp.eval.judge``: nearest library clip, with mirrors, under a time-warp-tolerant
 subsequence DTW on character-frame joint positions) names the clip the prompt asks for. Every
 episode starts at a random time of one cyclic clip of the policy's (walk, when it has it), so
@@ -23,7 +23,7 @@ import torch
 from pdp.character import CONTROL_DT, CONTROL_HZ
 from pdp.checkpoint import CheckpointError
 from pdp.eval.judge import Judge, motion_features
-from pdp.eval.metrics import FALL_HEIGHT
+from pdp.eval.metrics import fall_time
 from pdp.motion.clip import MotionClip
 from pdp.motion.library import MotionLibrary
 from pdp.policy.controller import load_controller
@@ -31,9 +31,11 @@ from pdp.sim.reference import ReferenceTable
 from pdp.sim.tracking import TrackingSim
 
 
-PROTOCOL = 2
-"""Version of this evaluation, in its results; 2: a one-shot prompt lasts its clip, then the
-walking caption (1: the prompt held for the clip and a second more)."""
+PROTOCOL = 3
+"""Version of this evaluation, in its results; 3: a fall is the tracking evaluation's (the pelvis
+below 0.5 m for 0.5 s, ``pdp.eval.metrics.fall_time``; 2 counted any frame below 0.5 m); 2: a
+one-shot prompt lasts its clip, then the walking caption (1: the prompt held for the clip and a
+second more)."""
 
 ONE_SHOT_MARGIN_S = 1.0
 """After a one-shot clip's prompt has lasted the clip, the episode walks on this long (no fall)."""
@@ -118,18 +120,19 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
         actor.reset(episodes, seed + k)
         actor.set_prompt(prompt)
         taken_as = actor.taken_as
-        body, quat = [], []
+        body, quat, ref_pelvis = [], [], []
         action_steps, total_steps = steps_for(clip)
         for t in range(total_steps):
             if t == action_steps:  # a one-shot action is done: walk on
                 actor.set_prompt("")
-            sim.step(actor.act(sim.state_rows()))
+            ref_pelvis.append(sim.step(actor.act(sim.state_rows())).ref_body_pos[:, 0, 2])  # the start clip's
             bar.update(1)
             body.append(np.stack([e.data.xpos[e.ids.bodies] for e in sim.envs]))
             quat.append(np.stack([e.data.qpos[3:7] for e in sim.envs]))
         sim.close()
         body, quat = np.stack(body, 1), np.stack(quat, 1)  # (N, T, ...)
-        fell = (body[:, :, 0, 2] < FALL_HEIGHT).any(axis=1)
+        ref_pelvis = np.stack(ref_pelvis, 1)
+        fell = np.array([fall_time(body[i, :, 0, 2], ref_pelvis[i], CONTROL_DT) is not None for i in range(episodes)])
         judged = [judge.classify(motion_features(body[i, :action_steps], quat[i, :action_steps], CONTROL_HZ))
                   for i in range(episodes)]
         ok = [(not f) and j == clip for f, j in zip(fell, judged)]

@@ -21,7 +21,8 @@ from pdp.eval import metrics
 from pdp.eval.metrics import fall_time
 from pdp.motion.rotations import yaw
 from pdp.policy.controller import load_controller
-from pdp.sim.reference import build_tables, entry_start
+from pdp.motion.clip import MotionClip
+from pdp.sim.reference import ReferenceTable, build_tables, entry_start
 from pdp.sim.tracking import TrackingSim
 
 PUSH_DURATION = 0.3
@@ -120,24 +121,31 @@ def push_plan(kind: str | None, episodes: int, limit: np.ndarray, rng: np.random
 def run_episodes(controller, *, clips: list[str], episodes: int, seconds: float = 10.0, seed: int = 0,
                  action_noise: float = 0.0, push_fraction: float = 0.0, pushes: str | None = None,
                  entry_from: list[str] | None = None, progress: bool = False,
-                 every_start: bool = False) -> list[Trajectory]:
+                 every_start: bool = False, references: list[MotionClip] | None = None) -> list[Trajectory]:
     """Roll ``controller`` out in ``episodes`` envs stepped together (MuJoCo on both cores, one
     batched policy forward per step); ``progress`` shows a bar over the control steps.
     ``entry_from``: every episode starts in a pose of one of these clips (a random frame, with
     its velocities), a one-shot clip's reference at its beginning: entering the motion.
     ``every_start``: one episode from every start frame of every clip instead (``episodes`` is
-    ignored): the starts an expert cannot recover from, one by one."""
+    ignored): the starts an expert cannot recover from, one by one. ``references``: one episode
+    along each of these clips from its start instead (stitched sequences; ``clips`` is ignored)."""
     from tqdm import tqdm
 
     torch.set_num_threads(1)
-    tables = build_tables(tuple(clips), CONTROL_DT, seconds)
+    if references is not None:
+        tables = [ReferenceTable.build(c, CONTROL_DT, horizon_s=seconds) for c in references]
+        episodes = len(tables)
+    else:
+        tables = build_tables(tuple(clips), CONTROL_DT, seconds)
     if every_start:
         episodes = sum(t.num_starts for t in tables)
     cfg = dataclasses.replace(controller.tracking, terminate_distance=np.inf, horizon_s=seconds)
     sim = TrackingSim(tables, episodes, config=cfg, threads=min(2, os.cpu_count() or 1), seed=seed,
                       observe_after_step=False)
     rng = np.random.default_rng(seed + 1)
-    if every_start:
+    if references is not None:
+        clip_idx, starts = np.arange(episodes), np.zeros(episodes, dtype=int)
+    elif every_start:
         clip_idx = np.concatenate([np.full(t.num_starts, c) for c, t in enumerate(tables)])
         starts = np.concatenate([np.arange(t.num_starts) for t in tables])
     else:
@@ -246,7 +254,7 @@ def evaluate(path: str | Path, *, episodes: int = 100, seconds: float = 10.0, se
     traj = run_episodes(controller, clips=clips, episodes=episodes, seconds=seconds, seed=seed,
                         action_noise=action_noise, push_fraction=push_fraction, pushes=pushes, progress=progress,
                         entry_from=entry_from, every_start=every_start)
-    out = {**score(traj), "clips": clips, "every_start": every_start, "action_noise": action_noise,
+    out = {**score(traj), "clips": clips, "every_start": every_start, "action_noise": action_noise, "seconds": seconds,
            "push_fraction": push_fraction,
            "pushes": pushes, "entry_from": list(entry_from or []), "seed": seed, "checkpoint": str(path)}
     if fpc_truth is not None and pushes == "id":

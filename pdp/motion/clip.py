@@ -80,6 +80,22 @@ class PlanarTransform:
         return yaw_rotation(self.yaw).apply(np.atleast_2d(v)).reshape(np.shape(v))
 
 
+@dataclasses.dataclass(frozen=True)
+class Segment:
+    """Frames [start, end) of a stitched sequence: which clip they play (``"walk->kick"`` for a
+    bridge), whether they are a bridge, and whose captions describe them (a bridge takes those of
+    the clip it leads into)."""
+
+    clip: str
+    start: int
+    end: int
+    bridge: bool = False
+    captions: str = ""
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
 @dataclasses.dataclass
 class MotionClip:
     """A motion of our character.
@@ -92,6 +108,7 @@ class MotionClip:
         joints: (T, 28) hinge angles (rad) in ``JOINT_NAMES`` order, continuous in time.
         loop: cyclic clip (plays on past its end).
         source: where it came from (file path or description).
+        segments: a stitched sequence's labelled frame ranges (``pdp.motion.stitch``); () else.
     """
 
     name: str
@@ -101,6 +118,7 @@ class MotionClip:
     joints: np.ndarray
     loop: bool = False
     source: str = ""
+    segments: tuple[Segment, ...] = ()
 
     def __post_init__(self) -> None:
         self.root_pos = np.asarray(self.root_pos, dtype=np.float64)

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from pdp.character import BODY_NAMES, JOINT_NAMES
-from pdp.motion.clip import ClipError, MotionClip
+from pdp.motion.clip import ClipError, MotionClip, Segment
 
 FORMAT = "pdp-motion-clip"
 VERSION = 1
@@ -20,7 +20,8 @@ def save_npz(clip: MotionClip, path: str | Path) -> Path:
     path = Path(path)
     meta = {"format": FORMAT, "version": VERSION, "name": clip.name, "fps": clip.fps, "loop": clip.loop,
             "source": clip.source, "joint_names": list(JOINT_NAMES), "body_names": list(BODY_NAMES),
-            "frames": "root_pos (T,3) m world z-up; root_quat (T,4) wxyz; joints (T,28) rad"}
+            "frames": "root_pos (T,3) m world z-up; root_quat (T,4) wxyz; joints (T,28) rad",
+            "segments": [seg.to_dict() for seg in clip.segments]}
     tmp = path.with_name(path.name + ".tmp.npz")
     np.savez_compressed(tmp, meta=np.array(json.dumps(meta)), root_pos=clip.root_pos, root_quat=clip.root_quat,
                         joints=clip.joints, qvel=clip.qvel, body_pos=clip.body_pos)
@@ -44,9 +45,13 @@ def load_npz(path: str | Path) -> MotionClip:
         raise ClipError(f"{path}: written by a newer pdp (clip format {meta['version']}); upgrade pdp")
     if meta.get("joint_names") != list(JOINT_NAMES):
         raise ClipError(f"{path}: the clip's joints do not match this character's; re-import it")
+    try:
+        segments = tuple(Segment(**seg) for seg in meta.get("segments", []))
+    except TypeError as e:
+        raise ClipError(f"{path}: its segments are not readable ({e})") from None
     return MotionClip(name=meta["name"], fps=float(meta["fps"]), root_pos=data["root_pos"],
                       root_quat=data["root_quat"], joints=data["joints"], loop=bool(meta["loop"]),
-                      source=meta.get("source", str(path)))
+                      source=meta.get("source", str(path)), segments=segments)
 
 
 def load_any(path: str | Path, **kwargs) -> MotionClip:

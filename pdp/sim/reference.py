@@ -15,6 +15,7 @@ one-shot clip's episodes end with the clip.
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -22,6 +23,7 @@ import numpy as np
 from pdp.character import END_EFFECTORS, BODY_NAMES
 from pdp.motion.clip import MotionClip
 from pdp.motion.kinematics import ForwardKinematics
+from pdp.motion.io import load_any
 from pdp.motion.library import MotionLibrary
 
 EE_INDEX = np.array([BODY_NAMES.index(n) for n in END_EFFECTORS])
@@ -87,9 +89,15 @@ class ReferenceTable:
                    max_steps=max_steps.astype(int), duration=float(clip.duration))
 
 
+CLIP_FILES = (".npz", ".bvh", ".txt", ".json")
+"""Suffixes of the clip files a reference may be read from (``pdp.motion.io.load_any``)."""
+
+
 def library_clip(name: str, lib: MotionLibrary | None = None) -> MotionClip:
     """A library clip by name, variants included (``MotionLibrary.get``: ``walk:mirrored``,
-    ``spin:x1.35``)."""
+    ``spin:x1.35``), or a clip file (``seq.npz`` from ``pdp stitch``, a ``.bvh``)."""
+    if Path(name).suffix.lower() in CLIP_FILES:
+        return load_any(name)
     return (lib or MotionLibrary.default()).get(name)
 
 

@@ -1,0 +1,94 @@
+"""Tracking stitched sequences: random sequences through the motion graph (``pdp.motion.stitch``),
+one episode along each from its start, and where the failures happen: in which transition
+(``from -> to``) or in which clip.
+
+``pdp eval-expert CKPT --stitched 100 --seconds 20 --action-noise 0.1 --seed S --json OUT``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pdp.character import CONTROL_DT
+from pdp.checkpoint import CheckpointError
+from pdp.eval import metrics
+from pdp.eval.runner import run_episodes, score
+from pdp.motion.clip import MotionClip, Segment
+from pdp.motion.library import MotionLibrary
+from pdp.motion.stitch import StitchConfig, frame_labels, random_sequence
+from pdp.policy.controller import load_controller
+
+AFTER_BRIDGE_S = 1.0
+"""A failure this soon after a bridge counts as its transition's (the clip was entered badly)."""
+
+
+def failure_place(seq: MotionClip, frame: int) -> str:
+    """Where in ``seq`` a failure at sequence frame ``frame`` counts: ``"a -> b"`` in a bridge
+    or within AFTER_BRIDGE_S after one, else the clip's name."""
+    labels = frame_labels(seq)
+    here = labels[min(frame, len(labels) - 1)]
+    if here.bridge:
+        return _transition(here)
+    if here.start > 0 and (frame - here.start) * CONTROL_DT <= AFTER_BRIDGE_S:
+        before = labels[here.start - 1]
+        if before.bridge:
+            return _transition(before)
+    return here.clip
+
+
+def _transition(bridge: Segment) -> str:
+    a, b = bridge.clip.split("->")
+    return f"{a} -> {b}"
+
+
+def transitions(seq: MotionClip) -> list[str]:
+    """The transitions a sequence goes through, in order (``"a -> b"``)."""
+    return [_transition(s) for s in seq.segments if s.bridge]
+
+
+def evaluate_stitched(path: str | Path, *, sequences: int = 100, seconds: float = 20.0, seed: int = 0,
+                      clips: list[str] | None = None, action_noise: float = 0.0, progress: bool = False) -> dict:
+    """``sequences`` random sequences of ``seconds`` over ``clips`` (default: the controller's),
+    sequence i drawn with seed ``seed * 100_000 + i``; one episode along each. The JSON has the
+    tracking metrics (``success_rate``, ``survival_rate``, ``episodes``, ...), how often each
+    transition came up and how many episodes failed at it (``failures_per_transition``), and
+    the failures inside clips (``failures_per_clip``)."""
+    controller = load_controller(path)
+    if controller.uses_prompt:
+        raise CheckpointError(f"{path}: a text policy follows prompts, not references")
+    clips = list(clips or controller.clips)
+    library = MotionLibrary.default()
+    seqs = [random_sequence(library, clips, StitchConfig(seconds=seconds), seed=seed * 100_000 + i, name=f"seq{i}")
+            for i in range(sequences)]
+    traj = run_episodes(controller, clips=clips, episodes=sequences, seconds=seconds, seed=seed,
+                        action_noise=action_noise, progress=progress, references=seqs)
+    out = score(traj)
+    counts: dict[str, int] = {}
+    for seq in seqs:
+        for t in transitions(seq):
+            counts[t] = counts.get(t, 0) + 1
+    at_transition: dict[str, int] = {}
+    in_clip: dict[str, int] = {}
+    for seq, t in zip(seqs, traj):
+        r = metrics.tracking_metrics(t.body_pos, t.ref_body_pos)
+        if r.failed:
+            place = failure_place(seq, r.fail_frame + 1)  # trajectory frame k is the state after k + 1 steps
+            (at_transition if "->" in place else in_clip)[place] = (at_transition if "->" in place
+                                                                    else in_clip).get(place, 0) + 1
+    out.update({"clips": clips, "stitched": sequences, "seconds": seconds, "seed": seed, "action_noise": action_noise,
+                "transitions": dict(sorted(counts.items())),
+                "failures_per_transition": dict(sorted(at_transition.items())),
+                "failures_per_clip": dict(sorted(in_clip.items())),
+                "mean_clips_per_sequence": sum(len([s for s in q.segments if not s.bridge]) for q in seqs) / len(seqs),
+                "checkpoint": str(path)})
+    return out
+
+
+def format_stitched(r: dict) -> str:
+    worst = sorted(r["failures_per_transition"].items(), key=lambda kv: -kv[1])[:5]
+    where = "; ".join(f"{t}: {n} of {r['transitions'][t]}" for t, n in worst)
+    inside = "; ".join(f"in {c}: {n}" for c, n in r["failures_per_clip"].items())
+    return (f"{r['stitched']} stitched sequences of {r['seconds']:g} s over {', '.join(r['clips'])} "
+            f"({r['mean_clips_per_sequence']:.1f} clips each): success {100 * r['success_rate']:.1f} %, survival "
+            f"{100 * r['survival_rate']:.1f} %, MPJPE {r['mpjpe_mm']:.1f} mm (action noise {r['action_noise']})"
+            + (f"; failures at transitions: {where}" if where else "") + (f"; {inside}" if inside else ""))

@@ -1,0 +1,121 @@
+"""Stitched references: bridges that join clips without a jump, labels on every frame, files that
+round-trip, and clear errors for unknown clips and transitions the graph does not allow."""
+
+import numpy as np
+import pytest
+
+from pdp.cli import main
+from pdp.motion.clip import ClipError
+from pdp.motion.io import load_npz
+from pdp.motion.library import MotionLibrary
+from pdp.motion.rotations import yaw
+from pdp.motion.stitch import StitchConfig, allowed, frame_labels, random_sequence, stitch
+
+LIB = MotionLibrary.default()
+
+
+def _steps(seq):
+    q = seq.qpos
+    joint = np.abs(np.diff(q[:, 7:], axis=0)).max(axis=1)
+    root = np.linalg.norm(np.diff(q[:, :3], axis=0), axis=1)
+    turn = np.abs(np.angle(np.exp(1j * np.diff(yaw(q[:, 3:7])))))
+    return joint, root, turn
+
+
+def test_a_bridge_joins_its_clips_without_a_jump_at_either_end():
+    seq = stitch(LIB, [("walk", 3.0), ("kick", 0.0), ("walk", 2.0), ("run", 3.0), ("dance_a", 2.0)])
+    joint, root, turn = _steps(seq)
+    bridges = [s for s in seq.segments if s.bridge]
+    assert [s.clip for s in bridges] == ["walk->kick", "kick->walk", "walk->run", "run->dance_a"]
+    for s in bridges:
+        assert 0.3 * 30 <= s.end - s.start <= 1.0 * 30  # 0.3-1.0 s
+        for step in (s.start - 1, s.end - 1):  # into the bridge's first frame, out of its last
+            assert joint[step] < 0.25 and root[step] < 0.15 and turn[step] < np.radians(10), (s, step)
+    # Each clip plays its own motion between the bridges: the walk's first frames are the clip's.
+    np.testing.assert_allclose(seq.qpos[:30], LIB.get("walk").sample_qpos(np.arange(30) / 30.0), atol=1e-9)
+
+
+def test_every_frame_is_labelled_with_its_clip_and_the_captions_it_leads_into():
+    seq = random_sequence(LIB, ["walk", "run", "kick", "punch", "dance_b"], StitchConfig(seconds=20.0), seed=4)
+    labels = frame_labels(seq)
+    assert len(labels) == seq.num_frames == 601  # 20 s at 30 fps
+    assert [s.start for s in seq.segments] == [0] + [s.end for s in seq.segments[:-1]]  # no gap, no overlap
+    for s in seq.segments:
+        if s.bridge:
+            assert s.captions == s.clip.split("->")[1]  # a bridge carries the captions of what it leads into
+        else:
+            assert s.captions == s.clip and s.clip in {"walk", "run", "kick", "punch", "dance_b"}
+    clips = [s.clip for s in seq.segments if not s.bridge]
+    assert len(clips) >= 4 and all(allowed(a, b) for a, b in zip(clips, clips[1:]))
+    alone = random_sequence(LIB, ["walk"], StitchConfig(seconds=8.0))
+    assert alone.duration == pytest.approx(8.0) and [s.clip for s in alone.segments] == ["walk"]
+    assert random_sequence(LIB, ["walk", "run", "kick"], seed=4).qpos.tolist() == \
+        random_sequence(LIB, ["walk", "run", "kick"], seed=4).qpos.tolist()  # a seed gives one sequence
+
+
+def test_a_sequence_round_trips_through_npz_and_bvh(tmp_path):
+    assert main(["stitch", "--clips", "walk", "punch", "dance_a", "--seconds", "12", "--seed", "1",
+                 "--out", str(tmp_path / "seq.npz")]) == 0
+    seq = load_npz(tmp_path / "seq.npz")
+    assert seq.segments and seq.duration == pytest.approx(12.0)
+    assert main(["export", str(tmp_path / "seq.npz"), "--format", "bvh", "--out", str(tmp_path / "seq.bvh")]) == 0
+    from pdp.motion.bvh import load_bvh
+
+    back = load_bvh(tmp_path / "seq.bvh")
+    assert back.num_frames == seq.num_frames
+    assert np.abs(back.body_pos - seq.body_pos).max() < 1e-3  # within 1 mm
+
+
+def test_impossible_transitions_and_unknown_clips_are_one_clear_error(capsys, tmp_path):
+    assert not allowed("walk", "getup_faceup") and allowed("getup_faceup", "walk")  # getups only start
+    assert not allowed("crawl", "walk") and allowed("crawl", "crawl:mirrored")  # crawl stays on the floor
+    assert not allowed("kick", "punch") and not allowed("walk", "walk")
+    with pytest.raises(ClipError, match="no transition from kick to punch: one-shot clips go through a standing"):
+        stitch(LIB, [("walk", 2.0), ("kick", 0.0), ("punch", 0.0)])
+    out = str(tmp_path / "x.npz")
+    assert main(["stitch", "--clips", "walk", "getup_faceup", "--plan", "--out", out]) == 2
+    assert "getup_faceup only starts a sequence" in capsys.readouterr().err
+    assert main(["stitch", "--clips", "walk", "moonwalk", "--out", out]) == 2
+    assert "unknown clip 'moonwalk'" in capsys.readouterr().err
+    assert main(["stitch", "--clips", "walk", "--seconds", "-1", "--out", out]) == 2
+    assert "seconds must be positive" in capsys.readouterr().err
+
+
+def test_an_expert_tracks_a_stitched_sequence_from_its_file(tmp_path):
+    from conftest import ROOT
+
+    from pdp.eval.experts import evaluate_expert
+
+    path = tmp_path / "walks.npz"
+    assert main(["stitch", "--clips", "walk", "walk:mirrored", "--plan", "--segment", "1", "1.5",
+                 "--out", str(path)]) == 0
+    r = evaluate_expert(ROOT / "checkpoints" / "experts" / "walk.pt", clips=[str(path)], episodes=4, seed=0)
+    assert r["clips"] == [str(path)] and r["episodes"] == 4
+    assert r["success_rate"] == 1.0 and r["mpjpe_mm"] < 60  # a walk, a bridge, a mirrored walk: the walk expert follows
+
+
+def test_failures_count_at_the_transition_they_follow_or_in_the_clip():
+    from pdp.eval.stitched import failure_place, transitions
+
+    seq = stitch(LIB, [("walk", 2.0), ("kick", 0.0), ("walk", 3.0)])
+    walk, bridge, kick = seq.segments[:3]
+    assert transitions(seq) == ["walk -> kick", "kick -> walk"]
+    assert failure_place(seq, 5) == "walk"  # inside the first walk
+    assert failure_place(seq, bridge.start + 2) == "walk -> kick"  # in the bridge
+    assert failure_place(seq, kick.start + 10) == "walk -> kick"  # 0.33 s into the kick: entered badly
+    later = kick.start + 33  # 1.1 s into the kick: the kick's own
+    assert later < kick.end and failure_place(seq, later) == "kick"
+
+
+def test_eval_expert_stitched_counts_each_transition_and_writes_its_json(tmp_path, capsys):
+    import json
+
+    from conftest import ROOT
+
+    out = tmp_path / "st.json"
+    assert main(["eval-expert", str(ROOT / "checkpoints" / "experts" / "walk.pt"), "--stitched", "3", "--seconds",
+                 "6", "--clips", "walk", "walk:mirrored", "--seed", "2", "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["episodes"] == 3 and r["stitched"] == 3 and r["success_rate"] == 1.0  # walks and mirrored walks
+    assert set(r["transitions"]) <= {"walk -> walk:mirrored", "walk:mirrored -> walk"} and r["transitions"]
+    assert r["failures_per_transition"] == {} and "3 stitched sequences of 6 s" in capsys.readouterr().out
