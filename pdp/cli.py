@@ -226,6 +226,25 @@ def cmd_train_expert(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_distill(args: argparse.Namespace) -> int:
+    from pdp.expert.distill import DistillConfig, Distiller
+
+    try:
+        cfg = DistillConfig(teachers=tuple(args.teachers), clips=tuple(args.clips or ()), num_envs=args.envs,
+                            steps_per_iter=args.steps, total_samples=int(args.samples), hidden=tuple(args.hidden),
+                            action_noise=args.action_noise, teacher_iters=args.teacher_iters, buffer=args.buffer,
+                            epochs=args.epochs, lr=args.lr, threads=args.threads, seed=args.seed,
+                            checkpoint_every_s=args.checkpoint_every)
+        distiller = Distiller(cfg, args.out, resume=args.resume)
+    except ValueError as e:
+        print(f"pdp distill: error: {e}", file=sys.stderr)
+        return 2
+    row = distiller.run(max_seconds=args.max_minutes * 60 if args.max_minutes else None)
+    print(f"{args.out}: {distiller.samples:,} samples in {distiller.wall / 60:.1f} min, loss {row.get('loss', float('nan')):.4f}, "
+          f"failures {100 * row.get('failure_share', float('nan')):.0f} % of the episodes that ended")
+    return 0
+
+
 def cmd_eval_expert(args: argparse.Namespace) -> int:
     from pdp.eval.experts import evaluate_expert, format_result
 
@@ -307,8 +326,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
         return 0
 
     pushes = args.pushes if args.task == "push" else None
+    clips = [c for part in args.clips for c in part.split(",") if c] if args.clips else None
     r = evaluate(args.checkpoint, episodes=args.episodes, seed=args.seed, pushes=pushes, seconds=args.seconds,
-                 steps=args.sampling_steps, sampler=args.sampler, progress=not args.quiet)
+                 steps=args.sampling_steps, sampler=args.sampler, progress=not args.quiet, clips=clips)
     print(f"{args.checkpoint}: success {100 * r['success_rate']:.1f} %, survival {100 * r['survival_rate']:.1f} % "
           f"of {r['episodes']} episodes; E_g-mpjpe {r['g_mpjpe_mm']:.1f} mm, E_mpjpe {r['mpjpe_mm']:.1f} mm, "
           f"E_vel {r['vel_mm']:.2f} mm/frame, E_acc {r['acc_mm']:.2f} mm/frame^2")
@@ -368,7 +388,8 @@ def cmd_bench_policy(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     # Each stage's flags take their defaults from its config dataclass (``pdp.configs.add_field``).
-    from pdp.configs import add_field
+    from pdp.configs import add_field, field_default
+    from pdp.expert.distill import DistillConfig
     from pdp.data.collect import CollectConfig
     from pdp.expert.config import ExpertConfig
     from pdp.expert.curriculum import CurriculumConfig
@@ -473,6 +494,28 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_train_expert, defaults=s.parse_args(["--out", "-"]))
 
+    s = sub.add_parser("distill", help="distil specialist experts into one student expert with DAgger (resumable)")
+    s.add_argument("--teachers", nargs="+", required=True, metavar="EXPERT",
+                   help="expert files; each labels the states of its own clips")
+    s.add_argument("--clips", nargs="+", help="clips to track (default: all the teachers')")
+    s.add_argument("--out", required=True, help="run folder (checkpoint.pt, expert.pt: the student, log.csv)")
+    s.add_argument("--resume", action="store_true", help="continue the run in --out with its own settings")
+    s.add_argument("--samples", type=float, default=field_default(DistillConfig, "total_samples"),
+                   help="total environment steps")
+    s.add_argument("--max-minutes", type=float, help="stop this sitting after this long (resume later)")
+    add_field(s, "--envs", DistillConfig, "num_envs")
+    add_field(s, "--steps", DistillConfig, "steps_per_iter")
+    add_field(s, "--hidden", DistillConfig, "hidden", nargs="+", type=int)
+    add_field(s, "--action-noise", DistillConfig, "action_noise")
+    add_field(s, "--teacher-iters", DistillConfig, "teacher_iters")
+    add_field(s, "--buffer", DistillConfig, "buffer")
+    add_field(s, "--epochs", DistillConfig, "epochs")
+    add_field(s, "--lr", DistillConfig, "lr")
+    add_field(s, "--threads", DistillConfig, "threads")
+    add_field(s, "--seed", DistillConfig, "seed")
+    add_field(s, "--checkpoint-every", DistillConfig, "checkpoint_every_s")
+    s.set_defaults(func=cmd_distill)
+
     s = sub.add_parser("eval-expert", help="success rate and tracking errors of an expert")
     s.add_argument("checkpoint", help="expert.pt (or a run folder)")
     s.add_argument("--episodes", type=int, default=100)
@@ -552,6 +595,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="text task: condition on each prompt's own embedding, not its nearest training caption's")
     s.add_argument("--seconds", type=float, default=10.0, help="episode length for cyclic clips")
     s.add_argument("--pushes", default="ood", choices=("id", "ood"), help="push set of the push task")
+    s.add_argument("--clips", nargs="+", metavar="NAME_OR_FILE",
+                   help="track/push tasks: the references (default: the policy's clips): library names, variants "
+                        "(walk:mirrored, spin:x1.25) or clip files (.npz, .bvh), space- or comma-separated")
     s.add_argument("--sampler", default="ddim", choices=("ddim", "ddpm"))
     s.add_argument("--sampling-steps", type=int, default=3, help="denoising steps per action")
     s.add_argument("--seed", type=int, default=0)

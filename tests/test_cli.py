@@ -147,3 +147,19 @@ def test_flags_take_their_defaults_and_help_from_the_config_dataclasses():
     help_text = parser._subparsers._group_actions[0].choices["collect"].format_help()
     assert "Share of episodes that start from a pose of another clip" not in help_text  # the flag's own help wins
     assert "(default: 0.1)" in help_text
+
+
+def test_eval_tracks_library_names_variants_and_clip_files(tmp_path):
+    import json
+
+    from pdp.cli import main
+
+    assert main(["stitch", "--clips", "walk", "--seconds", "2", "--out", str(tmp_path / "w.npz")]) == 0
+    out = tmp_path / "r.json"
+    assert main(["eval", "--checkpoint", "checkpoints/track_walk.pt", "--task", "track", "--clips",
+                 f"walk:mirrored,{tmp_path / 'w.npz'}", "walk", "--episodes", "6", "--seconds", "0.5", "--quiet",
+                 "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["clips"] == ["walk:mirrored", str(tmp_path / "w.npz"), "walk"] and r["episodes"] == 6
+    assert main(["eval", "--checkpoint", "checkpoints/track_walk.pt", "--clips", "walk:sideways", "--episodes",
+                 "2"]) == 2  # an unknown variant: one error line

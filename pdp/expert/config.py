@@ -77,7 +77,7 @@ class ExpertConfig:
         return cls(**d)
 
 
-_TRACKING_FIELDS = ("horizon_s", "terminate_distance", "terminate_on", "heading", "push", "entry_anchor_s")
+_TRACKING_FIELDS = ("horizon_s", "terminate_distance", "terminate_on", "heading", "push", "phase", "entry_anchor_s")
 _CURRICULUM_FIELDS = ("entry_clips", "entry_fraction", "focus_fraction", "focus_lead_s", "focus_on", "blend_starts")
 
 

@@ -38,7 +38,8 @@ class ExpertController:
         ahead = [k - 1 for k in terms.LOOKAHEAD]  # rows hold the reference 1, 2, ... steps ahead
         flag = rows["push_flag"] if self.tracking.push.enabled else None
         return terms.observation(rows["qpos"], rows["qvel"], rows["body_pos"], rows["ref_qpos"][:, ahead],
-                                 rows["ref_body_pos"][:, ahead], rows["phase"], flag, self.tracking.heading)
+                                 rows["ref_body_pos"][:, ahead], rows["phase"] if self.tracking.phase else None, flag,
+                                 self.tracking.heading)
 
     @torch.no_grad()
     def residual(self, obs: np.ndarray) -> np.ndarray:

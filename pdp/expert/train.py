@@ -125,7 +125,7 @@ class Trainer:
             "format": "pdp-expert-run", "version": 1, "config": self.cfg.to_dict(),
             "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
             "generator": self.generator.get_state(), "torch_rng": torch.get_rng_state(),
-            "venv": _to_torch({**self.sim.get_state(), **self.starts.state()}), "obs": torch.from_numpy(self.obs),
+            "venv": to_torch({**self.sim.get_state(), **self.starts.state()}), "obs": torch.from_numpy(self.obs),
             "iteration": self.iteration, "samples": self.samples, "wall": self.wall,
             "episode_return": torch.from_numpy(self.episode_return),
             "episode_length": torch.from_numpy(self.episode_length),
@@ -152,7 +152,7 @@ class Trainer:
         self.optimizer.load_state_dict(ck["optimizer"])
         self.generator.set_state(ck["generator"])
         torch.set_rng_state(ck["torch_rng"])
-        state = _to_numpy(ck["venv"])
+        state = to_numpy(ck["venv"])
         self.sim.set_state(state)
         self.starts.load(state)
         self.obs = ck["obs"].numpy()
@@ -289,17 +289,19 @@ def warm_start(model: ppo.ActorCritic, path: str | Path) -> None:
     model.load_state_dict(own)
 
 
-def _to_torch(tree):
+def to_torch(tree):
+    """A nested dict of arrays as tensors (what a checkpoint holds)."""
     if isinstance(tree, dict):
-        return {k: _to_torch(v) for k, v in tree.items()}
+        return {k: to_torch(v) for k, v in tree.items()}
     if isinstance(tree, np.ndarray):
         return torch.from_numpy(tree.copy())
     return tree
 
 
-def _to_numpy(tree):
+def to_numpy(tree):
+    """``to_torch``'s tree back as arrays."""
     if isinstance(tree, dict):
-        return {k: _to_numpy(v) for k, v in tree.items()}
+        return {k: to_numpy(v) for k, v in tree.items()}
     if isinstance(tree, torch.Tensor):
         return tree.numpy()
     return tree

@@ -66,7 +66,8 @@ def observation(qpos, qvel, body_pos, ref_qpos, ref_body_pos, phase, push_flag=N
     Args:
         ref_qpos: (N, L, 35) reference qpos at the look-ahead frames.
         ref_body_pos: (N, L, 15, 3) reference body positions at those frames.
-        phase: (N,) clip phase in [0, 1].
+        phase: (N,) clip phase in [0, 1], or None: no phase (zeros there; a tracker of stitched
+            sequences, whose progress through a clip means nothing).
         push_flag: (N,) or None; appended when the task has pushes.
     """
     n = len(qpos)
@@ -78,7 +79,7 @@ def observation(qpos, qvel, body_pos, ref_qpos, ref_body_pos, phase, push_flag=N
     parts = [
         qpos[:, 2:3], relative_rot_6d(quat, quat, heading), lin_vel, ang_vel, qpos[:, 7:], 0.1 * qvel[:, 6:],
         local_body_pos(body_pos, quat, heading)[:, 1:].reshape(n, -1),
-        np.stack([np.sin(2 * np.pi * phase), np.cos(2 * np.pi * phase)], axis=1),
+        np.zeros((n, 2)) if phase is None else np.stack([np.sin(2 * np.pi * phase), np.cos(2 * np.pi * phase)], axis=1),
     ]
     for k in range(ref_qpos.shape[1]):
         rq, rb = ref_qpos[:, k], ref_body_pos[:, k]

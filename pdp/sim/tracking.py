@@ -70,6 +70,9 @@ class TrackingConfig:
     "forward" (the pelvis x axis, what the shipped experts use) or "twist", which stays defined
     when the pelvis pitches through 90 deg (the getups, rolls, spin's airborne turn)."""
     push: PushConfig = PushConfig()
+    phase: bool = True
+    """Show the reference clip's phase in the observation; off (zeros), the observation is the
+    reference ahead alone, as a tracker of any clip or stitched sequence needs."""
     entry_anchor_s: float = 0.0
     """For this long after an episode enters its motion from another clip's pose (``enter``),
     the reference's pelvis is moved (in x and y) under the character's at every step; then it
@@ -316,7 +319,8 @@ class TrackingSim:
         ref_q = np.stack([self.reference("qpos", k) for k in terms.LOOKAHEAD], axis=1)
         ref_b = np.stack([self.reference("body_pos", k) for k in terms.LOOKAHEAD], axis=1)
         flag = self.push_flag if self.config.push.enabled else None
-        return terms.observation(qpos, qvel, body, ref_q, ref_b, self.reference("phase"), flag, self.config.heading)
+        phase = self.reference("phase") if self.config.phase else None
+        return terms.observation(qpos, qvel, body, ref_q, ref_b, phase, flag, self.config.heading)
 
     # ----------------------------------------------------------------------------- step
     def _step_chunk(self, idx: np.ndarray, targets: np.ndarray) -> None:

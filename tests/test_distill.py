@@ -1,0 +1,67 @@
+"""DAgger distillation of specialists into one student expert."""
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import ROOT
+
+from pdp.expert.checkpoint import load_expert
+from pdp.expert.distill import DistillConfig, Distiller
+
+EXPERTS = ROOT / "checkpoints" / "experts"
+SMALL = dict(teachers=(str(EXPERTS / "walk.pt"), str(EXPERTS / "kick.pt")), num_envs=8, steps_per_iter=32,
+             total_samples=8 * 32 * 6, hidden=(64, 64), teacher_iters=2, epochs=4, minibatch=256, lr=1e-3,
+             threads=1, checkpoint_every_s=1e9)
+
+
+def test_each_state_is_labelled_by_its_clips_teacher_in_the_students_units(tmp_path):
+    d = Distiller(DistillConfig(**SMALL), tmp_path / "run")
+    rows = d.sim.state_rows()
+    labels = d.labels(rows)
+    for k, teacher in enumerate(d.teachers):
+        mine = d.teacher_of_clip[d.sim.clip] == k
+        if mine.any():
+            sub = {key: v[mine] for key, v in rows.items()}
+            expected = teacher.residual(teacher.features(sub))  # both act in 0.5 rad units around the reference
+            np.testing.assert_allclose(labels[mine], expected, atol=1e-9)
+    assert set(d.clips) == {"walk", "kick"} and d.sim.config.phase is False  # no clip phase in its observation
+    d.sim.close()
+
+
+def test_the_student_learns_the_teachers_actions_and_ships_as_an_expert(tmp_path):
+    d = Distiller(DistillConfig(**SMALL), tmp_path / "run")
+    probe_obs = torch.from_numpy(d.sim.observe())
+    probe_labels = torch.from_numpy(d.labels(d.sim.state_rows()))
+    with torch.no_grad():
+        before = ((d.model.act(probe_obs) - probe_labels) ** 2).sum(-1).mean().item()
+    row = d.run()
+    with torch.no_grad():
+        after = ((d.model.act(probe_obs) - probe_labels) ** 2).sum(-1).mean().item()
+    assert after < 0.5 * before, (before, after)  # on states it was never shown: it learnt the mapping
+    assert row["samples"] == 8 * 32 * 6 and row["buffer"] == 8 * 32 * 6 and np.isfinite(row["loss"])
+    model, cfg = load_expert(tmp_path / "run" / "expert.pt")  # an expert file like any other
+    assert cfg.clips == ("walk", "kick") and cfg.tracking.heading == "twist" and not cfg.tracking.phase
+    with torch.no_grad():
+        assert torch.allclose(model.act(probe_obs), d.model.act(probe_obs))
+    lineage = torch.load(tmp_path / "run" / "expert.pt", weights_only=True)["lineage"]
+    assert [t["file"] for t in lineage["teachers"]] == ["walk.pt", "kick.pt"]
+    assert [(s["from"], s["to"]) for s in lineage["sittings"]] == [(0, 8 * 32 * 6)]
+    from pdp.eval.experts import evaluate_expert
+
+    r = evaluate_expert(tmp_path / "run", clips=["walk"], episodes=2, seconds=0.5)
+    assert r["clips"] == ["walk"] and r["episodes"] == 2
+
+
+def test_a_resumed_run_continues_its_counters_and_refuses_other_settings(tmp_path):
+    first = Distiller(DistillConfig(**{**SMALL, "total_samples": 8 * 32 * 2}), tmp_path / "run")
+    first.run()
+    resumed = Distiller(DistillConfig(**SMALL), tmp_path / "run", resume=True)  # a longer --samples is free
+    assert resumed.iteration == 2 and resumed.samples == 8 * 32 * 2
+    assert torch.equal(resumed.model.actor[0].weight, first.model.actor[0].weight)
+    resumed.run()
+    assert resumed.samples == 8 * 32 * 6
+    with pytest.raises(ValueError, match="other settings"):
+        Distiller(DistillConfig(**{**SMALL, "lr": 5e-4}), tmp_path / "run", resume=True)
+    with pytest.raises(ValueError, match="no teacher tracks run"):
+        Distiller(DistillConfig(**{**SMALL, "clips": ("walk", "run")}), tmp_path / "other")
