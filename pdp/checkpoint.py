@@ -99,6 +99,17 @@ def lineage_of(ck: dict) -> dict:
     return lineage
 
 
+def with_sitting(lineage: dict, began: tuple[int, float] | None, config: dict, *, counter: str, count: int,
+                 wall_s: float) -> dict:
+    """``lineage`` with the sitting in progress added, if one is (``began``: the counter and the
+    wall seconds when it began)."""
+    if began is None:
+        return dict(lineage)
+    start, wall = began
+    return {**lineage, "sittings": [*lineage["sittings"], sitting(config, counter=counter, start=start, end=count,
+                                                                  wall_s=wall_s - wall)]}
+
+
 def sitting(config: dict, *, counter: str, start: int, end: int, wall_s: float) -> dict:
     """One training sitting: when, with which settings, from and to which ``counter`` value
     ("samples" for experts, "steps" for policies), and how long."""

@@ -29,12 +29,12 @@ import numpy as np
 import torch
 
 from pdp.character import CONTROL_DT, NUM_JOINTS
-from pdp.checkpoint import CheckpointError, load_checkpoint, parent_of, save_atomic, sitting
+from pdp.checkpoint import CheckpointError, load_checkpoint, parent_of, save_atomic, with_sitting
 from pdp.expert.checkpoint import build_model, expert_payload
 from pdp.expert.config import ExpertConfig
 from pdp.expert.controller import ExpertController
-from pdp.expert.train import to_numpy, to_torch
-from pdp.runs import RunLog, StopFlag, describe_differences, setting_differences
+from pdp.expert.train import run_sitting, to_numpy, to_torch
+from pdp.runs import describe_differences, setting_differences
 from pdp.sim.reference import build_tables
 from pdp.sim.tracking import PushConfig, TrackingConfig, TrackingSim
 
@@ -205,36 +205,14 @@ class Distiller:
         return {"iteration": self.iteration, "samples": self.samples, "wall_s": round(self.wall, 2),
                 "loss": loss, "buffer": len(self.obs_buf), "rollout_s": round(rollout_s, 3), **stats}
 
-    def run(self, *, max_seconds: float | None = None) -> dict[str, float]:
-        log = RunLog(self.out / "log.csv", "samples")
-        row: dict[str, float] = {}
-        stop, began, last_save = StopFlag(), time.perf_counter(), time.perf_counter()
-        self._sitting = (self.samples, self.wall)
-        try:
-            while self.samples < self.cfg.total_samples and not stop.requested:
-                row = self.iterate()
-                log.add(row)
-                if time.perf_counter() - last_save > self.cfg.checkpoint_every_s:
-                    self.save()
-                    last_save = time.perf_counter()
-                if max_seconds is not None and time.perf_counter() - began > max_seconds:
-                    break
-        finally:
-            stop.restore()
-            self.lineage, self._sitting = self.lineage_now(), None
-            self.save()
-            log.close()
-            self.sim.close()
-        return row
+    def run(self, *, max_seconds: float | None = None, progress: bool = False) -> dict[str, float]:
+        return run_sitting(self, max_seconds=max_seconds, progress=progress,
+                           postfix=lambda row: {"loss": f"{row['loss']:.4f}"})
 
     # ----------------------------------------------------------------------------- state
     def lineage_now(self) -> dict:
-        sittings = list(self.lineage["sittings"])
-        if self._sitting is not None:
-            samples, wall = self._sitting
-            sittings.append(sitting(self.cfg.to_dict(), counter="samples", start=samples, end=self.samples,
-                                    wall_s=self.wall - wall))
-        return {**self.lineage, "sittings": sittings}
+        return with_sitting(self.lineage, self._sitting, self.cfg.to_dict(), counter="samples", count=self.samples,
+                            wall_s=self.wall)
 
     def save(self) -> None:
         state = {"format": RUN_FORMAT, "version": 1, "config": self.cfg.to_dict(), "model": self.model.state_dict(),

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from pdp.character import CONTROL_DT, NQ, NUM_JOINTS, NV
-from pdp.checkpoint import load_checkpoint, parent_of, save_atomic, sitting
+from pdp.checkpoint import load_checkpoint, parent_of, save_atomic, with_sitting
 from pdp.expert import ppo
 from pdp.expert.checkpoint import EXPERT_FORMAT, build_model, expert_file, expert_payload
 from pdp.expert.config import ExpertConfig, config_differences
@@ -135,12 +135,8 @@ class Trainer:
 
     def lineage_now(self) -> dict:
         """The run's lineage with the sitting in progress (``pdp.checkpoint.sitting``) in it."""
-        sittings = list(self.lineage["sittings"])
-        if self._sitting is not None:
-            samples, wall = self._sitting
-            sittings.append(sitting(self.cfg.to_dict(), counter="samples", start=samples, end=self.samples,
-                                    wall_s=self.wall - wall))
-        return {**self.lineage, "sittings": sittings}
+        return with_sitting(self.lineage, self._sitting, self.cfg.to_dict(), counter="samples", count=self.samples,
+                            wall_s=self.wall)
 
     def _load(self, path: Path) -> None:
         ck = load_checkpoint(path, expect="pdp-expert-run")
@@ -233,38 +229,48 @@ class Trainer:
         return row
 
     def run(self, *, max_seconds: float | None = None, progress: bool = True) -> dict[str, float]:
-        log = RunLog(self.out / "log.csv", "samples")
-        pbar = None
-        if progress:
-            from tqdm import tqdm
+        return run_sitting(self, max_seconds=max_seconds, progress=progress,
+                           postfix=lambda row: {"reward": f"{row['reward']:.3f}",
+                                                "ep_len": f"{row['episode_length']:.0f}"})
 
-            pbar = tqdm(total=self.cfg.total_samples, initial=self.samples, unit="samples", unit_scale=True)
-        session_start = time.perf_counter()
-        last_save = time.perf_counter()
-        row: dict[str, float] = {}
-        stop = StopFlag()
-        self._sitting = (self.samples, self.wall)
-        try:
-            while self.samples < self.cfg.total_samples and not stop.requested:
-                row = self.iterate()
-                log.add(row)
-                if pbar is not None:
-                    pbar.update(self.cfg.num_envs * self.cfg.steps_per_iter)
-                    pbar.set_postfix(reward=f"{row['reward']:.3f}", ep_len=f"{row['episode_length']:.0f}")
-                if time.perf_counter() - last_save > self.cfg.checkpoint_every_s:
-                    self.save()
-                    last_save = time.perf_counter()
-                if max_seconds is not None and time.perf_counter() - session_start > max_seconds:
-                    break
-        finally:
-            stop.restore()
-            self.lineage, self._sitting = self.lineage_now(), None
-            self.save()
-            log.close()
+
+def run_sitting(run, *, max_seconds: float | None = None, progress: bool = True, postfix=None) -> dict[str, float]:
+    """One sitting of an expert run (``Trainer``, ``pdp.expert.distill.Distiller``): ``iterate``
+    until its ``total_samples`` or ``max_seconds``, each row to its log (CSV and TensorBoard),
+    a checkpoint every ``checkpoint_every_s`` and at the end, a clean stop on a signal; the
+    sitting goes into the run's lineage."""
+    log = RunLog(run.out / "log.csv", "samples")
+    pbar = None
+    if progress:
+        from tqdm import tqdm
+
+        pbar = tqdm(total=run.cfg.total_samples, initial=run.samples, unit="samples", unit_scale=True)
+    session_start = last_save = time.perf_counter()
+    row: dict[str, float] = {}
+    stop = StopFlag()
+    run._sitting = (run.samples, run.wall)
+    try:
+        while run.samples < run.cfg.total_samples and not stop.requested:
+            row = run.iterate()
+            log.add(row)
             if pbar is not None:
-                pbar.close()
-            self.sim.close()
-        return row
+                pbar.update(run.cfg.num_envs * run.cfg.steps_per_iter)
+                if postfix is not None:
+                    pbar.set_postfix(**postfix(row))
+            if time.perf_counter() - last_save > run.cfg.checkpoint_every_s:
+                run.save()
+                last_save = time.perf_counter()
+            if max_seconds is not None and time.perf_counter() - session_start > max_seconds:
+                break
+    finally:
+        stop.restore()
+        run.lineage, run._sitting = run.lineage_now(), None
+        run.save()
+        log.close()
+        if pbar is not None:
+            pbar.close()
+        run.sim.close()
+    return row
 
 
 def warm_start(model: ppo.ActorCritic, path: str | Path) -> None:

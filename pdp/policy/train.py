@@ -22,7 +22,7 @@ from pdp.runs import RunLog, StopFlag, describe_differences, setting_differences
 from pdp.data.dataset import Dataset
 from pdp.data.observations import observation
 from pdp.data.sampler import windows
-from pdp.checkpoint import load_checkpoint, parent_of, save_atomic, sitting
+from pdp.checkpoint import load_checkpoint, parent_of, save_atomic, with_sitting
 from pdp.policy.checkpoint import FORMAT, build_model, policy_payload
 from pdp.policy.models import DiffusionConfig
 
@@ -211,12 +211,8 @@ class BCTrainer:
 
     def lineage_now(self) -> dict:
         """The policy's lineage with the sitting in progress (``pdp.checkpoint.sitting``) in it."""
-        sittings = list(self.lineage["sittings"])
-        if self._sitting is not None:
-            step, began = self._sitting
-            sittings.append(sitting(dataclasses.asdict(self.cfg), counter="steps", start=step, end=self.step,
-                                    wall_s=time.perf_counter() - began))
-        return {**self.lineage, "sittings": sittings}
+        return with_sitting(self.lineage, self._sitting, dataclasses.asdict(self.cfg), counter="steps",
+                            count=self.step, wall_s=time.perf_counter())
 
     def _load(self) -> None:
         ck = load_checkpoint(self.out, expect=FORMAT)
