@@ -31,7 +31,8 @@ class ExpertController:
         self.action_scale = self.config.action_scale
 
     def reset(self, n: int = 1, seed: int = 0) -> None:
-        pass  # no history: the observation is the state and the reference ahead
+        """Nothing to clear: an expert keeps no history (its observation is the state and the
+        reference ahead)."""
 
     def features(self, rows: dict[str, np.ndarray]) -> np.ndarray:
         """(N, D) the expert's observation of the rows (``terms.observation``)."""
