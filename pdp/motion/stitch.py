@@ -102,7 +102,6 @@ class MotionGraph:
         for name in self.clips:
             library.get(name)  # one clear error for an unknown clip
         self.times = {c: self._frame_times(c) for c in self.clips}
-        self.features = {c: pose_features(library.get(c), self.times[c]) for c in self.clips}
         self.edges = {c: [b for b in self.clips if allowed(c, b)] for c in self.clips}
 
     def _frame_times(self, name: str) -> np.ndarray:
@@ -111,7 +110,8 @@ class MotionGraph:
 
     def cost(self, a: str, b: str) -> np.ndarray:
         """(F_a, F_b) cost of leaving ``a`` at each of its frames for ``b`` at each frame."""
-        fa, fb = self.features[a], self.features[b]
+        fa = pose_features(self.library.get(a), self.times[a])
+        fb = pose_features(self.library.get(b), self.times[b])
         return np.sqrt(((fa[:, None] - fb[None]) ** 2).mean(-1))
 
     def entry_times(self, b: str) -> np.ndarray:
