@@ -150,13 +150,15 @@ def _expert_config(args: argparse.Namespace, clips: tuple[str, ...]):
     from pdp.sim.tracking import PushConfig, TrackingConfig
 
     return ExpertConfig(
-        clips=clips, num_envs=args.envs, steps_per_iter=args.steps,
+        clips=clips, num_envs=args.envs, steps_per_iter=args.steps, hidden=_hidden(args),
         total_samples=int(DEFAULT_SAMPLES if args.samples is None else args.samples),
         min_std=args.min_std, seed=args.seed, threads=args.threads, checkpoint_every_s=args.checkpoint_every,
-        ppo=PPOConfig(epochs=args.epochs, minibatch=args.minibatch, gamma=args.gamma,
+        ppo=PPOConfig(epochs=args.epochs, minibatch=args.minibatch, gamma=args.gamma, lr=args.lr,
                       demo_coef=args.demo_weight if args.demos else 0.0),
         demos=tuple(args.demos),
-        tracking=TrackingConfig(push=PushConfig(enabled=args.push),
+        sequences=args.sequences, sequence_seconds=args.sequence_seconds, sequence_seed=args.sequence_seed,
+        critic_warmup=args.critic_warmup,
+        tracking=TrackingConfig(push=PushConfig(enabled=args.push), phase=args.phase,
                                 entry_anchor_s=args.entry_anchor if args.entry_from else 0.0,
                                 terminate_distance=args.terminate_distance, terminate_on=args.terminate_on,
                                 heading=args.heading),
@@ -166,6 +168,19 @@ def _expert_config(args: argparse.Namespace, clips: tuple[str, ...]):
                                     focus_fraction=args.focus_failures, focus_lead_s=args.focus_lead,
                                     focus_on=args.focus_on, blend_starts=args.blend_starts),
     )
+
+
+def _hidden(args: argparse.Namespace) -> tuple[int, ...]:
+    """``--hidden``, else a warm start's own layers (``--init``), else the config's default."""
+    from pdp.configs import field_default
+    from pdp.expert.checkpoint import load_expert
+    from pdp.expert.config import ExpertConfig
+
+    if args.hidden:
+        return tuple(args.hidden)
+    if args.init and not args.resume:
+        return load_expert(args.init)[1].hidden
+    return field_default(ExpertConfig, "hidden")
 
 
 def resumed_expert_config(args: argparse.Namespace):
@@ -239,6 +254,16 @@ def cmd_distill(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"pdp distill: error: {e}", file=sys.stderr)
         return 2
+    if args.demos_out:
+        from pdp.expert.demos import save_demos
+
+        obs, labels = distiller.dagger_set(args.demo_rows)
+        save_demos(args.demos_out, obs, labels, {"student": str(Path(args.out) / "expert.pt"),
+                                                 "samples": distiller.samples, "teachers": list(cfg.teachers),
+                                                 "action_noise": cfg.action_noise, "seed": cfg.seed})
+        distiller.sim.close()
+        print(f"{args.demos_out}: {len(obs):,} states the student visits, labelled by their clips' teachers")
+        return 0
     row = distiller.run(max_seconds=args.max_minutes * 60 if args.max_minutes else None)
     print(f"{args.out}: {distiller.samples:,} samples in {distiller.wall / 60:.1f} min, loss {row.get('loss', float('nan')):.4f}, "
           f"failures {100 * row.get('failure_share', float('nan')):.0f} % of the episodes that ended")
@@ -446,8 +471,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--max-minutes", type=float, help="stop this sitting after this long (resume later)")
     add_field(s, "--envs", ExpertConfig, "num_envs", help="environments stepped together")
     add_field(s, "--steps", ExpertConfig, "steps_per_iter", help="steps per env per PPO iteration")
+    s.add_argument("--hidden", nargs="+", type=int, metavar="UNITS",
+                   help=f"the actor's and critic's layers (default: --init's, else "
+                        f"{' '.join(map(str, field_default(ExpertConfig, 'hidden')))})")
     add_field(s, "--epochs", PPOConfig, "epochs", help="PPO epochs per iteration")
     add_field(s, "--minibatch", PPOConfig, "minibatch", help="PPO minibatch size")
+    add_field(s, "--lr", PPOConfig, "lr", help="initial learning rate (then adapted to keep the KL near its target; "
+                                               "a fine-tune of a good policy starts lower)")
     add_field(s, "--min-std", ExpertConfig, "min_std", help="floor of the exploration noise (action units)")
     add_field(s, "--gamma", PPOConfig, "gamma",
               help="discount per control step (0.99 weighs a fall or a drift seconds ahead)")
@@ -466,6 +496,13 @@ def build_parser() -> argparse.ArgumentParser:
     add_field(s, "--heading", TrackingConfig, "heading", choices=("forward", "twist"),
               help="character frame: the pelvis x axis's heading, or its twist about the vertical "
                    "(defined when the pelvis pitches through 90 deg: getups, rolls, spin)")
+    s.add_argument("--no-phase", dest="phase", action="store_false",
+                   help="the observation without the clip's phase (the reference ahead alone), as a tracker of "
+                        "stitched sequences and of any clip needs")
+    add_field(s, "--sequences", ExpertConfig, "sequences", metavar="N")
+    add_field(s, "--sequence-seconds", ExpertConfig, "sequence_seconds", metavar="S")
+    add_field(s, "--sequence-seed", ExpertConfig, "sequence_seed", metavar="K")
+    add_field(s, "--critic-warmup", ExpertConfig, "critic_warmup", metavar="ITERS")
     add_field(s, "--focus-failures", CurriculumConfig, "focus_fraction", metavar="F",
               help="start this fraction of the episodes up to --focus-lead seconds before frames where "
                    "recent episodes failed, in proportion to the failures there (the rest start uniformly)")
@@ -514,6 +551,11 @@ def build_parser() -> argparse.ArgumentParser:
     add_field(s, "--threads", DistillConfig, "threads")
     add_field(s, "--seed", DistillConfig, "seed")
     add_field(s, "--checkpoint-every", DistillConfig, "checkpoint_every_s")
+    s.add_argument("--demos-out", metavar="FILE",
+                   help="instead of training: write DAgger rows of the student in --out (the states it visits, "
+                        "the teachers' actions there) as demonstrations, the distillation term of a PPO fine-tune "
+                        "(pdp train-expert --demos FILE)")
+    s.add_argument("--demo-rows", type=int, default=50_000, help="rows --demos-out writes")
     s.set_defaults(func=cmd_distill)
 
     s = sub.add_parser("eval-expert", help="success rate and tracking errors of an expert")

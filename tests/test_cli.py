@@ -89,7 +89,8 @@ def test_train_expert_resumes_with_the_runs_own_settings(tmp_path, capsys):
     small = ["--envs", "4", "--steps", "8", "--checkpoint-every", "1e9", "--threads", "1", "--quiet"]
     assert main(["train-expert", "--clips", "kick", "--out", str(run), "--samples", "32", "--gamma", "0.99",
                  "--terminate-on", "mean", "--heading", "twist", "--reward", "body=0.2", "--reward", "pose=0.3",
-                 *small]) == 0
+                 "--no-phase", "--sequences", "2", "--sequence-seconds", "4", "--critic-warmup", "1",
+                 "--hidden", "16", "16", "--lr", "3e-5", *small]) == 0
     assert "reward_body" in (run / "log.csv").read_text().splitlines()[0]
     # A later sitting names only the folder: the run's clips, gamma, termination and frame carry on.
     assert main(["train-expert", "--out", str(run), "--resume", "--samples", "64", "--threads", "2", "--quiet"]) == 0
@@ -97,7 +98,9 @@ def test_train_expert_resumes_with_the_runs_own_settings(tmp_path, capsys):
     assert ck["samples"] == 64 and ck["iteration"] == 2
     cfg = ck["config"]
     assert tuple(cfg["clips"]) == ("kick",) and cfg["ppo"]["gamma"] == 0.99 and cfg["tracking"]["terminate_on"] == "mean"
-    assert cfg["tracking"]["heading"] == "twist"
+    assert cfg["tracking"]["heading"] == "twist" and cfg["tracking"]["phase"] is False
+    assert (cfg["sequences"], cfg["sequence_seconds"], cfg["critic_warmup"]) == (2, 4.0, 1)
+    assert tuple(cfg["hidden"]) == (16, 16) and cfg["ppo"]["lr"] == 3e-5
     assert cfg["rewards"]["body"] == 0.2 and cfg["rewards"]["pose"] == 0.3
     assert cfg["num_envs"] == 4 and cfg["threads"] == 2
     capsys.readouterr()

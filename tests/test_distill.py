@@ -65,3 +65,36 @@ def test_a_resumed_run_continues_its_counters_and_refuses_other_settings(tmp_pat
         Distiller(DistillConfig(**{**SMALL, "lr": 5e-4}), tmp_path / "run", resume=True)
     with pytest.raises(ValueError, match="no teacher tracks run"):
         Distiller(DistillConfig(**{**SMALL, "clips": ("walk", "run")}), tmp_path / "other")
+
+
+def test_the_dagger_set_holds_the_students_own_states_with_their_teachers_labels_as_demonstrations(tmp_path):
+    from pdp.expert.demos import load_demos, save_demos
+
+    d = Distiller(DistillConfig(**SMALL), tmp_path / "run")
+    obs, labels = d.dagger_set(100)
+    assert obs.shape == (100, d.sim.obs_size) and labels.shape == (100, 28)
+    assert d.samples == 0 and len(d.obs_buf) == 0  # the run itself did not move
+    # The label of a row is its teacher's action at that state: replay the first step by hand.
+    fresh = Distiller(DistillConfig(**SMALL), tmp_path / "again")
+    np.testing.assert_allclose(obs[:8], fresh.sim.observe(), atol=1e-6)
+    np.testing.assert_allclose(labels[:8], fresh.labels(fresh.sim.state_rows()), atol=1e-5)
+    assert not np.allclose(obs[8:16], obs[:8])  # the student stepped on between rows
+    save_demos(tmp_path / "dagger.pt", obs, labels, {"samples": d.samples})
+    demos = load_demos([str(tmp_path / "dagger.pt")], d.sim.obs_size, 28)  # what train-expert --demos reads
+    assert demos["obs"].shape == (100, d.sim.obs_size)
+    d.sim.close()
+    fresh.sim.close()
+
+
+def test_pdp_distill_writes_the_dagger_set_of_a_run_for_train_expert(tmp_path, capsys):
+    from pdp.cli import main
+
+    run = tmp_path / "run"
+    teachers = [str(EXPERTS / "walk.pt"), str(EXPERTS / "kick.pt")]
+    small = ["--envs", "4", "--steps", "8", "--hidden", "32", "32", "--threads", "1"]
+    assert main(["distill", "--teachers", *teachers, "--out", str(run), "--samples", "32", *small]) == 0
+    assert main(["distill", "--teachers", *teachers, "--out", str(run), "--resume", *small,
+                 "--demos-out", str(tmp_path / "dagger.pt"), "--demo-rows", "40"]) == 0
+    assert "40 states the student visits" in capsys.readouterr().out
+    ck = torch.load(tmp_path / "dagger.pt", weights_only=True)
+    assert ck["obs"].shape[0] == 40 and ck["meta"]["samples"] == 32

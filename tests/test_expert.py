@@ -638,3 +638,39 @@ def test_a_run_with_demonstrations_keeps_them_and_resumes_exactly_without_the_fi
     short = save_demos(tmp_path / "short.pt", obs[:, :10], np.zeros((len(obs), 28)), {})
     with pytest.raises(CheckpointError, match="short.pt: demonstrations of 10 observation"):
         Trainer(ExpertConfig(**{**cfg.__dict__, "demos": (str(short),)}), tmp_path / "c")
+
+
+def test_a_universal_run_tracks_stitched_sequences_beside_its_clips_drawn_off_the_evaluations_seeds(tmp_path):
+    from pdp.expert.train import training_references
+    from pdp.motion.library import MotionLibrary
+    from pdp.motion.stitch import StitchConfig, random_sequence
+
+    cfg = ExpertConfig(**{**SMALL, "clips": ("walk", "kick"), "sequences": 3, "sequence_seconds": 6.0,
+                          "sequence_seed": 4})
+    tables = training_references(cfg)
+    assert [t.name for t in tables[:2]] == ["walk", "kick"] and len(tables) == 5
+    again = random_sequence(MotionLibrary.default(), ["walk", "kick"], StitchConfig(seconds=6.0), seed=400_001)
+    np.testing.assert_allclose(tables[3].qpos[: again.num_frames - 1], again.qpos[: again.num_frames - 1], atol=1e-6)
+    assert not tables[3].loop and tables[3].num_starts > 100  # a 6 s sequence: starts anywhere along it
+    trainer = Trainer(cfg, tmp_path / "run")
+    assert len(trainer.sim.tables) == 5
+    trainer.sim.close()
+    with pytest.raises(ValueError, match="sequences"):
+        ExpertConfig(**{**SMALL, "sequences": -1})
+
+
+def test_a_critic_warmup_trains_the_critic_alone_at_the_top_rate_then_the_actor_starts_at_the_set_rate(tmp_path):
+    cfg = ExpertConfig(**{**SMALL, "critic_warmup": 2, "total_samples": 8 * 16 * 2})
+    trainer = Trainer(cfg, tmp_path / "run")
+    actor = lambda: torch.cat([p.detach().flatten().clone() for p in trainer.model.actor.parameters()])  # noqa: E731
+    critic = lambda: torch.cat([p.detach().flatten().clone() for p in trainer.model.critic.parameters()])  # noqa: E731
+    a0, c0 = actor(), critic()
+    std0 = trainer.model.log_std.detach().clone()
+    rows = [trainer.iterate(), trainer.iterate()]
+    assert torch.equal(actor(), a0) and torch.equal(trainer.model.log_std, std0)  # the actor did not move
+    assert not torch.equal(critic(), c0)
+    assert [r["lr"] for r in rows] == [cfg.ppo.lr_range[1]] * 2 and rows[0]["approx_kl"] == 0.0
+    row = trainer.iterate()  # the third: PPO as usual, from the set rate
+    assert not torch.equal(actor(), a0) and row["approx_kl"] > 0
+    assert row["lr"] in (cfg.ppo.lr, cfg.ppo.lr * 1.5, max(cfg.ppo.lr_range[0], cfg.ppo.lr / 1.5))
+    trainer.sim.close()

@@ -35,6 +35,20 @@ class ExpertConfig:
     tracking: TrackingConfig = TrackingConfig()
     rewards: RewardWeights = RewardWeights()
     curriculum: CurriculumConfig = CurriculumConfig()
+    sequences: int = 0
+    """Random stitched sequences over ``clips`` (``pdp.motion.stitch``) the run tracks beside the
+    clips themselves, so it learns the transitions between them (the universal tracker); 0: the
+    clips alone."""
+    sequence_seconds: float = 20.0
+    """Length of each stitched sequence (s)."""
+    sequence_seed: int = 1
+    """Sequence i is drawn with seed ``sequence_seed * 100_000 + i``, the scheme of ``pdp
+    eval-expert --stitched`` (whose ``--seed`` then names a set the run never tracked)."""
+    critic_warmup: int = 0
+    """Iterations at the start of the run that train the critic alone (the actor stays as it
+    is), at the top of ``ppo.lr_range``; the actor then starts at ``ppo.lr``. A warm start whose
+    critic never learnt this task's values (a distilled student) would otherwise follow the
+    advantages of a random critic."""
     demos: tuple[str, ...] = ()
     """Demonstration files (``pdp.expert.demos``) cloned with weight ``ppo.demo_coef``; a run
     keeps them in its checkpoint, so a resume does not read the files again."""
@@ -48,6 +62,10 @@ class ExpertConfig:
         for field in ("num_envs", "steps_per_iter", "total_samples", "threads"):
             if getattr(self, field) < 1:
                 raise ValueError(f"{field} must be >= 1, got {getattr(self, field)}")
+        if self.sequences < 0 or self.critic_warmup < 0:
+            raise ValueError(f"sequences and critic_warmup must be >= 0, got {self.sequences}, {self.critic_warmup}")
+        if self.sequences and not self.sequence_seconds > 0:
+            raise ValueError(f"sequence_seconds must be positive, got {self.sequence_seconds}")
         if not self.min_std > 0:
             raise ValueError(f"min_std must be positive, got {self.min_std}")
         if not self.action_scale > 0:

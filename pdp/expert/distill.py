@@ -174,6 +174,24 @@ class Distiller:
         return {"episodes_ended": ended, "failure_share": failed / max(1, ended), "teacher_share": float(
             teacher_acts.mean())}
 
+    def dagger_set(self, rows: int) -> tuple[np.ndarray, np.ndarray]:
+        """(rows, D) observations and (rows, 28) labels of states the student visits acting alone
+        (with the collection noise), each labelled by its clip's teacher: the distillation term
+        a PPO fine-tune keeps beside its own loss (``pdp train-expert --demos``). The run's
+        counters and set stay as they were."""
+        obs, labels = [], []
+        while sum(len(o) for o in obs) < rows:
+            for _ in range(self.cfg.steps_per_iter):
+                r_obs, state = self.sim.observe(), self.sim.state_rows()
+                label = self.labels(state)
+                with torch.no_grad():
+                    own = self.model.act(torch.from_numpy(r_obs)).numpy().astype(np.float64)
+                obs.append(r_obs)
+                labels.append(label.astype(np.float32))
+                action = own + self.rng.normal(0.0, self.cfg.action_noise, size=own.shape)
+                self.sim.step(state["ref_qpos"][:, 0, 7:] + self.expert_cfg.action_scale * action)
+        return np.concatenate(obs)[:rows], np.concatenate(labels)[:rows]
+
     def fit(self) -> float:
         """Minibatch passes over the newest rows, each batch half newest, half drawn from the set."""
         n = len(self.obs_buf)

@@ -145,9 +145,10 @@ class PPOConfig:
 
 def update(model: ActorCritic, optimizer: torch.optim.Optimizer, batch: dict[str, torch.Tensor],
            cfg: PPOConfig, generator: torch.Generator,
-           demos: dict[str, torch.Tensor] | None = None) -> dict[str, float]:
+           demos: dict[str, torch.Tensor] | None = None, *, train_actor: bool = True) -> dict[str, float]:
     """PPO epochs over one rollout batch (flat tensors: obs, actions, logp, adv, returns). With
-    ``demos`` (obs, actions) every minibatch's loss adds ``cfg.demo_coef`` x their ``demo_loss``."""
+    ``demos`` (obs, actions) every minibatch's loss adds ``cfg.demo_coef`` x their ``demo_loss``.
+    ``train_actor=False``: the value loss alone (a critic warm-up); the actor does not move."""
     n = len(batch["obs"])
     stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clip_frac": 0.0}
     if demos is not None:
@@ -164,8 +165,8 @@ def update(model: ActorCritic, optimizer: torch.optim.Optimizer, batch: dict[str
             pl = clipped_policy_loss(logp, batch["logp"][idx], adv, cfg.clip)
             vl = value_loss(values, batch["returns"][idx])
             ent = entropy(dist)
-            loss = pl + cfg.value_coef * vl - cfg.entropy_coef * ent
-            if demos is not None:
+            loss = pl + cfg.value_coef * vl - cfg.entropy_coef * ent if train_actor else cfg.value_coef * vl
+            if demos is not None and train_actor:
                 pick = (torch.randperm(len(demos["obs"]), generator=generator)[: cfg.demo_batch]
                         if len(demos["obs"]) > cfg.demo_batch else slice(None))
                 dl = demo_loss(model.act(demos["obs"][pick]), demos["actions"][pick])

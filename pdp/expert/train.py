@@ -23,7 +23,9 @@ from pdp.expert.curriculum import TrainingStarts
 from pdp.expert.demos import load_demos
 from pdp.runs import RunLog, StopFlag, describe_differences
 from pdp.sim.env import GRAVITY
-from pdp.sim.reference import build_tables
+from pdp.motion.library import MotionLibrary
+from pdp.motion.stitch import StitchConfig, random_sequence
+from pdp.sim.reference import ReferenceTable, build_tables
 from pdp.sim.tracking import TrackingSim
 
 
@@ -80,6 +82,19 @@ def reference_problems(clip) -> list[str]:
     return problems + flight_problems(clip)
 
 
+def training_references(cfg: ExpertConfig) -> list[ReferenceTable]:
+    """The references a run tracks: its clips, then its ``cfg.sequences`` stitched sequences over
+    them (sequence i drawn with seed ``cfg.sequence_seed * 100_000 + i``)."""
+    tables = build_tables(cfg.clips, CONTROL_DT, cfg.tracking.horizon_s)
+    if cfg.sequences:
+        library = MotionLibrary.default()
+        seqs = [random_sequence(library, list(cfg.clips), StitchConfig(seconds=cfg.sequence_seconds),
+                                seed=cfg.sequence_seed * 100_000 + i, name=f"train_seq{i}")
+                for i in range(cfg.sequences)]
+        tables += [ReferenceTable.build(q, CONTROL_DT, horizon_s=cfg.tracking.horizon_s) for q in seqs]
+    return tables
+
+
 class Trainer:
     """One expert's PPO run; ``run`` trains until ``total_samples`` or ``max_seconds``."""
 
@@ -89,7 +104,7 @@ class Trainer:
         self.cfg, self.out = cfg, Path(out)
         self.out.mkdir(parents=True, exist_ok=True)
         torch.manual_seed(cfg.seed)
-        tables = build_tables(cfg.clips, CONTROL_DT, cfg.tracking.horizon_s)
+        tables = training_references(cfg)
         self.starts = TrainingStarts(cfg.curriculum, tables, build_tables(cfg.curriculum.entry_clips, CONTROL_DT, 1.0),
                                      dt=CONTROL_DT, nq=NQ, nv=NV)
         self.sim = TrackingSim(tables, cfg.num_envs, config=cfg.tracking, rewards=cfg.rewards, starts=self.starts,
@@ -212,8 +227,15 @@ class Trainer:
         batch = {"obs": flat(roll["obs"]), "actions": flat(roll["actions"]), "logp": flat(roll["logp"]),
                  "adv": flat(adv), "returns": flat(ret)}
         torch.set_num_threads(self.cfg.threads)  # the update has the cores to itself
-        stats = ppo.update(self.model, self.optimizer, batch, self.cfg.ppo, self.generator, self.demos)
-        stats["lr"] = ppo.adapt_learning_rate(self.optimizer, stats["approx_kl"], self.cfg.ppo)
+        warmup = self.iteration < self.cfg.critic_warmup
+        if self.cfg.critic_warmup and self.iteration in (0, self.cfg.critic_warmup):
+            # The critic alone learns at the top of the rate range; the actor then starts at the set rate.
+            for group in self.optimizer.param_groups:
+                group["lr"] = self.cfg.ppo.lr_range[1] if warmup else self.cfg.ppo.lr
+        stats = ppo.update(self.model, self.optimizer, batch, self.cfg.ppo, self.generator, self.demos,
+                           train_actor=not warmup)
+        stats["lr"] = (self.optimizer.param_groups[0]["lr"] if warmup
+                       else ppo.adapt_learning_rate(self.optimizer, stats["approx_kl"], self.cfg.ppo))
         self.iteration += 1
         self.samples += self.cfg.num_envs * self.cfg.steps_per_iter
         self.wall += time.perf_counter() - start
