@@ -48,15 +48,35 @@ def cmd_clips(args: argparse.Namespace) -> int:
 
 
 def cmd_import(args: argparse.Namespace) -> int:
+    from pdp.motion.bvh import import_bvh, write_bvh
     from pdp.motion.io import load_any, save_npz
+    from pdp.motion.skeletons import read_joint_map
 
-    clip = load_any(args.file)
+    is_bvh = Path(args.file).suffix.lower() == ".bvh"
+    if (args.map or args.preview) and not is_bvh:
+        raise ClipError(f"{args.file}: --map and --preview apply to .bvh files only")
+    try:
+        if is_bvh:
+            found = import_bvh(args.file, mapping=read_joint_map(args.map) if args.map else None)
+            clip, inferred = found.clip, found.describe()
+        else:
+            clip, inferred = load_any(args.file), None
+    except (ClipError, OSError):
+        raise
+    except Exception as e:  # noqa: BLE001 -- no file may end in a traceback: one line, and what to do
+        raise ClipError(f"{args.file}: cannot be imported ({type(e).__name__}: {e}); please report it with the "
+                        "file") from None
     if args.name:
         clip.name = args.name
     if args.fps:
         clip = clip.resample(args.fps)
     save_npz(clip, args.out)
     print(f"{args.out}: {clip.name}, {clip.num_frames} frames at {clip.fps:.2f} fps ({clip.duration:.2f} s)")
+    if inferred:
+        print(f"{args.file}: {inferred}")
+    if args.preview:
+        write_bvh(clip, args.preview)
+        print(f"{args.preview}: preview on our skeleton (metres, Y up, facing +X; opens in Blender)")
     return 0
 
 
@@ -296,7 +316,8 @@ def cmd_collect(args: argparse.Namespace) -> int:
 
     cfg = CollectConfig(strategy=args.strategy, noise=args.noise, episodes=args.episodes,
                         episode_seconds=args.episode_seconds, recovery_fraction=args.recovery_fraction,
-                        transition_fraction=args.transition_fraction,
+                        transition_fraction=args.transition_fraction, sequences=args.sequences,
+                        sequence_seconds=args.sequence_seconds, sequence_seed=args.sequence_seed,
                         num_envs=args.envs, seed=args.seed)
     if args.ray is not None:
         from pdp.data.shards import collect_ray
@@ -434,6 +455,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="output clip (.npz)")
     s.add_argument("--name", help="clip name (default: the file name)")
     s.add_argument("--fps", type=float, help="resample to this frame rate")
+    s.add_argument("--map", metavar="MAP.json",
+                   help="BVH: our body names -> the file's joints, for a skeleton no known naming fits "
+                        "(see pdp/motion/skeletons.py)")
+    s.add_argument("--preview", metavar="OUT.bvh", help="BVH: also write the imported clip as BVH, to check in Blender")
     s.set_defaults(func=cmd_import)
 
     s = sub.add_parser("export", help="write a library clip or clip file as BVH or npz")
@@ -589,6 +614,9 @@ def build_parser() -> argparse.ArgumentParser:
               help="share of episodes from an offset root")
     add_field(s, "--transition-fraction", CollectConfig, "transition_fraction",
               help="share of episodes from a pose of another clip of the collection (text data)")
+    add_field(s, "--sequences", CollectConfig, "sequences", metavar="N")
+    add_field(s, "--sequence-seconds", CollectConfig, "sequence_seconds", metavar="S")
+    add_field(s, "--sequence-seed", CollectConfig, "sequence_seed", metavar="K")
     add_field(s, "--envs", CollectConfig, "num_envs")
     add_field(s, "--seed", CollectConfig, "seed")
     s.add_argument("--out", required=True, help="dataset folder (zarr); appends if it exists")

@@ -254,3 +254,50 @@ def test_noisy_clean_rows_hold_the_experts_clean_action(tmp_path, tiny_expert):
     clean = np.clip(rows["ref_qpos"][:, 0, 7:] + cfg.action_scale * a, lo, hi)
     assert np.abs(clean - rows["action"]).max() < 2e-3  # float32 storage
     assert np.abs(rows["executed"] - rows["action"]).max() > 0.05  # and it executed something else
+
+
+def test_collection_along_stitched_sequences_labels_each_row_with_the_clip_its_reference_stands_for(tmp_path):
+    """A bridge's rows take the clip it leads into; a clip's rows their own."""
+    from conftest import ROOT
+    from pdp.data.collect import CollectConfig, collect
+    from pdp.motion.library import MotionLibrary
+    from pdp.motion.stitch import random_sequences, segment_clips
+    from pdp.sim.reference import ReferenceTable
+
+    expert = ROOT / "checkpoints" / "wip" / "universal.pt"
+    cfg = CollectConfig(episodes=6, episode_seconds=3.0, recovery_fraction=0.0, num_envs=3, failure_margin_s=0.0,
+                        sequences=2, sequence_seconds=8.0, sequence_seed=5)
+    collect([expert], tmp_path / "s.zarr", cfg, progress=False)
+    ds = Dataset(tmp_path / "s.zarr")
+    d = ds.load(["ref_qpos", "clip"])
+    clips = ds.meta["clips"]
+    seqs = random_sequences(MotionLibrary.default(), clips, 2, seconds=8.0, seed=5)
+    tables = [ReferenceTable.build(q, 1.0 / 30.0, horizon_s=3.0) for q in seqs]
+    assert np.all(ds.episode_ends - ds.episode_starts <= 90)  # episodes of 3 s along 8 s sequences
+    checked, bridged = 0, 0
+    for row in range(0, ds.num_steps, 7):
+        # Find the row's reference frame: ref_qpos[0] is the frame one step ahead of the row's.
+        for q, t in zip(seqs, tables):
+            hit = np.flatnonzero(np.abs(t.qpos - d["ref_qpos"][row, 0]).max(axis=1) < 1e-5)
+            if len(hit):
+                frame = hit[0] - 1
+                labels = segment_clips(q, len(t.qpos))
+                assert clips[d["clip"][row]] == labels[frame]
+                checked += 1
+                bridged += any(s.bridge and s.start <= frame < s.end for s in q.segments)
+                break
+    assert checked > 10 and bridged > 0 and len(set(d["clip"].tolist())) >= 2  # rows in bridges checked too
+    with pytest.raises(ValueError, match="sequences"):
+        CollectConfig(sequences=-1)
+
+
+def test_a_bridges_frames_stand_for_the_clip_it_leads_into():
+    from pdp.motion.library import MotionLibrary
+    from pdp.motion.stitch import segment_clips, stitch
+
+    seq = stitch(MotionLibrary.default(), [("walk", 2.0), ("kick", 0.0), ("run", 2.0)])
+    labels = segment_clips(seq, seq.num_frames + 3)
+    for s in seq.segments:
+        want = s.clip.split("->")[1] if s.bridge else s.clip
+        assert set(labels[s.start:s.end]) == {want}
+    assert labels[-3:] == [labels[seq.num_frames - 1]] * 3

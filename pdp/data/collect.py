@@ -26,7 +26,8 @@ from pdp.data.dataset import DatasetWriter, Episode
 from pdp.expert.controller import ExpertController
 from pdp.motion.library import MotionLibrary
 from pdp.motion.rotations import quat_mul, quat_to_mat
-from pdp.sim.reference import build_tables, entry_start
+from pdp.motion.stitch import random_sequences, segment_clips
+from pdp.sim.reference import ReferenceTable, build_tables, entry_start
 from pdp.sim.tracking import TrackingSim
 
 STRATEGIES = ("noisy-clean", "clean-clean", "noisy-noisy")
@@ -51,6 +52,14 @@ class CollectConfig:
     transition_fraction: float = 0.0
     """Share of episodes that start from a pose of another clip of the collection (text data)."""
     transition_seconds: float = 3.0
+    sequences: int = 0
+    """Episodes run along this many random stitched sequences over each expert's clips
+    (``pdp.motion.stitch``; an expert of several clips, the universal tracker) instead of along
+    the clips: each row is labelled with the clip its reference frame stands for, a bridge with
+    the clip it leads into, so text data shows how to get into each motion from the others."""
+    sequence_seconds: float = 20.0
+    sequence_seed: int = 2
+    """Sequence i is drawn with seed ``sequence_seed * 100_000 + i`` (``pdp.motion.stitch``)."""
     failure_margin_s: float = 1.0
     """Rows this long before a failure are dropped (the expert's actions there are bad)."""
     num_envs: int = 32
@@ -67,6 +76,9 @@ class CollectConfig:
             raise ValueError(f"transition_fraction must be in [0, 1 - recovery_fraction], got {self.transition_fraction}")
         if self.episodes < 1 or self.num_envs < 1:
             raise ValueError("episodes and num_envs must be >= 1")
+        if self.sequences < 0 or (self.sequences and not self.sequence_seconds > 0):
+            raise ValueError(f"sequences must be >= 0 and sequence_seconds positive, got {self.sequences}, "
+                             f"{self.sequence_seconds}")
 
 
 def offset_root(qpos: np.ndarray, qvel: np.ndarray, rng: np.random.Generator, offset_m: float,
@@ -110,6 +122,16 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
     torch.set_num_threads(1)
     tracking = dataclasses.replace(expert.tracking, terminate_distance=np.inf, horizon_s=cfg.episode_seconds)
     tables = build_tables(expert.clips, CONTROL_DT, cfg.episode_seconds)
+    frame_clip = None  # per table: the clip id each reference frame stands for (stitched sequences)
+    if cfg.sequences:
+        if len(expert.clips) < 2:
+            raise ValueError(f"{expert_path}: tracks only {expert.clips[0]}; --sequences stitches an expert's clips, "
+                             "give an expert of several (the universal tracker)")
+        seqs = random_sequences(MotionLibrary.default(), list(expert.clips), cfg.sequences,
+                                seconds=cfg.sequence_seconds, seed=cfg.sequence_seed)
+        tables = [ReferenceTable.build(q, CONTROL_DT, horizon_s=cfg.episode_seconds) for q in seqs]
+        frame_clip = [np.array([clip_ids[c] for c in segment_clips(q, len(t.qpos))], dtype=np.int16)
+                      for q, t in zip(seqs, tables)]
     n = min(cfg.num_envs, episodes)
     sim = TrackingSim(tables, n, config=tracking, seed=seed)  # uniform starts: the collection chooses its own
     rng = np.random.default_rng(seed + 7)
@@ -133,7 +155,9 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
             sim.reset(mask, clip=sim.clip.copy(), start=np.full(n, entry_start(tables[sim.clip[i]], rng)))
         base = sim.max_steps(sim.clip[i], sim.start[i])
         seconds = {0: np.inf, 1: cfg.recovery_seconds, 2: cfg.transition_seconds}[int(kind[i])]
-        limit[i] = min(base, int(round(seconds / sim.dt))) if kind[i] else base
+        if frame_clip is not None:  # a sequence runs to its end: its episodes last episode_seconds
+            seconds = min(seconds, cfg.episode_seconds)
+        limit[i] = min(base, int(round(seconds / sim.dt))) if np.isfinite(seconds) else base
         if kind[i] == 1:
             d = sim.envs[i].data
             sim.reset_to_state(i, *offset_root(d.qpos, d.qvel, rng, cfg.recovery_offset_m, cfg.recovery_yaw_deg))
@@ -154,7 +178,8 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
             row = {k: v[i] for k, v in state.items()}
             row["action"] = np.clip(record[i], lo, hi)
             row["executed"] = np.clip(execute[i], lo, hi)
-            row["clip"] = np.int16(clip_ids[tables[sim.clip[i]].name])
+            row["clip"] = (frame_clip[sim.clip[i]][sim.start[i] + sim.step_count[i]] if frame_clip is not None
+                           else np.int16(clip_ids[tables[sim.clip[i]].name]))
             recorder.add(i, row)
         result = sim.step(execute)
         steps += 1
@@ -163,10 +188,10 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
         ended = running & (failed | (steps >= limit))
         for i in np.flatnonzero(ended):
             keep = len(recorder.rows[i]) - (margin if failed[i] else 0)
-            clip_name = tables[sim.clip[i]].name
             data = recorder.take(i, keep)
             if data is not None:
-                writer.add(Episode(data, clip=clip_ids[clip_name], kind=int(kind[i]), expert=expert_index))
+                clip = int(data["clip"][0]) if frame_clip is not None else clip_ids[tables[sim.clip[i]].name]
+                writer.add(Episode(data, clip=clip, kind=int(kind[i]), expert=expert_index))
                 rows_written += len(data["action"])
             finished += 1
             if progress is not None:

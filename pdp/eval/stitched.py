@@ -15,7 +15,7 @@ from pdp.eval import metrics
 from pdp.eval.runner import run_episodes, score
 from pdp.motion.clip import MotionClip, Segment
 from pdp.motion.library import MotionLibrary
-from pdp.motion.stitch import StitchConfig, frame_labels, random_sequence
+from pdp.motion.stitch import frame_labels, random_sequences
 from pdp.policy.controller import load_controller
 
 AFTER_BRIDGE_S = 1.0
@@ -58,8 +58,7 @@ def evaluate_stitched(path: str | Path, *, sequences: int = 100, seconds: float 
         raise CheckpointError(f"{path}: a text policy follows prompts, not references")
     clips = list(clips or controller.clips)
     library = MotionLibrary.default()
-    seqs = [random_sequence(library, clips, StitchConfig(seconds=seconds), seed=seed * 100_000 + i, name=f"seq{i}")
-            for i in range(sequences)]
+    seqs = random_sequences(library, clips, sequences, seconds=seconds, seed=seed)
     traj = run_episodes(controller, clips=clips, episodes=sequences, seconds=seconds, seed=seed,
                         action_noise=action_noise, progress=progress, references=seqs)
     out = score(traj)

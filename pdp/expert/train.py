@@ -24,7 +24,7 @@ from pdp.expert.demos import load_demos
 from pdp.runs import RunLog, StopFlag, describe_differences
 from pdp.sim.env import GRAVITY
 from pdp.motion.library import MotionLibrary
-from pdp.motion.stitch import StitchConfig, random_sequence
+from pdp.motion.stitch import random_sequences
 from pdp.sim.reference import ReferenceTable, build_tables
 from pdp.sim.tracking import TrackingSim
 
@@ -87,10 +87,8 @@ def training_references(cfg: ExpertConfig) -> list[ReferenceTable]:
     them (sequence i drawn with seed ``cfg.sequence_seed * 100_000 + i``)."""
     tables = build_tables(cfg.clips, CONTROL_DT, cfg.tracking.horizon_s)
     if cfg.sequences:
-        library = MotionLibrary.default()
-        seqs = [random_sequence(library, list(cfg.clips), StitchConfig(seconds=cfg.sequence_seconds),
-                                seed=cfg.sequence_seed * 100_000 + i, name=f"train_seq{i}")
-                for i in range(cfg.sequences)]
+        seqs = random_sequences(MotionLibrary.default(), list(cfg.clips), cfg.sequences,
+                                seconds=cfg.sequence_seconds, seed=cfg.sequence_seed, prefix="train_seq")
         tables += [ReferenceTable.build(q, CONTROL_DT, horizon_s=cfg.tracking.horizon_s) for q in seqs]
     return tables
 

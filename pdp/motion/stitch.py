@@ -327,3 +327,24 @@ def random_sequence(library: MotionLibrary, clips: list[str], config: StitchConf
     seq = stitch(library, random_plan(library, clips, config, rng), name=name or f"sequence_{seed}",
                  search_s=config.search_s)
     return cut(seq, config.seconds)
+
+
+SEED_STRIDE = 100_000
+"""Sequence i of a set with seed S is drawn with seed ``S * SEED_STRIDE + i``."""
+
+
+def random_sequences(library: MotionLibrary, clips: list[str], count: int, *, seconds: float, seed: int,
+                     prefix: str = "seq") -> list[MotionClip]:
+    """``count`` random sequences of ``seconds`` over ``clips``, sequence i drawn with seed
+    ``seed * SEED_STRIDE + i``: the one scheme of training, collection and evaluation, so a seed
+    names one set and sets of different seeds do not share a sequence."""
+    config = StitchConfig(seconds=seconds)
+    return [random_sequence(library, clips, config, seed=seed * SEED_STRIDE + i, name=f"{prefix}{i}")
+            for i in range(count)]
+
+
+def segment_clips(seq: MotionClip, frames: int) -> list[str]:
+    """(frames,) the clip each of the first ``frames`` frames stands for (past the end: the
+    last frame's): a clip's frames its own, a bridge's the clip it leads into (its captions)."""
+    labels = frame_labels(seq)
+    return [labels[min(k, len(labels) - 1)].captions for k in range(frames)]
