@@ -101,7 +101,7 @@ def test_unmappable_and_malformed_bvh_give_clear_errors(tmp_path):
     path = tmp_path / "robot.bvh"
     path.write_text("HIERARCHY\nROOT base\n{\n OFFSET 0 0 0\n CHANNELS 3 Xposition Yposition Zposition\n"
                     " End Site\n {\n  OFFSET 0 1 0\n }\n}\nMOTION\nFrames: 2\nFrame Time: 0.1\n0 0 0\n0 0 1\n")
-    with pytest.raises(ClipError, match="robot.bvh.*cannot be mapped.*left_hip"):
+    with pytest.raises(ClipError, match=r"robot.bvh: no skeleton naming.*no joint for .*left_hip.*--map map.json"):
         load_bvh(path)
     bad = tmp_path / "bad.bvh"
     bad.write_text("HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 zero\n}\n")
@@ -110,7 +110,7 @@ def test_unmappable_and_malformed_bvh_give_clear_errors(tmp_path):
     short = tmp_path / "short.bvh"
     _write_cmu_style(short, np.zeros((2, 6 + 3 * (len(_JOINTS) - 1))))
     short.write_text(short.read_text().replace("Frames: 2", "Frames: 5"))
-    with pytest.raises(ClipError, match="expected 5 frames"):
+    with pytest.raises(ClipError, match="short.bvh: .Frames: 5. but the file ends after 2 frames"):
         load_bvh(short)
     (tmp_path / "plain.bvh").write_text("hello")
     with pytest.raises(ClipError, match="plain.bvh: not a BVH"):

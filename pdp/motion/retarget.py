@@ -5,7 +5,8 @@ vectors of the source's rest pose expressed in our canonical frame (x forward, y
 plus rest joint positions in that frame. Each mapped joint of ours takes the world rotation of
 its source joint times a fixed rest alignment: the smallest rotation taking our rest bone
 direction onto the source's rest bone direction (a T-pose source drives our arms-down rest
-pose correctly). Local rotations follow from the parents; knees and elbows keep the twist
+pose correctly); a source bone of zero length takes its parent's alignment instead, so no
+rotation is ever sought between zero vectors. Local rotations follow from the parents; knees and elbows keep the twist
 about their hinge axis.
 """
 
@@ -24,7 +25,7 @@ from pdp.motion.rotations import align, wxyz
 _PARENT = {b.name: b.parent for b in BODIES}
 # Where each of our rotating joints' rest bone points: the body at the far end of the bone,
 # or a point in the body frame (ankle: the ball of the foot; neck: the top of the head).
-_BONE_END = {
+BONE_END = {
     "chest": "neck", "neck": (0.0, 0.0, 0.25),
     "right_shoulder": "right_elbow", "left_shoulder": "left_elbow",
     "right_elbow": "right_wrist", "left_elbow": "left_wrist",
@@ -45,7 +46,7 @@ def our_rest_positions() -> dict[str, np.ndarray]:
 def our_bone_directions() -> dict[str, np.ndarray]:
     rest = our_rest_positions()
     out = {}
-    for body, end in _BONE_END.items():
+    for body, end in BONE_END.items():
         v = rest[end] - rest[body] if isinstance(end, str) else np.array(end)
         out[body] = v / np.linalg.norm(v)
     return out
@@ -64,14 +65,15 @@ class PosedSkeleton:
         names: source joint names.
         rotations: (T, J) world rotations re-based to act on our canonical rest frame.
         positions: (T, J, 3) world joint positions, source units, our world frame (z up).
-        bone_dirs: {source joint: (3,) rest bone direction in our canonical frame}.
+        bone_dirs: {source joint: (3,) rest bone direction in our canonical frame, or None for
+            a zero-length bone, which then keeps its parent's rest alignment}.
         fps: frame rate.
     """
 
     names: list[str]
     rotations: list[Rotation]
     positions: np.ndarray
-    bone_dirs: dict[str, np.ndarray]
+    bone_dirs: dict[str, np.ndarray | None]
     fps: float
 
     def index(self, name: str) -> int:
@@ -92,10 +94,18 @@ def retarget(src: PosedSkeleton, mapping: dict[str, str], *, scale: float, name:
         raise ClipError(f"{source}: the joint mapping has no source joint for {', '.join(missing)}")
     ours = our_bone_directions()
     world: dict[str, Rotation] = {"pelvis": src.rotations[src.index(mapping["pelvis"])]}
-    for body in ROTATING_BODIES:
+    rest_align: dict[str, Rotation] = {"pelvis": Rotation.identity()}
+    for body in ROTATING_BODIES:  # parents come first
         s = mapping[body]
-        a = align(ours[body], src.bone_dirs[s])
-        world[body] = src.rotations[src.index(s)] * a
+        d = src.bone_dirs.get(s)
+        if d is None:  # a zero-length source bone: it keeps our rest pose relative to its parent
+            rest_align[body] = rest_align[_PARENT[body]]
+        elif np.all(np.isfinite(d)) and np.linalg.norm(d) > 0:
+            rest_align[body] = align(ours[body], d)
+        else:
+            raise ClipError(f"{source}: joint {s} has no usable rest direction ({d}); "
+                            "pass None for a zero-length bone")
+        world[body] = src.rotations[src.index(s)] * rest_align[body]
     local = {b: world[_PARENT[b]].inv() * world[b] for b in ROTATING_BODIES}
     joints = unwrap_joints(hinges_from_local(local))
     mid = 0.5 * (src.positions[:, src.index(hips[0])] + src.positions[:, src.index(hips[1])])

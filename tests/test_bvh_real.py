@@ -1,0 +1,116 @@
+"""Every BVH file under ../shared/data/bvh imports onto our character and keeps its motion.
+
+The files are public mocap releases (cgspeed, reduced 21-joint and bvh11 CMU); they live
+outside the project and are never committed, so each test skips where the folder is absent.
+"Root height" is the hips' median height above the floor over the clip, in the file (floor: its
+lowest joint over the clip) and in our clip (floor: z = 0).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import SHARED
+from pdp.character import BODY_NAMES, NQ
+from pdp.motion.bvh import import_bvh, load_bvh, parse_bvh, source_pose, write_bvh
+from pdp.motion.kinematics import ForwardKinematics
+
+BVH_DIR = SHARED / "data" / "bvh"
+FILES = sorted(BVH_DIR.rglob("*.bvh")) if BVH_DIR.is_dir() else []
+TOLERANCE = 0.10  # the issue's bar: travel and vertical range within 10 % of the file's own
+
+
+def _file_param():
+    if not FILES:
+        return [pytest.param(None, marks=pytest.mark.skip(reason=f"{BVH_DIR} is absent (it lives in ../shared)"))]
+    return [pytest.param(f, id=str(f.relative_to(BVH_DIR))) for f in FILES]
+
+
+def test_the_corpus_holds_the_eight_real_files():
+    if not (BVH_DIR / "real").is_dir():
+        pytest.skip(f"{BVH_DIR / 'real'} is absent")
+    assert len(list((BVH_DIR / "real").glob("*.bvh"))) == 8
+
+
+def _axis(label: str) -> np.ndarray:
+    """A signed file axis ("-Z") as a unit vector."""
+    v = np.zeros(3)
+    v["XYZ".index(label[1])] = 1.0 if label[0] == "+" else -1.0
+    return v
+
+
+def _file_hips(path, mapping):
+    """(T, 3) midpoint of the file's hip joints, in its own frame and units."""
+    bvh = parse_bvh(path)
+    _, pos = source_pose(bvh)
+    hips = [bvh.names.index(mapping[b]) for b in ("left_hip", "right_hip")]
+    return pos[:, hips].mean(axis=1), pos
+
+
+def _leg(bvh, mapping) -> float:
+    """The file's left leg length (hip to knee to ankle) in its rest pose, from the OFFSETs."""
+    rest = np.zeros((len(bvh.joints), 3))
+    for j, joint in enumerate(bvh.joints):
+        rest[j] = (rest[joint.parent] if joint.parent >= 0 else 0.0) + joint.offset
+    hip, knee, ankle = (rest[bvh.names.index(mapping[f"left_{b}"])] for b in ("hip", "knee", "ankle"))
+    return float(np.linalg.norm(knee - hip) + np.linalg.norm(ankle - knee))
+
+
+def _our_leg() -> float:
+    pos = ForwardKinematics().body_pos(np.r_[np.zeros(3), 1.0, np.zeros(NQ - 4)])[0]
+    hip, knee, ankle = (pos[BODY_NAMES.index(f"left_{b}")] for b in ("hip", "knee", "ankle"))
+    return float(np.linalg.norm(knee - hip) + np.linalg.norm(ankle - knee))
+
+
+@pytest.mark.parametrize("path", _file_param())
+def test_a_real_file_imports_with_its_motion_kept(path, tmp_path):
+    found = import_bvh(path)
+    clip, bvh = found.clip, parse_bvh(path)
+    assert clip.num_frames == len(bvh.motion)
+    assert clip.fps == pytest.approx(1.0 / bvh.frame_time, rel=1e-9)
+
+    feet = ForwardKinematics().foot_heights(clip.qpos)
+    assert abs(feet.min()) < 0.03  # a foot touches the floor at its lowest
+
+    up, forward = _axis(found.up), _axis(found.forward)
+    left = np.cross(up, forward)
+    hips, joints = _file_hips(path, found.mapping)
+    floor = (joints @ up).min()
+    height_file = np.median(hips @ up - floor)
+    height_ours = np.median(clip.root_pos[:, 2])
+    # The hips' path over the ground, in root heights: (forward, left) of the file, our (x, y).
+    path_file = np.stack([(hips - hips[0]) @ forward, (hips - hips[0]) @ left], axis=1) / height_file
+    path_ours = (clip.root_pos[:, :2] - clip.root_pos[0, :2]) / height_ours
+    reach = np.linalg.norm(path_file, axis=1).max()
+    assert np.linalg.norm(path_ours - path_file, axis=1).max() <= TOLERANCE * reach
+    net = path_file[-1, 0]
+    assert abs(path_ours[-1, 0] - net) <= TOLERANCE * max(abs(net), reach)
+    # The scale: the hips stand as high over the leg length as the file's do, and (the scale
+    # being leg over leg) they travel exactly as many leg lengths.
+    leg_file = _leg(bvh, found.mapping)
+    assert height_ours / _our_leg() == pytest.approx(height_file / leg_file, rel=TOLERANCE)
+    strides = (hips - hips[0]) @ np.stack([forward, left], axis=1) / leg_file
+    np.testing.assert_allclose((clip.root_pos[:, :2] - clip.root_pos[0, :2]) / _our_leg(), strides, atol=1e-6)
+    vertical_file = np.ptp(hips @ up) / height_file
+    vertical_ours = np.ptp(clip.root_pos[:, 2]) / height_ours
+    assert vertical_ours == pytest.approx(vertical_file, rel=TOLERANCE)
+
+    back = load_bvh(write_bvh(clip, tmp_path / "export.bvh"))
+    assert back.num_frames == clip.num_frames
+    assert np.abs(back.body_pos - clip.body_pos).max() < 1e-3
+
+
+@pytest.mark.parametrize(("name", "convention"), [
+    ("real/cmu_02_01_walk.bvh", "cgspeed CMU"), ("real/z_walk.bvh", "reduced CMU (21 joints)"),
+    ("cmu_131_01_walk.bvh", "bvh11 CMU"),
+])
+def test_each_release_is_read_as_its_own_convention(name, convention):
+    path = BVH_DIR / name
+    if not path.exists():
+        pytest.skip(f"{path} is absent (it lives in ../shared)")
+    found = import_bvh(path)
+    assert found.convention == convention
+    assert (found.up, found.forward) == ("+Y", "+Z")
+    # cgspeed's Head ends in a zero-length End Site; the import gives it its parent's alignment.
+    assert np.all(np.isfinite(found.clip.joints))
