@@ -355,6 +355,16 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
         try:
             prompts = read_prompts(args.prompts) if args.prompts else None
+            if args.chain:
+                from pdp.eval.chain import evaluate_chain, format_chain
+
+                r = evaluate_chain(args.checkpoint, prompts, episodes=args.episodes, chain=args.chain,
+                                   prompt_s=tuple(args.prompt_seconds), seed=args.seed, steps=args.sampling_steps,
+                                   sampler=args.sampler, progress=not args.quiet, snap_prompts=not args.free_text)
+                print(format_chain(r))
+                if args.json:
+                    Path(args.json).write_text(json.dumps(r, indent=2))
+                return 0
             r = evaluate_text(args.checkpoint, prompts, episodes=args.episodes, seconds=args.seconds, seed=args.seed,
                               steps=args.sampling_steps, sampler=args.sampler, progress=not args.quiet,
                               snap_prompts=not args.free_text)
@@ -664,6 +674,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--free-text", action="store_true",
                    help="text task: condition on each prompt's own embedding, not its nearest training caption's")
     s.add_argument("--seconds", type=float, default=10.0, help="episode length for cyclic clips")
+    s.add_argument("--chain", type=int, metavar="N",
+                   help="text task: episodes of N random prompts one after another, as a user types them "
+                        "(no_fall_rate, success per prompt inside chains, falls per transition)")
+    s.add_argument("--prompt-seconds", type=float, nargs=2, default=(4.0, 8.0), metavar=("MIN", "MAX"),
+                   help="with --chain: how long each prompt is held, drawn uniformly")
     s.add_argument("--pushes", default="ood", choices=("id", "ood"), help="push set of the push task")
     s.add_argument("--clips", nargs="+", metavar="NAME_OR_FILE",
                    help="track/push tasks: the references (default: the policy's clips): library names, variants "

@@ -356,3 +356,122 @@ def test_text_policy_rolls_out_per_prompt_and_embeds_each_prompt_once(tiny_datas
     (tmp_path / "bad.txt").write_text("kick a person kicks\n")
     with pytest.raises(ValueError, match="bad.txt:1"):
         read_prompts(tmp_path / "bad.txt")
+
+
+def test_prompt_alternatives_and_the_caption_margin(tiny_dataset, tmp_path):
+    from pdp.eval.prompts import alternatives, evaluate_text, read_prompts
+    from pdp.policy.controller import load_controller
+
+    (tmp_path / "p.txt").write_text("dance_a|dance_b\ta person dances\nwalk\ta person walks\n")
+    prompts = read_prompts(tmp_path / "p.txt")
+    assert prompts == {"a person dances": "dance_a|dance_b", "a person walks": "walk"}
+    assert alternatives("dance_a|dance_b") == ["dance_a", "dance_b"] and alternatives("walk") == ["walk"]
+    out = tmp_path / "t.pt"
+    BCTrainer(dataclass_replace(_cfg(tiny_dataset, out), task="text", action_horizon=4)).run(progress=False)
+    actor = load_controller(out, steps=2, sampler="ddim")
+    # The margin: the nearest caption's cosine minus the nearest other clip's.
+    e = actor._encode("someone runs fast")
+    cos = {t: float(np.dot(e, actor._encode(t)) / np.linalg.norm(e) / np.linalg.norm(actor._encode(t)))
+           for t in ("a person walks", "a person runs")}
+    assert actor.caption_margin("someone runs fast") == pytest.approx(cos["a person runs"] - cos["a person walks"],
+                                                                      abs=1e-5)
+    assert actor.caption_margin("a person runs") > actor.caption_margin("a person moves")
+    r = evaluate_text(out, {"a person walks": "run|walk", "a person runs": "dance_a"}, episodes=2, seconds=2.0,
+                      steps=2)
+    walk, run = r["prompts"]["a person walks"], r["prompts"]["a person runs"]
+    # Success is "no fall and judged one of the alternatives".
+    for v, ok in ((walk, {"run", "walk"}), (run, {"dance_a"})):
+        assert v["success_rate"] <= sum(n for j, n in v["judged"].items() if j in ok) / 2
+        assert "margin" in v
+    with pytest.raises(ValueError, match="'nosuch'"):
+        evaluate_text(out, {"a person walks": "walk|nosuch"}, episodes=1, seconds=1.0, steps=2)
+
+
+def test_each_episode_of_a_batch_can_hold_its_own_prompt(tiny_dataset, tmp_path, monkeypatch):
+    from pdp.policy.controller import load_controller
+
+    out = tmp_path / "t.pt"
+    BCTrainer(dataclass_replace(_cfg(tiny_dataset, out), task="text", action_horizon=4)).run(progress=False)
+    actor = load_controller(out, steps=2, sampler="ddim")
+    actor.reset(3, 0)
+    actor.set_prompts(["someone runs fast", "", "a person walks"])
+    assert actor.prompt_clips == ["run", "walk", "walk"]
+    assert actor.taken_as_each == ["a person runs", "a person walks", "a person walks"]
+    seen = []
+    real = actor.model.predict
+    monkeypatch.setattr(actor.model, "predict", lambda o, text, **kw: (seen.append(text.clone()), real(o, text, **kw))[1])
+    obs = np.zeros((3, actor.model.net_cfg.obs_dim), dtype=np.float32)
+    actor.policy.act(obs)
+    want = np.stack([actor._encode(t) for t in actor.taken_as_each])
+    np.testing.assert_allclose(seen[0].numpy(), want, atol=1e-6)  # row i conditions episode i
+    actor.reset(2, 0)
+    actor.policy.set_text(want)  # three embeddings for a batch of two
+    with pytest.raises(ValueError, match="3 text embeddings for a batch of 2"):
+        actor.policy.act(obs[:2])
+
+
+def test_a_chain_scores_each_prompt_and_counts_a_fall_at_the_transition_into_its_prompt():
+    from pdp.eval.chain import Stretch, score_chains
+
+    class Judge:
+        def __init__(self, labels):
+            self.labels = iter(labels)
+
+        def classify(self, features):
+            return next(self.labels)
+
+    prompts = {"a person kicks": "kick", "a person dances": "dance_a|dance_b", "a person runs": "run"}
+    chains = [[Stretch("a person runs", 0, 60, 30, 60, None), Stretch("a person kicks", 60, 120, 60, 100, 100),
+               Stretch("a person dances", 120, 180, 150, 180, None)],
+              [Stretch("a person dances", 0, 60, 30, 60, None), Stretch("a person runs", 60, 120, 90, 120, None),
+               Stretch("a person kicks", 120, 180, 120, 160, 160)]]
+    body = np.zeros((2, 180, 15, 3))
+    body[..., 2] = 0.9
+    body[1, 70:, 0, 2] = 0.2  # the second episode falls under its second prompt (from 70)
+    quat = np.tile([1.0, 0, 0, 0], (2, 180, 1))
+    r = score_chains(chains, prompts, body, quat, np.full((2, 180), 0.9), Judge(["run", "kick", "dance_b", "walk"]))
+    assert r["no_fall_rate"] == 0.5
+    assert r["transitions"] == {"dance_a|dance_b -> run": 1, "kick -> dance_a|dance_b": 1, "run -> kick": 1,
+                                "start -> dance_a|dance_b": 1, "start -> run": 1}
+    assert r["falls_per_transition"] == {"dance_a|dance_b -> run": 1}
+    p = r["prompts"]
+    assert (p["a person runs"]["stretches"], p["a person runs"]["successes"], p["a person runs"]["falls"]) == (2, 1, 1)
+    assert p["a person dances"]["successes"] == 1 and p["a person dances"]["judged"] == {"dance_b": 1, "walk": 1}
+    assert p["a person kicks"]["stretches"] == 1  # the fallen episode's kick never came
+    assert r["success_rate"] == 3 / 6  # run, kick, dance of the first; the second's walk-judged dance and the rest fail
+
+
+def test_the_chained_text_evaluation_runs_a_tiny_policy_through_reachable_prompts(tiny_dataset, tmp_path, capsys):
+    from pdp.cli import main
+    from pdp.eval.chain import draw_chain
+    from pdp.motion.library import MotionLibrary
+    from pdp.motion.stitch import allowed
+
+    lib = MotionLibrary.default()
+    prompts = {"a person walks": "walk", "a person runs": "run", "a person kicks": "kick", "a person crawls": "crawl"}
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        c = draw_chain(list(prompts), prompts, lib, rng, chain=5, prompt_s=(1.0, 2.0))
+        assert [s.start for s in c[1:]] == [s.end for s in c[:-1]]
+        assert all(a.prompt != b.prompt for a, b in zip(c, c[1:]))
+        assert "a person crawls" not in [s.prompt for s in c]  # no standing motion leads into a crawl
+        here = "walk"
+        for s in c:
+            assert allowed(here, prompts[s.prompt])
+            here = "walk" if s.walk_from is not None else prompts[s.prompt]
+        kicks = [s for s in c if s.prompt == "a person kicks"]
+        assert all(s.walk_from - s.start == 46 and s.judged_to == s.walk_from for s in kicks)
+    out = tmp_path / "t.pt"
+    BCTrainer(dataclass_replace(_cfg(tiny_dataset, out), task="text", action_horizon=4)).run(progress=False)
+    (tmp_path / "p.txt").write_text("walk\ta person walks\nrun\ta person runs\n")
+    assert main(["eval", "--checkpoint", str(out), "--task", "text", "--chain", "3", "--episodes", "2",
+                 "--prompt-seconds", "1", "1.5", "--prompts", str(tmp_path / "p.txt"), "--sampling-steps", "2",
+                 "--json", str(tmp_path / "c.json"), "--quiet"]) == 0
+    import json
+
+    r = json.loads((tmp_path / "c.json").read_text())
+    assert set(r) >= {"no_fall_rate", "prompts", "falls_per_transition", "transitions", "margins"}
+    assert r["chain"] == 3 and r["episodes"] == 2
+    # walk and run alternate (a cyclic prompt does not follow itself): run, walk, run or walk, run, walk.
+    assert set(r["transitions"]) <= {"start -> run", "run -> walk", "walk -> run"}
+    assert "chains of 3 prompts" in capsys.readouterr().out

@@ -47,8 +47,14 @@ def prompt_steps(clip: MotionClip, dt: float) -> int | None:
     return None if clip.loop else max(1, int(round(clip.duration / dt)))
 
 
+def alternatives(spec: str) -> list[str]:
+    """The clips a prompt's clip spec accepts: ``dance_a|dance_b`` -> [dance_a, dance_b]."""
+    return [c.strip() for c in spec.split("|") if c.strip()]
+
+
 def read_prompts(path: str | Path) -> dict[str, str]:
-    """Prompts and the clip each asks for: a JSON object {prompt: clip}, or lines "clip<TAB>prompt"."""
+    """Prompts and the clip each asks for: a JSON object {prompt: clip}, or lines "clip<TAB>prompt".
+    The clip may name alternatives, any of which counts as success: ``dance_a|dance_b``."""
     path = Path(path)
     try:
         text = path.read_text()
@@ -72,6 +78,15 @@ def read_prompts(path: str | Path) -> dict[str, str]:
     return out
 
 
+def check_prompts(prompts: dict[str, str], library: MotionLibrary) -> None:
+    """A clear error for a prompt that asks for a clip the library does not hold."""
+    for p, spec in prompts.items():
+        for c in alternatives(spec) or [spec]:
+            if c not in library:
+                raise ValueError(f"prompt {p!r} asks for clip {c!r}, which is not in the library "
+                                 f"({', '.join(library.names())})")
+
+
 def start_clip(clips: list[str], library: MotionLibrary) -> str:
     return "walk" if "walk" in clips else next((c for c in clips if library.get(c).loop), clips[0])
 
@@ -91,16 +106,14 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
         raise CheckpointError(f"{path}: not a text policy; evaluate it with --task track or push")
     library = MotionLibrary.default()
     prompts = prompts or {next(t for c, t in actor.caption_pairs if c == clip): clip for clip in actor.clips}
-    for p, c in prompts.items():
-        if c not in library:
-            raise ValueError(f"prompt {p!r} asks for clip {c!r}, which is not in the library")
+    check_prompts(prompts, library)
     judge = Judge.from_library(library)
     table = ReferenceTable.build(library.get(start_clip(actor.clips, library)), CONTROL_DT, horizon_s=seconds + 1)
 
     def steps_for(clip: str) -> tuple[int, int]:
         """(steps under the prompt, steps in all) of an episode for ``clip``."""
         total = int(round(seconds / CONTROL_DT))
-        action = prompt_steps(library.get(clip), CONTROL_DT)
+        action = prompt_steps(library.get(alternatives(clip)[0]), CONTROL_DT)
         if action is None:
             return total, total
         return min(action, total), min(action + int(round(ONE_SHOT_MARGIN_S / CONTROL_DT)), total)
@@ -135,11 +148,11 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
         fell = np.array([fall_time(body[i, :, 0, 2], ref_pelvis[i], CONTROL_DT) is not None for i in range(episodes)])
         judged = [judge.classify(motion_features(body[i, :action_steps], quat[i, :action_steps], CONTROL_HZ))
                   for i in range(episodes)]
-        ok = [(not f) and j == clip for f, j in zip(fell, judged)]
+        ok = [(not f) and j in alternatives(clip) for f, j in zip(fell, judged)]
         per_prompt[prompt] = {"clip": clip, "success_rate": float(np.mean(ok)), "fall_rate": float(np.mean(fell)),
                               "judged": {j: judged.count(j) for j in sorted(set(judged))},
                               "seconds": total_steps / CONTROL_HZ, "prompt_seconds": action_steps / CONTROL_HZ,
-                              "taken_as": taken_as}
+                              "taken_as": taken_as, "margin": actor.caption_margin(prompt)}
         row = confusion.setdefault(clip, {})
         for j in judged:
             row[j] = row.get(j, 0) + 1

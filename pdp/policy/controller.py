@@ -74,6 +74,29 @@ class PolicyController:
         e = self._encode(prompt)
         return self.caption_pairs[int(np.argmax(self._caption_table @ (e / max(np.linalg.norm(e), 1e-12))))]
 
+    def caption_margin(self, prompt: str) -> float:
+        """How clearly the prompt names one clip: the cosine of its nearest training caption
+        minus that of the nearest caption of any other clip (near 0: the prompt is ambiguous
+        between two skills)."""
+        self.caption_for(prompt)  # builds the caption table
+        e = self._encode(prompt)
+        cos = self._caption_table @ (e / max(np.linalg.norm(e), 1e-12))
+        clips = np.array([c for c, _ in self.caption_pairs])
+        best = int(np.argmax(cos))
+        others = cos[clips != clips[best]]
+        return float(cos[best] - others.max()) if len(others) else 1.0
+
+    def set_prompts(self, prompts: list[str]) -> None:
+        """One prompt per episode of the batch (``reset(n)``'s n), each taken as its nearest
+        training caption as ``set_prompt``; ``prompt_clips`` and ``taken_as_each`` say how."""
+        if self.policy is None:
+            raise ValueError("reset the controller with the batch size before setting its prompts")
+        taken = [self.caption_for(p or self.default_prompt()) for p in prompts]
+        self.prompt_clips = [c for c, _ in taken]
+        self.taken_as_each = [cap if self.snap_prompts else (p or self.default_prompt())
+                              for (_, cap), p in zip(taken, prompts)]
+        self.policy.set_text(np.stack([self._encode(t) for t in self.taken_as_each]))
+
     def set_prompt(self, prompt: str) -> None:
         """Condition on ``prompt`` from the next step on ("" falls back to the first clip's
         caption): with ``snap_prompts`` through its nearest training caption (the policy saw only

@@ -49,8 +49,14 @@ class SequencePolicy:
         self.reset()
 
     def set_text(self, embedding: np.ndarray | None) -> None:
-        """The task's text embedding (computed once per prompt, not every step)."""
-        self.text = None if embedding is None else torch.as_tensor(embedding, dtype=torch.float32).reshape(1, -1)
+        """The task's text embedding (computed once per prompt, not every step): (D,) for the
+        whole batch, or (N, D), one per episode. The queued actions are dropped, so the next
+        step predicts anew under it."""
+        if embedding is None:
+            self.text = None
+        else:
+            e = torch.as_tensor(np.asarray(embedding), dtype=torch.float32)
+            self.text = e.reshape(1, -1) if e.ndim == 1 else e
         self.queue: collections.deque = collections.deque()
 
     def reset(self) -> None:
@@ -68,7 +74,9 @@ class SequencePolicy:
             self.history.append(batch)
         if not self.queue:
             o = torch.from_numpy(np.stack(self.history, axis=1))  # (N, To, Do)
-            text = None if self.text is None else self.text.expand(len(o), -1)
+            text = None if self.text is None else self.text.expand(len(o), -1) if len(self.text) == 1 else self.text
+            if text is not None and len(text) != len(o):
+                raise ValueError(f"{len(text)} text embeddings for a batch of {len(o)} episodes")
             seq = self.model.predict(o, text, generator=self.generator, **self.predict_kwargs).numpy()
             self.queue.extend(seq[:, : self.execute].transpose(1, 0, 2))  # Te arrays of (N, Da)
         action = self.queue.popleft().astype(np.float64)
