@@ -81,7 +81,8 @@ def write_skeleton(path, joints, frames, *, channels=None, ends=None, frame_time
             emit(k, depth + 1)
         if name not in kids:
             end = ends.get(name, 5.0 * np.asarray(offsets[name]) / max(np.linalg.norm(offsets[name]), 1e-9))
-            lines.extend([pad + "  End Site", pad + "  {", f"{pad}    OFFSET {' '.join(f'{v:g}' for v in end)}", pad + "  }"])
+            offset = " ".join(f"{v:g}" for v in end)
+            lines.extend([pad + "  End Site", pad + "  {", f"{pad}    OFFSET {offset}", pad + "  }"])
         lines.append(pad + "}")
 
     emit(joints[0][0], 0)
@@ -155,7 +156,8 @@ def test_a_t_pose_skeleton_of_each_convention_retargets(tmp_path, convention):
     frames = _walk_frames(len(joints))
     knee = prefix + renames.get("LeftLeg", "LeftLeg")
     frames[2, 6 + 3 * (names.index(knee) - 1) + 1] = 60.0  # Xrotation of the left knee: flexion
-    found = import_bvh(write_skeleton(tmp_path / "t_pose.bvh", joints, frames, ends={prefix + k: v for k, v in ends.items()}))
+    ends = {prefix + k: v for k, v in ends.items()}
+    found = import_bvh(write_skeleton(tmp_path / "t_pose.bvh", joints, frames, ends=ends))
     assert found.convention == convention
     assert (found.up, found.forward) == ("+Y", "+Z")
     clip = found.clip

@@ -186,7 +186,8 @@ def _read_motion(lines: Iterator[tuple[int, list[str]]], path: Path, width: int)
     if n_frames is None or frame_time is None or not (np.isfinite(frame_time) and frame_time > 0):
         raise ClipError(f"{path}: the MOTION section needs 'Frames: N' and a positive 'Frame Time: S'")
     if n_frames < 2:
-        raise ClipError(f"{path}: the file holds {n_frames} frame{'s' if n_frames != 1 else ''}; a clip needs at least 2")
+        plural = "s" if n_frames != 1 else ""
+        raise ClipError(f"{path}: the file holds {n_frames} frame{plural}; a clip needs at least 2")
     if width == 0:
         raise ClipError(f"{path}: no joint has CHANNELS, so the file holds no motion")
     rows = []
