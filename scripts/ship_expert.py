@@ -1,7 +1,7 @@
 """Copy a trained expert into checkpoints/experts/ with a card of its measured numbers.
 
     python scripts/ship_expert.py runs/walk walk [--episodes 100] [--noise 0.1] [--push 0.15] [--entry-from walk]
-                                                 [--every-start]
+                                                 [--every-start] [--per-clip] [--stitched 100]
 
 Runs `pdp eval-expert` clean and with the collection's action noise (and a push test for a
 push expert, an entry test for an expert a text policy switches into, and with --every-start
@@ -27,6 +27,7 @@ from pathlib import Path
 from pdp.checkpoint import lineage_of, load_checkpoint, save_atomic
 from pdp.eval.cards import EVERY_START, EXPERT_PROTOCOL, evaluation, write_card
 from pdp.eval.experts import evaluate_expert
+from pdp.eval.stitched import evaluate_stitched
 from pdp.expert.checkpoint import EXPERT_FORMAT
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -62,6 +63,13 @@ def main() -> None:
                    help="also test entering the motion from poses of these clips, under the noise")
     p.add_argument("--every-start", action="store_true",
                    help="also run one clean episode from every start frame (`pdp eval-expert --every-start`)")
+    p.add_argument("--per-clip", action="store_true",
+                   help="also evaluate every clip on its own, clean and under the noise (--episodes each)")
+    p.add_argument("--stitched", type=int, default=0, metavar="N",
+                   help="also track N random stitched sequences of the clips under the noise "
+                        "(`pdp eval-expert --stitched`)")
+    p.add_argument("--stitched-seconds", type=float, default=20.0)
+    p.add_argument("--stitched-seed", type=int, default=7, help="the sequence set (not the one a run trained on)")
     p.add_argument("--note", default="", help="a line for the card (e.g. what the run was warm-started from)")
     p.add_argument("--min-success", type=float, default=0.5,
                    help="ship only when the clean success rate reaches this; else the card stays in the run folder")
@@ -82,6 +90,15 @@ def main() -> None:
     if args.every_start:
         plan.append((EVERY_START, dict(every_start=True)))
     runs = {name: evaluate_expert(expert, **kw) for name, kw in plan}
+    if args.per_clip:
+        for clip in ck["clips"]:
+            for key, kw in ((f"{clip}: clean", dict(seed=0)), (f"{clip}: {noise_key(args.noise)}",
+                                                               dict(action_noise=args.noise, seed=1))):
+                runs[key] = evaluate_expert(expert, episodes=args.episodes, clips=[clip], **kw) | {"clips_asked": [clip]}
+    if args.stitched:
+        runs[f"stitched {args.stitched} x {args.stitched_seconds:g} s, {noise_key(args.noise)}"] = evaluate_stitched(
+            expert, sequences=args.stitched, seconds=args.stitched_seconds, seed=args.stitched_seed,
+            action_noise=args.noise)
     shipped = args.dest / f"{args.name}.json"
     before = score(json.loads(shipped.read_text()), args.noise) if shipped.exists() else None
     better = before is None or args.replace or score(runs, args.noise) > before

@@ -66,3 +66,26 @@ def test_the_card_names_the_focus_its_lead_the_blended_starts_and_the_demonstrat
     assert ship.demo_text(demos) == (
         "; behaviour cloning (weight 1) of 2 corrected episodes from starts it failed (jump_0.80, jump_1.30; "
         "scripts/start_feasibility.py --demos)")
+
+
+def test_a_universal_card_holds_every_clip_and_the_stitched_sequences_with_their_commands(tmp_path):
+    run, dest = tmp_path / "run", tmp_path / "wip"
+    assert main(["train-expert", "--clips", "walk", "kick", "--out", str(run), "--samples", "32", "--envs", "4",
+                 "--steps", "8", "--threads", "1", "--checkpoint-every", "1e9", "--no-phase", "--quiet"]) == 0
+    cmd = [sys.executable, str(ROOT / "scripts" / "ship_expert.py"), str(run), "universal", "--episodes", "2",
+           "--min-success", "0", "--dest", str(dest), "--per-clip", "--stitched", "3", "--stitched-seconds", "4"]
+    r = subprocess.run(cmd, check=False, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    card, shipped = (dest / "universal.md").read_text(), json.loads((dest / "universal.json").read_text())
+    for clip in ("walk", "kick"):
+        assert f"| {clip}: clean |" in card and f"| {clip}: noise 0.1 |" in card
+        assert shipped[f"{clip}: clean"]["clips"] == [clip] and shipped[f"{clip}: clean"]["episodes"] == 2
+        assert f"--episodes 2 --clips {clip} --seed 0`" in card
+    seq = shipped["stitched 3 x 4 s, noise 0.1"]
+    assert seq["stitched"] == 3 and seq["seed"] == 7 and seq["episodes"] == 3
+    assert f"--stitched 3 --seconds 4 --action-noise 0.1 --seed 7`" in card
+    assert "Where the stitched sequences failed (transition: failures of times met): stitched 3 x 4 s" in card
+    # The card regenerates from the file alone, byte for byte.
+    before = card
+    assert main(["card", str(dest / "universal.pt")]) == 0
+    assert (dest / "universal.md").read_text() == before

@@ -35,6 +35,11 @@ def expert_command(shown: str, result: dict) -> str:
     """The ``pdp eval-expert`` line that gives ``result`` for the file ``shown``, from the
     settings the result records."""
     seed = result.get("seed", 0)
+    if result.get("stitched"):
+        line = f"pdp eval-expert {shown} --stitched {result['stitched']} --seconds {result['seconds']:g}"
+        if result.get("action_noise"):
+            line += f" --action-noise {result['action_noise']:g}"
+        return f"{line} --seed {seed}"
     if result.get("every_start"):
         return f"pdp eval-expert {shown} --every-start --seed {seed}"
     line = f"pdp eval-expert {shown} --episodes {result['episodes']}"
@@ -44,7 +49,22 @@ def expert_command(shown: str, result: dict) -> str:
         line += f" --push-fraction {result['push_fraction']:g}"
     if result.get("entry_from"):
         line += f" --entry-from {' '.join(result['entry_from'])}"
+    if result.get("clips_asked"):
+        line += f" --clips {' '.join(result['clips_asked'])}"
     return f"{line} --seed {seed}"
+
+
+def transitions_text(runs: dict) -> str:
+    """The stitched evaluations' worst transitions ('' without one)."""
+    parts = []
+    for k, r in runs.items():
+        if "failures_per_transition" in r:
+            worst = sorted(r["failures_per_transition"].items(), key=lambda kv: (-kv[1], kv[0]))[:8]
+            inside = sum(r["failures_per_clip"].values())
+            parts.append(f"{k} ({r['mean_clips_per_sequence']:.1f} clips a sequence): "
+                         + ("; ".join(f"{t} {n} of {r['transitions'][t]}" for t, n in worst) or "none")
+                         + (f"; inside clips {inside}" if inside else ""))
+    return f"\nWhere the stitched sequences failed (transition: failures of times met): {' | '.join(parts)}\n" if parts else ""
 
 
 def evaluation(name: str, shown: str, result: dict) -> dict:
@@ -104,6 +124,7 @@ def expert_card(ck: dict, name: str, shown: str) -> str:
     episodes = next((e["result"]["episodes"] for e in ev["runs"] if e["name"] != EVERY_START), 100)
     failures = "; ".join(f"{k}: {where}" for k, r in runs.items() if (where := failure_summary(r)))
     failures = f"\nWhere the failed episodes lost the reference (clip time): {failures}\n" if failures else ""
+    failures += transitions_text(runs)
     notes = "".join(f"- {n}\n" for n in lineage["notes"])
     commands = "; ".join(f"{e['name']}: `{e['command']}`" for e in ev["runs"])
     return f"""# Expert: {name}
