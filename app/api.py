@@ -6,117 +6,108 @@ enqueue a command for the session's thread: a bad request gets a 4xx naming the 
 the simulation keeps stepping.
 """
 
-from __future__ import annotations
-
 import threading
+from concurrent.futures import Future
+from concurrent.futures import TimeoutError as FutureTimeout
 from pathlib import Path
+from typing import Annotated
 
 import uvicorn
-from fastapi import FastAPI, HTTPException, Query, Response
-from fastapi.responses import HTMLResponse
-from pydantic import BaseModel
+from fastapi import Body, FastAPI, Path as PathParam, Query, Response
+from fastapi.responses import FileResponse, HTMLResponse
 
 from app import commands as cmd
+from app import schemas as sc
+from app.errors import ApiProblem, AsciiJSONResponse, install, responses
+from app.jobs import Job, submit_mp4
 from app.sessions import SessionError, SessionManager
-from app.store import RecordingError
+from app.store import RecordingError, UnknownRecording
 
 WEB_DIR = Path(__file__).resolve().parents[1] / "web"
-FORMATS = ("npz", "bvh", "mp4")
+STOP_TIMEOUT_S = 10.0  # how long a stop waits for the session thread to save the recording
 
-
-class PushRequest(BaseModel):
-    direction_deg: float = 0.0
-    fraction: float = 0.15
-    duration: float = 0.3
-    relative: bool = False  # direction from the character's facing (0 forward, 90 left) instead of world yaw
-
-
-class PromptRequest(BaseModel):
-    text: str
-
-
-class ResetRequest(BaseModel):
-    clip: str | None = None
-
-
-class SeekRequest(BaseModel):
-    time: float
-
-
-class PauseRequest(BaseModel):
-    paused: bool
-
-
-class SpeedRequest(BaseModel):
-    factor: float
-
-
-class CheckpointRequest(BaseModel):
-    name: str
-
-
-class RecordRequest(BaseModel):
-    on: bool
+SessionId = Annotated[str | None, Query(alias="session", pattern=sc.SESSION_ID_PATTERN,
+                                        description="session id (GET /api/sessions); optional with one session")]
+RecordingId = Annotated[str, PathParam(pattern=sc.RECORDING_ID_PATTERN, description="YYYYMMDD-HHMMSS-xxxx")]
+JobId = Annotated[str, PathParam(pattern=sc.JOB_ID_PATTERN)]
 
 
 def _checked(make, *args):
+    """A command built by ``commands.validate_*`` (the same checks the GUI's input gets)."""
     try:
         return make(*args)
     except ValueError as e:
-        raise HTTPException(status_code=422, detail=str(e)) from None
+        raise ApiProblem(422, str(e)) from None
+
+
+def _job_answer(job: Job) -> dict:
+    download = f"/api/recordings/{job.key}?format={job.kind}" if job.status == "done" else None
+    return {"job": job.id, "kind": job.kind, "recording": job.key, "status": job.status,
+            "progress": round(job.progress, 4), "error": job.error, "url": f"/api/jobs/{job.id}",
+            "download": download}
 
 
 def create_api(manager: SessionManager, *, viewer_url: str) -> FastAPI:
-    api = FastAPI(title="PDP Sandbox", version="0.2.0",
-                  description="Drive the sandbox's simulated characters: one session per browser tab or API client.")
+    api = FastAPI(title="PDP Sandbox", version="0.3.0", default_response_class=AsciiJSONResponse,
+                  description="Drive the sandbox's simulated characters: one session per browser tab or API client. "
+                              "Every error answers with the ApiError shape: `detail`, one line naming the bad value "
+                              "and what to do. An API session ends after --session-idle seconds without a request.")
+    install(api)
+    models = sc.request_models(list(manager.checkpoints), list(manager.library.names()))
+    ResetRequest, CheckpointRequest = models.reset, models.checkpoint
 
     def session(session_id: str | None):
         try:
             return manager.get(session_id)
         except SessionError as e:
-            raise HTTPException(status_code=e.status, detail=str(e)) from None
+            raise ApiProblem(e.status, str(e)) from None
 
     def physics(session_id: str | None):
         s = session(session_id)
         if not s.sim.physics:
-            raise HTTPException(status_code=409, detail="the kinematic viewer has no physics: start pdp-sandbox "
-                                                        "with --checkpoint EXPERT_OR_POLICY.pt")
+            raise ApiProblem(409, "the kinematic viewer has no physics: start pdp-sandbox with "
+                                  "--checkpoint EXPERT_OR_POLICY.pt")
         return s
 
     def queued(s, command) -> dict:
         s.commands.put(command)
-        return {"session": s.id, "queued": type(command).__name__.lower(), "command": vars(command)}
+        shown = {k: v for k, v in vars(command).items() if k != "reply"}
+        return {"session": s.id, "queued": type(command).__name__.lower(), "command": shown}
 
-    Session = Query(None, description="session id (GET /api/sessions); optional with one session")
+    on_session = responses(404, 409, 422)
+    with_body = responses(400, 404, 409, 422)  # 400: a body that is not JSON at all
 
     @api.get("/api/health")
     def health() -> dict:
+        """Up, and how loaded: sessions, their real-time factors, the machine's cores."""
         return {"status": "ok", "mode": manager.mode, "viewer": viewer_url, "sessions": len(manager.list()),
-                "max_sessions": manager.max_sessions, "checkpoints": list(manager.checkpoints)}
+                "max_sessions": manager.max_sessions, "checkpoints": list(manager.checkpoints), "load": manager.load()}
 
     @api.get("/api/sessions")
     def sessions() -> list[dict]:
         return manager.list()
 
-    @api.post("/api/sessions", status_code=201)
+    @api.post("/api/sessions", status_code=201, response_model=sc.Created, responses=responses(503))
     def new_session() -> dict:
-        """A session without a browser view (counts towards --max-sessions)."""
+        """A session without a browser view (counts towards --max-sessions). It ends after
+        --session-idle seconds with no request addressed to it (a recording in progress is saved)."""
         try:
             s = manager.create_headless()
         except SessionError as e:
-            raise HTTPException(status_code=e.status, detail=str(e)) from None
+            raise ApiProblem(e.status, str(e), headers={"Retry-After": "10"} if e.status == 503 else None) from None
         return {"session": s.id}
 
-    @api.delete("/api/sessions/{session_id}")
-    def close_session(session_id: str) -> dict:
+    @api.delete("/api/sessions/{session_id}", response_model=sc.Closed, responses=responses(404, 422))
+    def close_session(session_id: Annotated[str, PathParam(pattern=sc.SESSION_ID_PATTERN)]) -> dict:
         """End a session (a recording in progress is saved)."""
         if not manager.close(session_id):
-            raise HTTPException(status_code=404, detail=f"no session {session_id!r}; GET /api/sessions lists them")
+            raise ApiProblem(404, f"no session {session_id!r}; GET /api/sessions lists them")
         return {"closed": session_id}
 
-    @api.get("/api/state")
-    def state(session_id: str | None = Session) -> dict:
-        """Time, pose (qpos, world body positions), reference, contacts, prompt, real-time factor."""
+    @api.get("/api/state", responses=on_session)
+    def state(session_id: SessionId = None) -> dict:
+        """Time, pose (qpos, world body positions), reference, contacts, prompt, real-time factor
+        (``behind_real_time`` when it runs below 0.9 of its speed)."""
         return session(session_id).snapshot()
 
     @api.get("/api/clips")
@@ -125,76 +116,127 @@ def create_api(manager: SessionManager, *, viewer_url: str) -> FastAPI:
         return [{"name": n, "duration": lib.get(n).duration, "loop": lib.get(n).loop,
                  "captions": lib.captions(n)} for n in lib.names()]
 
-    @api.post("/api/push")
-    def push(request: PushRequest, session_id: str | None = Session) -> dict:
+    @api.post("/api/push", response_model=sc.Queued, responses=with_body)
+    def push(request: sc.PushRequest, session_id: SessionId = None) -> dict:
         """Push the pelvis horizontally: direction (deg), fraction of body weight, duration (s)."""
         s = physics(session_id)
         return queued(s, _checked(cmd.validate_push, request.direction_deg, request.fraction, request.duration,
                                   request.relative))
 
-    @api.post("/api/prompt")
-    def prompt(request: PromptRequest, session_id: str | None = Session) -> dict:
+    @api.post("/api/prompt", response_model=sc.Queued, responses=with_body)
+    def prompt(request: sc.PromptRequest, session_id: SessionId = None) -> dict:
         """Set the text prompt ("" clears it)."""
         return queued(session(session_id), _checked(cmd.validate_prompt, request.text))
 
-    @api.post("/api/reset")
-    def reset(request: ResetRequest | None = None, session_id: str | None = Session) -> dict:
-        """Start the current clip (or ``clip``) again."""
+    @api.post("/api/reset", response_model=sc.Queued, responses=with_body)
+    def reset(request: Annotated[ResetRequest | None, Body()] = None, session_id: SessionId = None) -> dict:
+        """Start the current clip (or ``clip``, one of the session's checkpoint's clips) again."""
         s = session(session_id)
         clip = request.clip if request else None
         if clip is not None and clip not in s.sim.clips:
-            raise HTTPException(status_code=422, detail=f"clip {clip!r} is not one of {', '.join(s.sim.clips)}")
+            raise ApiProblem(409, f"clip {clip!r} is not one of {s.checkpoint}'s clips: {', '.join(s.sim.clips)}; "
+                                  "switch the checkpoint (POST /api/checkpoint) or pick one of these")
         return queued(s, cmd.Reset(clip))
 
-    @api.post("/api/seek")
-    def seek(request: SeekRequest, session_id: str | None = Session) -> dict:
+    @api.post("/api/seek", response_model=sc.Queued, responses=with_body)
+    def seek(request: sc.SeekRequest, session_id: SessionId = None) -> dict:
         """Put the reference (and the character) at this clip time (s)."""
         return queued(session(session_id), _checked(cmd.validate_seek, request.time))
 
-    @api.post("/api/pause")
-    def pause(request: PauseRequest, session_id: str | None = Session) -> dict:
+    @api.post("/api/pause", response_model=sc.Queued, responses=with_body)
+    def pause(request: sc.PauseRequest, session_id: SessionId = None) -> dict:
         return queued(session(session_id), cmd.Pause(request.paused))
 
-    @api.post("/api/step")
-    def step(session_id: str | None = Session) -> dict:
+    @api.post("/api/step", response_model=sc.Queued, responses=on_session)
+    def step(session_id: SessionId = None) -> dict:
         """One control step (while paused)."""
         return queued(session(session_id), cmd.Step())
 
-    @api.post("/api/speed")
-    def speed(request: SpeedRequest, session_id: str | None = Session) -> dict:
+    @api.post("/api/speed", response_model=sc.Queued, responses=with_body)
+    def speed(request: sc.SpeedRequest, session_id: SessionId = None) -> dict:
         return queued(session(session_id), _checked(cmd.validate_speed, request.factor))
 
-    @api.post("/api/checkpoint")
-    def checkpoint(request: CheckpointRequest, session_id: str | None = Session) -> dict:
+    @api.post("/api/checkpoint", response_model=sc.Queued, responses=with_body)
+    def checkpoint(request: CheckpointRequest, session_id: SessionId = None) -> dict:
         """Switch the session to another loaded checkpoint (``checkpoints`` in /api/health)."""
         s = session(session_id)
         if request.name not in manager.checkpoints:
-            raise HTTPException(status_code=422, detail=f"checkpoint {request.name!r} is not loaded; loaded: "
-                                                        f"{', '.join(manager.checkpoints) or 'none'}")
+            raise ApiProblem(409, f"checkpoint {request.name!r} is not loaded (the kinematic viewer loads none); "
+                                  "start pdp-sandbox with --checkpoint FILE.pt")
         return queued(s, cmd.UseCheckpoint(request.name))
 
-    @api.post("/api/recording")
-    def recording(request: RecordRequest, session_id: str | None = Session) -> dict:
-        """Start (on) or stop (off: saved, listed in /api/recordings) the session's recording."""
-        return queued(session(session_id), cmd.Record(request.on))
+    @api.post("/api/recording", response_model=sc.Queued | sc.Stopped, responses=responses(400, 404, 409, 422, 504))
+    def recording(request: sc.RecordRequest, session_id: SessionId = None) -> dict:
+        """Start (on: queued) or stop (off: answers once the recording is saved, with its summary;
+        it is then listed in /api/recordings) the session's recording."""
+        s = session(session_id)
+        if request.on:
+            return queued(s, cmd.Record(True))
+        reply: Future = Future()
+        s.commands.put(cmd.Record(False, reply=reply))
+        try:
+            saved = reply.result(timeout=STOP_TIMEOUT_S)
+        except FutureTimeout:
+            if not s.closed:
+                raise ApiProblem(504, f"session {s.id!r} did not save its recording within {STOP_TIMEOUT_S:g} s "
+                                      "(the machine is overloaded); it will be listed in /api/recordings once "
+                                      "saved") from None
+            saved = s.last_recording  # it ended meanwhile, saving the recording as it stopped
+        return {"session": s.id, "saved": saved}
 
     @api.get("/api/recordings")
     def recordings() -> list[dict]:
         """Every finished recording, newest first."""
         return manager.store.list()
 
-    @api.get("/api/recordings/{recording_id}")
-    def download(recording_id: str, format: str = Query("npz", description="npz, bvh or mp4")) -> Response:
-        if format not in FORMATS:
-            raise HTTPException(status_code=422, detail=f"format must be one of {', '.join(FORMATS)}, got {format!r}")
+    def recording_path(recording_id: str) -> Path:
         try:
-            content, media_type, filename = manager.store.export(recording_id, format)
-        except KeyError as e:
-            raise HTTPException(status_code=404, detail=str(e.args[0] if e.args else e)) from None
+            return manager.store.path(recording_id)
+        except UnknownRecording as e:
+            raise ApiProblem(404, f"{e}; GET /api/recordings lists them") from None
+
+    @api.get("/api/recordings/{recording_id}", responses={
+        200: {"content": {"application/octet-stream": {}, "text/plain": {}, "video/mp4": {}},
+              "description": "the file, as an attachment"}, **responses(404, 409, 422, 500)},
+        response_class=Response)
+    def download(recording_id: RecordingId,
+                 format: Annotated[sc.ExportFormat, Query(description="npz, bvh, or mp4 once rendered "
+                                                                      "(POST /api/recordings/ID/mp4)")] = "npz"
+                 ) -> Response:
+        recording_path(recording_id)
+        headers = {"content-disposition": f'attachment; filename="{recording_id}.{format}"'}
+        if format == "mp4":
+            video = manager.store.video(recording_id)
+            if video is None:
+                job = manager.jobs.latest("mp4", recording_id)
+                state = f"its render is {job.status} ({100 * job.progress:.0f} %, GET /api/jobs/{job.id}); " \
+                    if job is not None else ""
+                raise ApiProblem(409, f"recording {recording_id!r} has no MP4 yet: {state}"
+                                      f"POST /api/recordings/{recording_id}/mp4 renders it")
+            return FileResponse(video, media_type="video/mp4", headers=headers)
+        try:
+            content, media_type, _ = manager.store.export(recording_id, format)
+        except UnknownRecording as e:
+            raise ApiProblem(404, str(e)) from None
         except RecordingError as e:
-            raise HTTPException(status_code=501 if format == "mp4" else 500, detail=str(e)) from None
-        return Response(content, media_type=media_type,
-                        headers={"content-disposition": f'attachment; filename="{filename}"'})
+            raise ApiProblem(500, str(e)) from None
+        return Response(content, media_type=media_type, headers=headers)
+
+    @api.post("/api/recordings/{recording_id}/mp4", status_code=202, response_model=sc.Job,
+              responses=responses(404, 422))
+    def render(recording_id: RecordingId) -> dict:
+        """Render the recording as an MP4, in the background: answers at once with the job
+        (poll its ``url`` for progress; ``download`` appears when it is done)."""
+        recording_path(recording_id)
+        return _job_answer(submit_mp4(manager.jobs, manager.store, recording_id))
+
+    @api.get("/api/jobs/{job_id}", response_model=sc.Job, responses=responses(404, 422))
+    def job(job_id: JobId) -> dict:
+        """A background job's status and progress (0 to 1), and its download once done."""
+        found = manager.jobs.get(job_id)
+        if found is None:
+            raise ApiProblem(404, f"no job {job_id!r} (jobs are kept until the server stops)")
+        return _job_answer(found)
 
     @api.get("/", response_class=HTMLResponse)
     def index() -> str:

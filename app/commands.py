@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from concurrent.futures import Future
 
 MAX_PUSH_FRACTION = 1.0  # of body weight
 MAX_PUSH_SECONDS = 2.0
@@ -63,6 +64,9 @@ class UseCheckpoint:
 @dataclasses.dataclass(frozen=True)
 class Record:
     on: bool
+    # Set by the session thread once it applied the command: the summary of the recording it
+    # saved (stopping), else None. Lets the HTTP API answer a stop with the saved id.
+    reply: Future | None = dataclasses.field(default=None, compare=False, repr=False)
 
 
 @dataclasses.dataclass(frozen=True)

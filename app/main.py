@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 import threading
@@ -28,6 +29,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "repeat to switch between several in the GUI (default: the shipped checkpoints)")
     p.add_argument("--kinematic", action="store_true", help="the kinematic viewer: library clips, no physics")
     p.add_argument("--max-sessions", type=int, default=4, help="characters simulated at once: one per browser tab")
+    p.add_argument("--session-idle", type=float, default=120.0,
+                   help="seconds an API session (POST /api/sessions) lives without a request before it ends and "
+                        "frees its slot, saving a recording in progress (default 120; browser tabs end when closed)")
     p.add_argument("--recordings", default="recordings", help="folder of the saved recordings (default ./recordings)")
     p.add_argument("--fall-reset", type=float, default=1.5, help="seconds a fallen character lies before it starts "
                                                                   "again (0: never)")
@@ -50,6 +54,10 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)  # sessions run in threads of their own: one core each, no oversubscription
     if args.max_sessions < 1:
         print(f"pdp-sandbox: error: --max-sessions must be >= 1, got {args.max_sessions}", file=sys.stderr)
+        return 2
+    if not (args.session_idle > 0 and math.isfinite(args.session_idle)):
+        print(f"pdp-sandbox: error: --session-idle must be a positive number of seconds, got {args.session_idle}",
+              file=sys.stderr)
         return 2
     try:
         library = MotionLibrary.default()
@@ -74,7 +82,8 @@ def main(argv: list[str] | None = None) -> int:
     viewer_url = f"http://{args.host}:{server.get_port()}"
     api_url = f"http://{args.host}:{api_port}"
     manager = SessionManager(library, checkpoints, store, max_sessions=args.max_sessions, clip=args.clip,
-                             config=SessionConfig(fall_reset_s=args.fall_reset), api_url=api_url)
+                             config=SessionConfig(fall_reset_s=args.fall_reset), api_url=api_url,
+                             session_idle=args.session_idle)
     manager.attach(server)
     api = ApiServer(create_api(manager, viewer_url=viewer_url), args.host, api_port)
     api.start()

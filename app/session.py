@@ -33,6 +33,9 @@ PROMPT_SETTLE_S = 0.4  # a prompt typed in the GUI applies once typing pauses th
 class SessionConfig:
     fall_reset_s: float = 1.5  # a fallen character starts again after this long (<= 0: never)
     max_contacts: int = 400  # touchdowns kept for the contact plot
+    # A session stepping slower than this fraction of its speed is flagged "behind real time"
+    # (/api/state, the panel, /api/health): its character moves visibly in slow motion.
+    behind_below: float = 0.9
 
 
 def heading(quat: np.ndarray) -> float:
@@ -94,6 +97,8 @@ class Session(PacedPlayer):
         self.contacts = ContactLog(config.max_contacts)
         self.pushes, self.resets, self.steps = 0, 0, 0
         self.rtf, self.stage_ms = 0.0, {}
+        self.behind = False  # the last full second ran below config.behind_below of real time
+        self._paused_in_window = False
         self.fallen_since: float | None = None
         self.created = time.time()
         self._window = (time.perf_counter(), 0.0)
@@ -180,7 +185,9 @@ class Session(PacedPlayer):
                 self.sim.set_prompt(self.prompt)
             self._after_reset()
         elif isinstance(c, cmd.Record):
-            self._record(c.on)
+            saved = self._record(c.on)
+            if c.reply is not None and not c.reply.done():
+                c.reply.set_result(saved)
         elif isinstance(c, cmd.ClearContacts):
             self.contacts.clear()
 
@@ -199,13 +206,16 @@ class Session(PacedPlayer):
         if self.sim.uses_prompt:
             self.sim.set_prompt(text)
 
-    def _record(self, on: bool) -> None:
+    def _record(self, on: bool) -> dict | None:
+        """Start, or stop and save, the recording; the summary of the one saved (else None)."""
         if on and self.recorder is None:
             self.recorder = Recorder(checkpoint=self.sim.name, clip=self.sim.clip, dt=self.sim.dt, session=self.id)
         elif not on and self.recorder is not None:
             rec, self.recorder = self.recorder, None
             if rec.steps:
                 self.last_recording = self.store.save(rec)
+                return self.last_recording
+        return None
 
     # ----------------------------------------------------------------------------- loop
     def tick(self) -> None:
@@ -213,6 +223,7 @@ class Session(PacedPlayer):
             self._set_prompt(self._pending_prompt[0])
             self._pending_prompt = None
         start, sim_seconds = self._window
+        self._paused_in_window |= self.paused
         if not self.paused or self._single_steps:
             self._single_steps = max(0, self._single_steps - 1)
             force = self.sim.push_force()  # what this step applies, recorded with its outcome
@@ -233,6 +244,9 @@ class Session(PacedPlayer):
         now = time.perf_counter()
         if now - start > 1.0:
             self.rtf = sim_seconds / (now - start)
+            # Paused (or single-stepping) on purpose is not behind; at half speed, 0.5 is on time.
+            self.behind = not self._paused_in_window and self.rtf < self.config.behind_below * self.speed
+            self._paused_in_window = False
             start, sim_seconds = now, 0.0
         self._window = (start, sim_seconds)
         self._publish()
@@ -247,14 +261,22 @@ class Session(PacedPlayer):
             self._reset(None)
 
     def stop(self) -> None:
-        """Stop the thread; a recording in progress is saved."""
+        """Stop the thread; a recording in progress is saved (and a stop still queued hears of it)."""
         super().stop()
         if self._closed.is_set():
             return
         self._closed.set()
-        self._record(False)
+        saved = self._record(False)
+        while not self.commands.empty():
+            c = self.commands.get_nowait()
+            if isinstance(c, cmd.Record) and c.reply is not None and not c.reply.done():
+                c.reply.set_result(saved if not c.on else None)
         for sim in {id(s): s for s in [*self._sims.values(), self.sim]}.values():
             sim.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed.is_set()
 
     # ----------------------------------------------------------------------------- state
     def _publish(self) -> None:
@@ -264,7 +286,7 @@ class Session(PacedPlayer):
             "checkpoint": self.checkpoint, "checkpoints": list(self.checkpoints),
             "clip": self.sim.clip, "clips": list(self.sim.clips), "duration": self.sim.duration,
             "time": p.time, "clip_time": p.clip_time, "paused": self.paused, "speed": self.speed,
-            "real_time_factor": self.rtf, "policy_ms": self.stage_ms.get("policy", 0.0),
+            "real_time_factor": self.rtf, "behind_real_time": self.behind, "policy_ms": self.stage_ms.get("policy", 0.0),
             "stage_ms": dict(self.stage_ms), "control_hz": 1.0 / self.sim.dt, "steps": self.steps,
             "pushing": bool(np.any(p.push_force)), "push_force": p.push_force.tolist(), "pushes": self.pushes,
             "resets": self.resets, "fallen": p.fallen, "prompt": self.prompt_in_effect, "uses_prompt": self.uses_prompt,

@@ -1,23 +1,33 @@
 """The sessions of one sandbox server: one per browser tab (and per API client that asks),
 up to a cap, so one machine's cores are never shared by more characters than it can step.
 
-Browser tabs get ``tab-<client id>`` sessions when they connect and lose them when they close;
-``POST /api/sessions`` makes ``api-<n>`` sessions without a view. The HTTP API addresses a
-session by id (``?session=ID``); with one session it may be omitted.
+Browser tabs get ``tab-<client id>`` sessions when they connect and lose them when their
+websocket closes; ``POST /api/sessions`` makes ``api-<n>`` sessions without a view, which end
+once no request has addressed them for ``session_idle`` seconds (the client went away; its slot
+is freed, and a recording in progress is saved first). The HTTP API addresses a session by id
+(``?session=ID``); with one session it may be omitted.
 """
 
 from __future__ import annotations
 
 import itertools
+import math
+import os
 import threading
+import time
+from collections import OrderedDict
 
 import viser
 
 from pdp.motion.library import MotionLibrary
 
+from app.jobs import JobRunner
 from app.session import Session, SessionConfig
 from app.store import RecordingStore
 from app.view import SessionView
+
+DEFAULT_SESSION_IDLE_S = 120.0
+KEPT_ENDINGS = 200  # why recently ended sessions ended, to answer a late request with the reason
 
 
 class SessionError(Exception):
@@ -31,13 +41,22 @@ class SessionError(Exception):
 class SessionManager:
     def __init__(self, library: MotionLibrary, checkpoints: dict[str, str], store: RecordingStore, *,
                  max_sessions: int = 4, clip: str | None = None, config: SessionConfig = SessionConfig(),
-                 api_url: str = "") -> None:
+                 api_url: str = "", session_idle: float = DEFAULT_SESSION_IDLE_S) -> None:
+        if not (session_idle > 0 and math.isfinite(session_idle)):
+            raise ValueError(f"--session-idle must be a positive number of seconds, got {session_idle!r}")
         self.library, self.checkpoints, self.store = library, checkpoints, store
         self.max_sessions, self.clip, self.config, self.api_url = max_sessions, clip, config, api_url
+        self.session_idle = float(session_idle)
         self.sessions: dict[str, Session] = {}
         self._lock = threading.Lock()
         self._api_ids = itertools.count(1)
-        self.refused = 0
+        self._last_request: dict[str, float] = {}  # API session -> time.monotonic() of its last request
+        self._endings: OrderedDict[str, str] = OrderedDict()
+        self.refused = self.expired = 0
+        self.jobs = JobRunner()
+        self._closing = threading.Event()
+        self._reaper = threading.Thread(target=self._expire_idle, name="session-reaper", daemon=True)
+        self._reaper.start()
 
     @property
     def mode(self) -> str:
@@ -72,7 +91,7 @@ class SessionManager:
 
     def _connect(self, client: viser.ClientHandle) -> None:
         view = SessionView(client.scene, client.gui, client.camera, api_url=self.api_url, captions=self._captions(),
-                           atomic=client.atomic)
+                           atomic=client.atomic, jobs=self.jobs)
         try:
             self._create(f"tab-{client.client_id}", view)
         except SessionError as e:
@@ -82,35 +101,86 @@ class SessionManager:
 
     # ----------------------------------------------------------------------------- API
     def create_headless(self) -> Session:
-        return self._create(f"api-{next(self._api_ids)}", None)
+        session = self._create(f"api-{next(self._api_ids)}", None)
+        with self._lock:
+            if self.sessions.get(session.id) is session:
+                self._last_request[session.id] = time.monotonic()  # idle from when it is ready
+        return session
 
     def get(self, session_id: str | None) -> Session:
+        """The session a request addresses (the only one, when ``session_id`` is None); the request
+        counts as activity of that session, postponing its idle end."""
         with self._lock:
             live = {k: v for k, v in self.sessions.items() if v is not None}
+            ending = self._endings.get(session_id) if session_id is not None else None
         if session_id is not None:
             if session_id not in live:
-                raise SessionError(f"no session {session_id!r}; GET /api/sessions lists them", 404)
-            return live[session_id]
-        if not live:
+                why = f" (it ended: {ending})" if ending else ""
+                raise SessionError(f"no session {session_id!r}{why}; GET /api/sessions lists them, "
+                                   "POST /api/sessions makes one", 404)
+            session = live[session_id]
+        elif not live:
             raise SessionError("no session yet: open the 3D view in a browser, or POST /api/sessions", 404)
-        if len(live) > 1:
-            raise SessionError(f"{len(live)} sessions run ({', '.join(live)}): pass ?session=ID", 400)
-        return next(iter(live.values()))
+        elif len(live) > 1:
+            raise SessionError(f"{len(live)} sessions run ({', '.join(live)}): pass ?session=ID", 409)
+        else:
+            session = next(iter(live.values()))
+        with self._lock:
+            if session.id in self._last_request:
+                self._last_request[session.id] = time.monotonic()
+        return session
+
+    def idle_seconds(self, session_id: str) -> float | None:
+        """Seconds since a request last addressed this API session (None for a browser tab's)."""
+        with self._lock:
+            at = self._last_request.get(session_id)
+        return None if at is None else time.monotonic() - at
+
+    def _expire_idle(self) -> None:
+        # Checked a few times per idle period: a session ends at most a quarter period late.
+        interval = min(1.0, self.session_idle / 4)
+        while not self._closing.wait(interval):
+            now = time.monotonic()
+            with self._lock:
+                idle = [sid for sid, at in self._last_request.items()
+                        if now - at > self.session_idle and self.sessions.get(sid) is not None]
+            for sid in idle:
+                if self.close(sid, reason=f"no request for {self.session_idle:g} s (--session-idle)"):
+                    self.expired += 1
 
     def list(self) -> list[dict]:
         with self._lock:
             live = [s for s in self.sessions.values() if s is not None]
         return [{"session": s.id, "checkpoint": s.checkpoint, "clip": s.sim.clip, "browser": s.view is not None,
-                 "real_time_factor": s.rtf, "recording": s.recorder is not None} for s in live]
+                 "real_time_factor": s.rtf, "behind_real_time": s.behind, "recording": s.recorder is not None,
+                 "idle_s": self.idle_seconds(s.id)} for s in live]
 
-    def close(self, session_id: str) -> bool:
+    def load(self) -> dict:
+        """How loaded the machine is: its cores and each session's real-time factor."""
+        sessions = self.list()
+        return {"cpus": os.cpu_count(), "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+                "sessions": len(sessions), "max_sessions": self.max_sessions,
+                "behind_real_time": [s["session"] for s in sessions if s["behind_real_time"]],
+                "real_time_factors": {s["session"]: s["real_time_factor"] for s in sessions},
+                "session_idle_s": self.session_idle, "expired": self.expired, "refused": self.refused}
+
+    def close(self, session_id: str, reason: str = "closed") -> bool:
+        """End a session (its recording in progress is saved first) and free its slot."""
         with self._lock:
-            session = self.sessions.pop(session_id, None)
-        if session is None:
-            return False
+            session = self.sessions.get(session_id)
+            if session is None:  # unknown, or still being built
+                return False
+            self.sessions.pop(session_id)
+            self._last_request.pop(session_id, None)
+            self._endings[session_id] = reason
+            while len(self._endings) > KEPT_ENDINGS:
+                self._endings.popitem(last=False)
         session.stop()
         return True
 
     def close_all(self) -> None:
+        self._closing.set()
+        self._reaper.join(timeout=5.0)
         for sid in list(self.sessions):
-            self.close(sid)
+            self.close(sid, reason="the server stopped")
+        self.jobs.close()

@@ -3,7 +3,8 @@
 A ``RecordingStore`` writes a ``Recorder``'s arrays to a folder atomically under a new id
 (``YYYYMMDD-HHMMSS-xxxx``), lists, loads and exports them as the npz itself, a BVH of the
 motion, or an H.264 MP4 (rendered offscreen by ``pdp.motion.render``, at most
-``MAX_VIDEO_FPS``). ``load_recording`` is the reader of the file format.
+``MAX_VIDEO_FPS``, kept in ``exports/`` once rendered). ``load_recording`` is the reader of the
+file format.
 
 File layout (``np.load(allow_pickle=False)`` reads it; strings are numpy unicode arrays):
 
@@ -33,7 +34,7 @@ import secrets
 import tempfile
 import threading
 import zipfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +54,10 @@ EXPORT_FORMATS = {  # fmt -> media type
     "mp4": "video/mp4",
 }
 MAX_VIDEO_FPS = 30.0
+EXPORTS_DIR = "exports"  # rendered MP4s, beside the recordings they show
+# Frames rendered per child process: the progress of an MP4 job moves once per part, and each
+# part costs one renderer start (about a second), so parts are a few seconds of video long.
+MP4_PART_FRAMES = 150
 
 
 class RecordingError(ValueError):
@@ -218,8 +223,31 @@ class RecordingStore:
         elif fmt == "bvh":
             data = bvh_bytes(load_recording(path))
         else:
-            data = render_mp4(path, width=width, height=height)
+            data = self.render_mp4(id, width=width, height=height).read_bytes()
         return data, EXPORT_FORMATS[fmt], f"{id}.{fmt}"
+
+    def _video_path(self, id: str, width: int, height: int) -> Path:
+        return self.root / EXPORTS_DIR / f"{id}-{width}x{height}.mp4"
+
+    def video(self, id: str, *, width: int = 640, height: int = 480) -> Path | None:
+        """The MP4 of recording ``id`` at this size if it has been rendered (``render_mp4``), else None."""
+        out = self._video_path(id, width, height)
+        return out if out.is_file() and out.stat().st_mtime_ns >= self.path(id).stat().st_mtime_ns else None
+
+    def render_mp4(self, id: str, *, width: int = 640, height: int = 480,
+                   progress: Callable[[float], None] | None = None) -> Path:
+        """The MP4 of recording ``id`` (``<root>/exports/<id>-<width>x<height>.mp4``), rendered now
+        unless it was before; ``progress`` hears the fraction done. RecordingError where it cannot
+        be rendered here."""
+        path = self.path(id)
+        done = self.video(id, width=width, height=height)
+        if done is None:
+            out = self._video_path(id, width, height)
+            out.parent.mkdir(exist_ok=True)
+            done = render_mp4_file(path, out, width=width, height=height, progress=progress)
+        if progress is not None:
+            progress(1.0)
+        return done
 
 
 # ----------------------------------------------------------------------------- BVH
@@ -251,14 +279,54 @@ def video_timing(dt: float) -> tuple[int, float]:
     return stride, 1.0 / (dt * stride)
 
 
-def render_mp4(path: Path, *, width: int = 640, height: int = 480) -> bytes:
-    """A recording file as H.264 MP4 bytes (``pdp.motion.render.write_mp4``); RecordingError
-    where it cannot be rendered here."""
+def _chunks(frames: int, size: int) -> list[range]:
+    return [range(i, min(i + size, frames)) for i in range(0, frames, size)]
+
+
+def _concat_mp4(parts: list[Path], out: Path) -> None:
+    """Join H.264 MP4 parts of one size and frame rate into ``out`` without re-encoding."""
+    import subprocess
+
+    import imageio_ffmpeg
+
+    listing = out.with_suffix(".txt")
+    listing.write_text("".join(f"file '{p.resolve()}'\n" for p in parts))
+    done = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-y", "-loglevel", "error", "-f", "concat", "-safe", "0",
+                           "-i", str(listing), "-c", "copy", "-movflags", "+faststart", str(out)],
+                          capture_output=True, text=True, timeout=120, check=False)
+    if done.returncode != 0:
+        raise RecordingError(f"joining the MP4 parts failed: {done.stderr.strip()[-300:]}")
+
+
+def render_mp4_file(path: Path, out: Path, *, width: int = 640, height: int = 480,
+                    progress: Callable[[float], None] | None = None) -> Path:
+    """A recording file rendered as H.264 MP4 at ``out`` (``pdp.motion.render.write_mp4``), in parts
+    of ``MP4_PART_FRAMES`` frames so that ``progress`` hears the fraction done after each; the file
+    appears whole or not at all. RecordingError where it cannot be rendered here."""
     rec = load_recording(path)
     stride, fps = video_timing(float(rec["meta"]["dt"]))
-    with tempfile.TemporaryDirectory() as tmp:
+    qpos = rec["qpos"][::stride]
+    chunks = _chunks(len(qpos), MP4_PART_FRAMES)
+    with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.stem}.") as tmp:
+        parts = []
         try:
-            out = write_mp4(rec["qpos"][::stride], fps, Path(tmp) / "video.mp4", width=width, height=height)
+            for i, frames in enumerate(chunks):
+                parts.append(write_mp4(qpos[frames.start:frames.stop], fps, Path(tmp) / f"part{i:04d}.mp4",
+                                       width=width, height=height))
+                if progress is not None:
+                    progress(0.95 * (i + 1) / len(chunks))  # the last 5 %: joining the parts
         except RenderError as e:
             raise RecordingError(f"{path}: {e}") from None
-        return out.read_bytes()
+        joined = Path(tmp) / "video.mp4"
+        if len(parts) == 1:
+            parts[0].replace(joined)
+        else:
+            _concat_mp4(parts, joined)
+        os.replace(joined, out)
+    return out
+
+
+def render_mp4(path: Path, *, width: int = 640, height: int = 480) -> bytes:
+    """A recording file as H.264 MP4 bytes (see ``render_mp4_file``)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        return render_mp4_file(Path(path), Path(tmp) / "video.mp4", width=width, height=height).read_bytes()

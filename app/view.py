@@ -14,9 +14,11 @@ import numpy as np
 import plotly.graph_objects as go
 
 from app import commands as cmd
+from app.jobs import JobRunner, submit_mp4
 from app.scene import CharacterView, add_ground, add_world, follow, set_camera
 
 PANEL_HZ = 5.0  # refresh rate of text, timeline and plot
+LISTED_RECORDINGS = 8  # the newest recordings the panel links to
 FOOT_COLORS = {"left": "#d6604d", "right": "#4393c3"}
 HOTKEYS = {"arrowleft": (-90.0, "from the left"), "arrowright": (90.0, "from the right"),
            "arrowup": (180.0, "from the front"), "arrowdown": (0.0, "from behind")}  # push direction from facing
@@ -56,7 +58,7 @@ class SessionView:
     """The scene (character, reference ghost, push arrow) and, when ``gui`` is given, the panel."""
 
     def __init__(self, scene, gui=None, camera=None, *, api_url: str = "", captions: list[str] | None = None,
-                 prefix: str = "", atomic=None) -> None:
+                 prefix: str = "", atomic=None, jobs: JobRunner | None = None) -> None:
         self.scene, self.gui, self.camera, self.prefix = scene, gui, camera, prefix
         # The owner's atomic() (a client's or the server's): one tick's updates leave as one batch,
         # waking the websocket thread once instead of once per body.
@@ -68,7 +70,10 @@ class SessionView:
         self.prompt_error = ""
         self.ghost_shown = True
         self._ticks = 0
+        self._recordings_names: tuple | None = None
+        self._recordings: list[dict] = []
         self._recordings_version: tuple | None = None
+        self.jobs = jobs  # where MP4 renders run (the server's); without it the panel offers none
         self.w: dict = {}
 
     # ----------------------------------------------------------------------------- build
@@ -144,6 +149,9 @@ class SessionView:
         with gui.add_folder("Recording"):
             w["record"] = gui.add_button("Start recording", color="red")
             w["record_info"] = gui.add_markdown("")
+            if self.jobs is not None:
+                w["render"] = gui.add_button("Render the newest as MP4")
+                w["render"].on_click(lambda _: self._render_newest(s.store))
             w["recordings"] = gui.add_markdown("")
         w["record"].on_click(lambda _: q.put(cmd.Record(w["record"].label.startswith("Start"))))
 
@@ -156,6 +164,11 @@ class SessionView:
             self.prompt_error = ""
         except ValueError as e:  # not applied; the panel says why next to the prompt in use
             self.prompt_error = str(e)
+
+    def _render_newest(self, store) -> None:
+        """Queue the MP4 render of the newest recording (a job off the session thread)."""
+        if self._recordings:
+            submit_mp4(self.jobs, store, self._recordings[0]["id"])
 
     def _clicked(self, session, event) -> None:
         d = np.asarray(event.ray_direction, dtype=float)
@@ -193,10 +206,12 @@ class SessionView:
     def _draw_panel(self, s) -> None:
         w = self.w
         ms = s.stage_ms
+        behind = (f"  \n**Behind real time** (below {s.config.behind_below:g}): the machine is too busy, "
+                  "the character moves in slow motion" if s.behind else "")
         w["info"].content = (
             f"**{s.checkpoint}** · session `{s.id}`  \n"
             f"real-time factor {s.rtf:.2f} · policy {ms.get('policy', 0):.1f} ms · "
-            f"{1 / s.sim.dt:.0f} Hz control{' · **fallen**' if s.pose.fallen else ''}")
+            f"{1 / s.sim.dt:.0f} Hz control{' · **fallen**' if s.pose.fallen else ''}{behind}")
         if tuple(w["clip"].options) != tuple(s.sim.clips):
             w["clip"].options = tuple(s.sim.clips)
         if w["clip"].value != s.sim.clip:
@@ -224,18 +239,32 @@ class SessionView:
         w["record_info"].content = (f"Recording: {s.recorder.steps} steps" if recording else
                                     "Not recording")
         names = tuple(sorted(f.name for f in s.store.root.glob("*.npz")))
-        if names != self._recordings_version:
-            self._recordings_version = names
-            w["recordings"].content = self._recordings_markdown(s.store.list()[:8])
+        if names != self._recordings_names:
+            self._recordings_names = names
+            self._recordings = [r for r in s.store.list() if "error" not in r][:LISTED_RECORDINGS]
+        videos = tuple(self._video_state(s.store, r["id"]) for r in self._recordings)
+        if (names, videos) != self._recordings_version:
+            self._recordings_version = (names, videos)
+            w["recordings"].content = self._recordings_markdown(self._recordings, videos)
 
-    def _recordings_markdown(self, recordings: list[dict]) -> str:
+    def _video_state(self, store, recording_id: str) -> str:
+        """The MP4 of a recording, as the panel says it: its link, its render's progress, or ""."""
+        url = f"{self.api_url}/api/recordings/{recording_id}?format=mp4"
+        if store.video(recording_id) is not None:
+            return f"[mp4]({url})"
+        job = self.jobs.latest("mp4", recording_id) if self.jobs is not None else None
+        if job is None:
+            return ""
+        if job.status == "failed":
+            return f"mp4 failed: {job.error}"
+        return f"mp4 {job.status} {100 * job.progress:.0f} %"
+
+    def _recordings_markdown(self, recordings: list[dict], videos: tuple[str, ...]) -> str:
         if not recordings:
             return "No recordings yet."
         lines = []
-        for r in recordings:
-            if "error" in r:
-                continue
+        for r, video in zip(recordings, videos):
             base = f"{self.api_url}/api/recordings/{r['id']}"
             lines.append(f"- `{r['id']}` {r['steps']} steps: [npz]({base}?format=npz) · [bvh]({base}?format=bvh)"
-                         f" · [mp4]({base}?format=mp4)")
+                         + (f" · {video}" if video else ""))
         return "\n".join(lines)

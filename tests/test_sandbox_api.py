@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import time
 
 import numpy as np
@@ -47,17 +48,34 @@ def _offset(state, axis=1):
     return state["qpos"][axis] - state["reference_qpos"][axis]
 
 
+def _error(r, status: int) -> str:
+    """The ``detail`` of an error response, after checking it has the one error shape."""
+    assert r.status_code == status, (r.status_code, r.text)
+    body = r.json()
+    assert set(body) == {"detail", "problems"} and isinstance(body["detail"], str) and body["detail"], body
+    return body["detail"]
+
+
 def test_health_openapi_and_session_addressing(sandbox):
     health = sandbox.api.get("/api/health").json()
     assert health["status"] == "ok" and health["mode"] == "physics" and health["checkpoints"] == ["walk", "push"]
+    assert health["load"]["cpus"] == os.cpu_count() and health["load"]["sessions"] == 0
     paths = sandbox.api.get("/openapi.json").json()["paths"]
     for route in ("/api/health", "/api/state", "/api/push", "/api/prompt", "/api/reset", "/api/recordings",
                   "/api/recordings/{recording_id}", "/api/sessions"):
         assert route in paths
     assert b"3D view" in sandbox.api.get("/").content
-    r = sandbox.api.get("/api/state")
-    assert r.status_code == 404 and "POST /api/sessions" in r.json()["detail"]  # no session yet
-    assert sandbox.api.get("/api/state", params={"session": "nope"}).status_code == 404
+    assert "POST /api/sessions" in _error(sandbox.api.get("/api/state"), 404)  # no session yet
+    assert "api-999" in _error(sandbox.api.get("/api/state", params={"session": "api-999"}), 404)
+    assert "session" in _error(sandbox.api.get("/api/state", params={"session": "nope"}), 422)  # not an id
+    spec = sandbox.api.get("/openapi.json").json()
+    push = spec["paths"]["/api/push"]["post"]
+    assert {"400", "404", "409", "422"} <= set(push["responses"])
+    assert push["responses"]["422"]["content"]["application/json"]["schema"]["$ref"].endswith("/ApiError")
+    assert [p["name"] for p in push["parameters"]] == ["session"]
+    body = spec["components"]["schemas"]["PushRequest"]
+    assert body["additionalProperties"] is False and body["properties"]["fraction"]["maximum"] == 1.0
+    assert spec["components"]["schemas"]["CheckpointRequest"]["properties"]["name"]["enum"] == ["walk", "push"]
     clips = sandbox.api.get("/api/clips").json()
     assert len(clips) == 15 and all(c["captions"] for c in clips)
 
@@ -68,6 +86,9 @@ def test_the_simulation_runs_in_real_time_and_a_push_moves_the_pelvis(sandbox, s
     s1 = _state(sandbox, session)
     assert s1["time"] > s0["time"] + 0.8  # follows the wall clock (slower only on an overloaded machine)
     assert s1["control_hz"] == 30.0 and s1["policy_ms"] > 0 and s1["real_time_factor"] > 0
+    assert isinstance(s1["behind_real_time"], bool)
+    load = sandbox.api.get("/api/health").json()["load"]
+    assert load["sessions"] == 1 and session in load["real_time_factors"]
     assert set(s1["stage_ms"]) >= {"observation", "policy", "physics"}
     before = _offset(s1)
     assert abs(before) < 0.1  # the expert tracks its reference when nobody pushes
@@ -86,16 +107,24 @@ def test_bad_inputs_get_a_clear_4xx_and_the_simulation_keeps_stepping(sandbox, s
         ("/api/push", {"direction_deg": 0, "fraction": 0.1, "duration": 100}, 422, "duration"),
         ("/api/push", {"direction_deg": "NaN", "fraction": 0.1, "duration": 0.3}, 422, "direction"),
         ("/api/push", {"direction_deg": 0, "fraction": "x", "duration": 0.3}, 422, "fraction"),
-        ("/api/prompt", {"text": "a" * 100_000}, 422, "prompt"),
-        ("/api/prompt", {"text": "line\nbreak"}, 422, "prompt"),
+        ("/api/prompt", {"text": "a" * 100_000}, 422, "at most 500"),
+        ("/api/prompt", {"text": "line\nbreak"}, 422, "text"),
+        ("/api/push", {"direction_deg": 0, "fraction": "0.1", "duration": 0.3}, 422, "fraction"),  # a string
+        ("/api/push", {"fractoin": 0.3}, 422, "fractoin"),  # a typo is an error, not the default push
         ("/api/reset", {"clip": "moonwalk"}, 422, "moonwalk"),
         ("/api/seek", {"time": -1}, 422, "time"),
-        ("/api/speed", {"factor": 100}, 422, "speed"),
+        ("/api/speed", {"factor": 100}, 422, "factor"),
         ("/api/checkpoint", {"name": "nope"}, 422, "nope"),
+        ("/api/pause", {"paused": "yes"}, 422, "paused"),
     ]
     for route, body, code, word in bad:
-        r = _post(sandbox, route, session, body)
-        assert r.status_code == code and word in r.text, (route, body, r.status_code, r.text)
+        detail = _error(_post(sandbox, route, session, body), code)
+        assert word in detail, (route, body, detail)
+    r = sandbox.api.post("/api/push", params={"session": session}, headers={"content-type": "application/json"},
+                         content=b"\xff{not json")
+    assert "JSON" in _error(r, 400)
+    # A library clip that the walk expert does not track: the request is valid, the state forbids it.
+    assert "switch the checkpoint" in _error(_post(sandbox, "/api/reset", session, {"clip": "cartwheel"}), 409)
     # Raw NaN in the JSON body, as json.dumps writes it.
     r = sandbox.api.post("/api/push", params={"session": session}, headers={"content-type": "application/json"},
                          content=json.dumps({"direction_deg": float("nan"), "fraction": 0.1, "duration": 0.3}))
@@ -150,9 +179,9 @@ def test_session_cap_refuses_clearly_and_frees_slots(sandbox):
                 break
             made.append(r.json()["session"])
             assert len(made) <= 3
-        assert r.status_code == 503 and "--max-sessions" in r.json()["detail"] and len(made) == 3
-        r = sandbox.api.get("/api/state")
-        assert r.status_code == 400 and "?session=" in r.json()["detail"]
+        assert "--max-sessions" in _error(r, 503) and len(made) == 3
+        assert "?session=" in _error(sandbox.api.get("/api/state"), 409)  # which one?
+        assert _state(sandbox, made[1])["session"] == made[1]  # ?session= picks one
         assert len(sandbox.api.get("/api/sessions").json()) == 3
         assert sandbox.api.delete(f"/api/sessions/{made.pop()}").status_code == 200
         r = sandbox.api.post("/api/sessions")
@@ -172,10 +201,13 @@ def test_a_recording_downloads_as_npz_bvh_and_mp4(sandbox, session):
     sandbox.wait_for(lambda: _state(sandbox, session)["recorded_steps"] > 20, what="recorded steps")
     _post(sandbox, "/api/push", session, {"direction_deg": 45.0, "fraction": 0.15, "duration": 0.3})
     time.sleep(0.5)
-    _post(sandbox, "/api/recording", session, {"on": False})
-    done = sandbox.wait_for(lambda: _state(sandbox, session)["last_recording"], what="the saved recording")
+    r = _post(sandbox, "/api/recording", session, {"on": False})
+    assert r.status_code == 200, r.text
+    done = r.json()["saved"]  # the stop answers once the recording is saved
+    assert done["session"] == session
     listed = sandbox.api.get("/api/recordings").json()
     assert done["id"] in [r["id"] for r in listed]
+    assert _post(sandbox, "/api/recording", session, {"on": False}).json()["saved"] is None  # nothing recording
     r = sandbox.api.get(f"/api/recordings/{done['id']}", params={"format": "npz"})
     assert r.status_code == 200 and "attachment" in r.headers["content-disposition"]
     path = sandbox.recordings / "downloaded.npz"
@@ -188,12 +220,26 @@ def test_a_recording_downloads_as_npz_bvh_and_mp4(sandbox, session):
     assert r.status_code == 200 and r.content.startswith(b"HIERARCHY")
     (sandbox.recordings / "downloaded.bvh").write_bytes(r.content)
     assert len(load_bvh(sandbox.recordings / "downloaded.bvh").joints) == done["steps"]
-    r = sandbox.api.get(f"/api/recordings/{done['id']}", params={"format": "mp4"})
-    assert r.status_code in (200, 501), r.text
-    if r.status_code == 200:
-        assert r.content[4:8] == b"ftyp"
+    # The MP4 is a job: not there before it is rendered, then progress, then the file.
+    assert "POST /api/recordings" in _error(sandbox.api.get(f"/api/recordings/{done['id']}",
+                                                            params={"format": "mp4"}), 409)
+    r = sandbox.api.post(f"/api/recordings/{done['id']}/mp4")
+    assert r.status_code == 202 and r.json()["status"] in ("queued", "running", "done"), r.text
+    job = r.json()
+    assert sandbox.api.post(f"/api/recordings/{done['id']}/mp4").json()["job"] == job["job"]  # one render
+    seen = []
+    job = sandbox.wait_for(lambda: (lambda j: seen.append(j["progress"]) or (j if j["status"] in ("done", "failed")
+                                                                               else None))(
+        sandbox.api.get(job["url"]).json()), timeout=120, what="the MP4 job")
+    assert seen == sorted(seen)  # progress only grows
+    if job["status"] == "failed":
+        assert os.environ.get("CI") != "true", f"CI needs offscreen rendering: {job['error']}"
+        assert "MUJOCO_GL" in job["error"] or "render" in job["error"]
     else:
-        assert "MUJOCO_GL" in r.text or "render" in r.text
+        assert job["progress"] == 1.0
+        r = sandbox.api.get(job["download"])
+        assert r.status_code == 200 and r.content[4:8] == b"ftyp"
+    assert "nope" not in _error(sandbox.api.get("/api/jobs/0123456789ab"), 404)
     assert sandbox.api.get(f"/api/recordings/{done['id']}", params={"format": "gif"}).status_code == 422
 
 
@@ -204,9 +250,7 @@ def test_a_killed_server_loses_no_finished_recording(tmp_path):
         box.api.post("/api/recording", params={"session": sid}, json={"on": True})
         box.wait_for(lambda: box.api.get("/api/state", params={"session": sid}).json()["recorded_steps"] > 10,
                      what="recorded steps")
-        box.api.post("/api/recording", params={"session": sid}, json={"on": False})
-        done = box.wait_for(lambda: box.api.get("/api/state", params={"session": sid}).json()["last_recording"],
-                            what="the saved recording")
+        done = box.api.post("/api/recording", params={"session": sid}, json={"on": False}).json()["saved"]
         box.api.post("/api/recording", params={"session": sid}, json={"on": True})  # still open when killed
         time.sleep(0.5)
     finally:
@@ -230,8 +274,7 @@ def test_the_kinematic_viewer_has_no_physics_to_push(tmp_path):
         sid = box.api.post("/api/sessions").json()["session"]
         s = box.api.get("/api/state", params={"session": sid}).json()
         assert s["mode"] == "kinematic" and s["clip"] == "walk" and len(s["body_pos"]) == 15
-        r = box.api.post("/api/push", params={"session": sid}, json={})
-        assert r.status_code == 409 and "--checkpoint" in r.json()["detail"]
+        assert "--checkpoint" in _error(box.api.post("/api/push", params={"session": sid}, json={}), 409)
         box.api.post("/api/reset", params={"session": sid}, json={"clip": "run"})
         assert box.wait_for(lambda: box.api.get("/api/state", params={"session": sid}).json()["clip"] == "run",
                             what="the clip switch")
@@ -263,3 +306,36 @@ def test_a_wrong_checkpoint_is_one_clear_error(tmp_path):
     r = subprocess.run([sys.executable, "-m", "app.main", "--checkpoint", str(bad)], capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 2 and "x.pt" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_an_idle_api_session_ends_saving_its_recording_and_frees_its_slot(tmp_path):
+    idle = 3.0  # long enough that the quiet session outlives building the busy one on a loaded machine
+    box = Sandbox("--checkpoint", str(EXPERT), "--max-sessions", "2", "--session-idle", str(idle), recordings=tmp_path)
+    try:
+        busy = box.api.post("/api/sessions").json()["session"]
+        quiet = box.api.post("/api/sessions").json()["session"]
+        r = box.api.post("/api/recording", params={"session": quiet}, json={"on": True})
+        assert r.status_code == 200, r.text
+        assert "--max-sessions" in _error(box.api.post("/api/sessions"), 503)
+        box.wait_for(lambda: box.api.get("/api/state", params={"session": quiet}).json()["recorded_steps"] > 5,
+                     what="recorded steps")
+        seen = 0  # how often the busy session was addressed while the quiet one idled away
+
+        def quiet_ended():
+            nonlocal seen
+            assert box.api.get("/api/state", params={"session": busy}).status_code == 200  # keeps it alive
+            seen += 1
+            return quiet not in [s["session"] for s in box.api.get("/api/sessions").json()]  # listing is no request
+
+        box.wait_for(quiet_ended, timeout=idle + 15, what="the idle session to end")
+        assert "--session-idle" in _error(box.api.get("/api/state", params={"session": quiet}), 404)
+        saved = [r for r in box.api.get("/api/recordings").json() if r["session"] == quiet]
+        assert len(saved) == 1 and saved[0]["steps"] > 5  # the recording in progress was saved
+        assert len(load_recording(tmp_path / f"{saved[0]['id']}.npz")["time"]) == saved[0]["steps"]
+        # Addressed all along, the busy session lives on, past many idle periods if the quiet one took long.
+        assert [s["session"] for s in box.api.get("/api/sessions").json()] == [busy] and seen > 1
+        r = box.api.post("/api/sessions")  # the slot is free
+        assert r.status_code == 201, r.text
+        assert box.api.get("/api/health").json()["load"]["expired"] >= 1
+    finally:
+        box.close()
