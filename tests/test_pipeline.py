@@ -88,4 +88,8 @@ def test_eval_cli_on_the_shipped_walk_expert(tmp_path):
     assert r["episodes"] == 8 and r["pushes"] == "id"
     assert r["survival_rate"] >= 0.75  # the walk expert stays up after most in-distribution pushes
     assert sorted(r["left_touchdowns"]) == sorted(f"{d:g}/{f:g}" for d in (0, 90, 180, 270) for f in (0.075, 0.15))
+    # Which conditions fell: one episode each here, the falls adding up to the survival rate.
+    assert sorted(r["falls_per_condition"]) == sorted(r["left_touchdowns"])
+    assert all(n == 1 for _, n in r["falls_per_condition"].values())
+    assert sum(f for f, _ in r["falls_per_condition"].values()) == round(8 * (1 - r["survival_rate"]))
     assert {"g_mpjpe_mm", "mpjpe_mm", "vel_mm", "acc_mm", "survival_rate"} <= set(r)

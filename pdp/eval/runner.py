@@ -217,16 +217,28 @@ def fpc(trajectories: list[Trajectory], truth: dict[tuple[float, float], np.ndar
     return 1000.0 * float(np.mean(dist)) if dist else float("nan")
 
 
+def survived(t: Trajectory, dt: float = CONTROL_DT) -> bool:
+    """No fall in the episode, or none within 6 s after its push (``metrics.push_success``)."""
+    fall = fall_time(t.body_pos[:, 0, 2], t.ref_body_pos[:, 0, 2], dt)
+    return metrics.push_success(fall, (t.push_step or 0) * dt) if t.push_step is not None else fall is None
+
+
+def falls_per_condition(trajectories: list[Trajectory], dt: float = CONTROL_DT) -> dict[str, list[int]]:
+    """Per id push condition ("direction from facing (deg)/fraction"), [falls, episodes]."""
+    out: dict[str, list[int]] = {}
+    for t in trajectories:
+        if t.condition is not None:
+            row = out.setdefault(f"{t.condition[0]:g}/{t.condition[1]:g}", [0, 0])
+            row[0] += not survived(t, dt)
+            row[1] += 1
+    return dict(sorted(out.items()))
+
+
 def score(trajectories: list[Trajectory], dt: float = CONTROL_DT) -> dict:
     """Tracking metrics (PHC style) and, for pushed episodes, survival (no fall within 6 s)."""
     results = [metrics.tracking_metrics(t.body_pos, t.ref_body_pos) for t in trajectories]
     out = metrics.summarize_tracking(results)
-    survived = []
-    for t in trajectories:
-        fall = fall_time(t.body_pos[:, 0, 2], t.ref_body_pos[:, 0, 2], dt)
-        survived.append(metrics.push_success(fall, (t.push_step or 0) * dt) if t.push_step is not None
-                        else fall is None)
-    out["survival_rate"] = float(np.mean(survived))
+    out["survival_rate"] = float(np.mean([survived(t, dt) for t in trajectories]))
     failures: dict[str, list[tuple[float, float, float]]] = {}
     for t, r in zip(trajectories, results):
         if r.failed:
@@ -261,6 +273,7 @@ def evaluate(path: str | Path, *, episodes: int = 100, seconds: float = 10.0, se
         out["fpc_mm"] = fpc(traj, fpc_truth)
     if pushes == "id":
         out["left_touchdowns"] = {f"{d:g}/{f:g}": v.tolist() for (d, f), v in first_touchdowns(traj).items()}
+        out["falls_per_condition"] = falls_per_condition(traj)
     return out
 
 
