@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import os
+import threading
 import time
 
 import numpy as np
 import pytest
 
+import app.store
+from app.jobs import JobRunner
 from app.recorder import Recorder
 from app.store import FORMAT, VERSION, RecordingError, RecordingStore, load_recording, video_timing
 from pdp.character import CONTROL_DT, JOINT_NAMES
@@ -193,3 +196,64 @@ def test_mp4_export(store, recorder, tmp_path):
         assert reader.get_meta_data()["fps"] == pytest.approx(fps, rel=1e-3)
     assert len(frames) == len(range(0, STEPS, stride))
     assert frames[0].shape == (240, 320, 3) and frames[0].std() > 5  # not a blank image
+
+
+def _until(predicate, what: str, timeout: float = 30.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.02)
+    pytest.fail(f"timed out waiting for {what}")
+
+
+def test_mp4_render_reports_progress_part_by_part_and_joins_the_parts(store, recorder, monkeypatch):
+    imageio = pytest.importorskip("imageio.v2")
+    try:
+        offscreen_backend()
+    except RenderError as e:
+        if os.environ.get("CI") == "true":
+            pytest.fail(f"CI needs offscreen rendering: {e}")
+        pytest.skip(str(e))
+    monkeypatch.setattr(app.store, "MP4_PART_FRAMES", 25)  # 60 frames: three parts
+    rid = store.save(recorder)["id"]
+    seen: list[float] = []
+    path = store.render_mp4(rid, width=160, height=128, progress=seen.append)
+    assert len(seen) >= 4 and seen == sorted(seen) and 0 < seen[0] < 0.5 and seen[-1] == 1.0
+    assert store.video(rid, width=160, height=128) == path and store.video(rid) is None  # another size
+    with imageio.get_reader(path) as reader:
+        assert len([f for f in reader]) == STEPS  # every part's frames, once
+        assert reader.get_meta_data()["fps"] == pytest.approx(video_timing(CONTROL_DT)[1], rel=1e-3)
+    monkeypatch.setattr(app.store, "write_mp4", lambda *a, **k: pytest.fail("rendered again"))
+    assert store.render_mp4(rid, width=160, height=128) == path  # kept, not rendered twice
+
+
+def test_jobs_run_in_the_background_with_progress_and_say_why_they_failed(tmp_path):
+    runner = JobRunner()
+    gate = threading.Event()
+
+    def work(progress):
+        progress(0.5)
+        gate.wait(30)
+        out = tmp_path / "made.txt"
+        out.write_text("made")
+        return out
+
+    def broken(progress):
+        raise RecordingError("cannot render b here")
+
+    try:
+        job = runner.submit("mp4", "a", work)
+        assert runner.submit("mp4", "a", work) is job  # one job per thing made
+        _until(lambda: job.progress == 0.5 and job.status == "running", "the job's progress")
+        gate.set()
+        _until(lambda: job.status == "done", "the job to finish")
+        assert job.result == tmp_path / "made.txt" and job.progress == 1.0 and runner.get(job.id) is job
+        assert runner.submit("mp4", "a", work) is job  # done, and its file is there
+        failed = runner.submit("mp4", "b", broken)
+        _until(lambda: failed.status == "failed", "the broken job")
+        assert failed.error == "cannot render b here" and runner.latest("mp4", "b") is failed
+        assert runner.submit("mp4", "b", broken) is not failed  # a failed job may be tried again
+    finally:
+        gate.set()
+        runner.close()

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import json
 import os
+import threading
 import time
+
+import httpx
 
 import numpy as np
 import pytest
@@ -313,10 +316,22 @@ def test_an_idle_api_session_ends_saving_its_recording_and_frees_its_slot(tmp_pa
     box = Sandbox("--checkpoint", str(EXPERT), "--max-sessions", "2", "--session-idle", str(idle), recordings=tmp_path)
     try:
         busy = box.api.post("/api/sessions").json()["session"]
-        quiet = box.api.post("/api/sessions").json()["session"]
-        r = box.api.post("/api/recording", params={"session": quiet}, json={"on": True})
-        assert r.status_code == 200, r.text
-        assert "--max-sessions" in _error(box.api.post("/api/sessions"), 503)
+        stop = threading.Event()
+        with httpx.Client(base_url=box.api.base_url, timeout=30.0) as other:  # keeps busy alive meanwhile
+            def keep_busy():
+                while not stop.wait(0.2):
+                    other.get("/api/state", params={"session": busy})
+
+            keeper = threading.Thread(target=keep_busy)
+            keeper.start()
+            try:
+                quiet = box.api.post("/api/sessions").json()["session"]
+                r = box.api.post("/api/recording", params={"session": quiet}, json={"on": True})
+                assert r.status_code == 200, r.text
+                assert "--max-sessions" in _error(box.api.post("/api/sessions"), 503)  # both slots taken
+            finally:
+                stop.set()
+                keeper.join()
         box.wait_for(lambda: box.api.get("/api/state", params={"session": quiet}).json()["recorded_steps"] > 5,
                      what="recorded steps")
         seen = 0  # how often the busy session was addressed while the quiet one idled away

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import re
 import tempfile
 import time
@@ -115,6 +116,19 @@ def test_prompt_scrub_click_push_record_and_download(sandbox, chromium_path):
         rec = load_recording(path)
         assert rec["meta"]["id"] == done["id"] and len(rec["time"]) == done["steps"] > 15
         assert "a person dances" in list(rec["prompts"])
+
+        # The panel renders the MP4 as a job: progress, then the link to the file.
+        page.get_by_role("button", name="Render the newest as MP4").click()
+        job = sandbox.wait_for(lambda: (lambda js: js[0] if js else None)(
+            [j for j in [api.post(f"/api/recordings/{done['id']}/mp4").json()] if j["status"] in ("done", "failed")]),
+            timeout=180, what="the MP4 render started from the panel")
+        if job["status"] == "done":
+            mp4 = page.get_by_role("link", name="mp4").first
+            mp4.wait_for(timeout=30000)
+            assert done["id"] in mp4.get_attribute("href")
+        else:
+            assert os.environ.get("CI") != "true", f"CI needs offscreen rendering: {job['error']}"
+            page.get_by_text("mp4 failed").wait_for(timeout=30000)
 
         # The tab after the cap gets a clear message instead of a character.
         other = browser.new_page()

@@ -59,5 +59,6 @@ def test_schemathesis_finds_no_failure_against_a_live_server(tmp_path):
     cases = re.search(r"(\d+) generated", out)
     assert cases, out[-4000:]
     assert done.returncode == 0 and "failure" not in out.split("SUMMARY")[-1].lower(), out[-8000:]
+    print(f"schemathesis: {cases.group(1)} generated cases, no failure")
     if CI:
         assert int(cases.group(1)) >= CI_MIN_CASES, out[-2000:]

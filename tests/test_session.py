@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import time
+from concurrent.futures import Future
+
 import numpy as np
 import pytest
 
@@ -83,6 +86,39 @@ def test_a_push_reaches_the_physics_and_the_recording(session, tmp_path):
     force = rec["push_force"]
     assert np.count_nonzero(np.linalg.norm(force, axis=1)) == 9  # 0.3 s at 30 Hz
     assert np.linalg.norm(force, axis=1).max() == pytest.approx(0.3 * 60.4 * 9.81, rel=0.02)
+
+
+def test_a_stop_hears_the_saved_recording_even_when_the_session_ends_first(session, tmp_path):
+    session.commands.put(cmd.Record(True))
+    _run(session, 5)
+    reply = Future()
+    session.commands.put(cmd.Record(False, reply=reply))
+    _run(session, 1)
+    saved = reply.result(timeout=0)
+    assert saved["steps"] == 5 and (tmp_path / f"{saved['id']}.npz").is_file()
+    session.commands.put(cmd.Record(True))
+    _run(session, 3)
+    late = Future()
+    session.commands.put(cmd.Record(False, reply=late))  # still queued when the session ends
+    session.stop()
+    assert late.result(timeout=0)["steps"] == 3
+
+
+def test_a_session_below_real_time_is_flagged_unless_paused_or_slowed_on_purpose(session):
+    def window(sim_seconds: float) -> dict:
+        """One tick closing a 2 s window of wall time that stepped ``sim_seconds`` of simulation."""
+        session._window = (time.perf_counter() - 2.0, sim_seconds)
+        _run(session, 1)
+        return session.snapshot()
+
+    s = window(0.5)
+    assert s["behind_real_time"] and s["real_time_factor"] < 0.9
+    assert not window(2.0)["behind_real_time"]
+    session.commands.put(cmd.Speed(0.25))
+    assert not window(0.5)["behind_real_time"]  # a quarter speed asked for: 0.26 is on time
+    session.commands.put(cmd.Speed(1.0))
+    session.commands.put(cmd.Pause(True))
+    assert not window(0.0)["behind_real_time"]
 
 
 def test_a_fall_resets_after_the_configured_pause(session):
