@@ -119,16 +119,13 @@ def test_prompt_scrub_click_push_record_and_download(sandbox, chromium_path):
 
         # The panel renders the MP4 as a job: progress, then the link to the file.
         page.get_by_role("button", name="Render the newest as MP4").click()
-        job = sandbox.wait_for(lambda: (lambda js: js[0] if js else None)(
-            [j for j in [api.post(f"/api/recordings/{done['id']}/mp4").json()] if j["status"] in ("done", "failed")]),
-            timeout=180, what="the MP4 render started from the panel")
-        if job["status"] == "done":
-            mp4 = page.get_by_role("link", name="mp4").first
-            mp4.wait_for(timeout=30000)
+        mp4 = page.get_by_role("link", name="mp4", exact=True).first
+        mp4.or_(page.get_by_text("mp4 failed")).first.wait_for(timeout=180000)
+        if mp4.count():
             assert done["id"] in mp4.get_attribute("href")
+            assert api.get(mp4.get_attribute("href")).content[4:8] == b"ftyp"
         else:
-            assert os.environ.get("CI") != "true", f"CI needs offscreen rendering: {job['error']}"
-            page.get_by_text("mp4 failed").wait_for(timeout=30000)
+            assert os.environ.get("CI") != "true", "CI needs offscreen rendering for the MP4"
 
         # The tab after the cap gets a clear message instead of a character.
         other = browser.new_page()
