@@ -119,3 +119,21 @@ def test_eval_expert_stitched_counts_each_transition_and_writes_its_json(tmp_pat
     assert r["episodes"] == 3 and r["stitched"] == 3 and r["success_rate"] == 1.0  # walks and mirrored walks
     assert set(r["transitions"]) <= {"walk -> walk:mirrored", "walk:mirrored -> walk"} and r["transitions"]
     assert r["failures_per_transition"] == {} and "3 stitched sequences of 6 s" in capsys.readouterr().out
+
+
+def test_a_bridge_from_a_run_into_a_standing_kick_slows_down_no_faster_than_a_person_does():
+    from pdp.motion.stitch import BRIDGE_ACCELERATION, BRIDGE_S, bridge_seconds
+
+    seq = stitch(MotionLibrary.default(), [("run", 2.0), ("kick", 0.0)])
+    b = next(s for s in seq.segments if s.bridge)
+    xy = seq.root_pos[b.start - 1:b.end + 1, :2]
+    speed = np.linalg.norm(np.diff(xy, axis=0), axis=1) * seq.fps
+    accel = np.abs(np.diff(speed)) * seq.fps
+    assert speed[0] > 2.5 and speed[-1] < 1.0  # from a run to (nearly) standing
+    # The bridge lasts as long as slowing down at BRIDGE_ACCELERATION takes (a 0.43 s bridge asked for 7 m/s^2).
+    seconds = (b.end - b.start + 1) / seq.fps
+    assert 0.8 < seconds <= BRIDGE_S[1] and seconds == pytest.approx((speed[0] - speed[-1]) / BRIDGE_ACCELERATION,
+                                                                      abs=3 / seq.fps)
+    assert np.percentile(accel, 90) < 1.2 * BRIDGE_ACCELERATION
+    assert bridge_seconds(0.1) == pytest.approx(0.35) and bridge_seconds(0.1, 1.5) == pytest.approx(1.5 / BRIDGE_ACCELERATION)
+    assert bridge_seconds(0.1, 0.0, -6.0) == pytest.approx(1.0)

@@ -130,9 +130,22 @@ class MotionGraph:
 
 
 # ----------------------------------------------------------------------------- sequences
-def bridge_seconds(cost: float) -> float:
-    """A costlier pair of poses gets a longer bridge, within BRIDGE_S."""
-    return float(np.clip(BRIDGE_S[0] + 0.5 * cost, *BRIDGE_S))
+BRIDGE_ACCELERATION = 3.0
+"""m/s^2: the pelvis's horizontal speed changes at most this fast in a bridge (a person stops
+from a 3 m/s run in about a second)."""
+
+BRIDGE_TURN_ACCELERATION = 6.0
+"""rad/s^2: the pelvis's turn rate changes at most this fast in a bridge."""
+
+
+def bridge_seconds(cost: float, speed_change: float = 0.0, turn_change: float = 0.0) -> float:
+    """A costlier pair of poses gets a longer bridge, and so does a change of speed or turn rate
+    that no person makes faster (``BRIDGE_ACCELERATION``, ``BRIDGE_TURN_ACCELERATION``), within
+    BRIDGE_S: a 0.43 s bridge from a run into a standing kick asked for 7 m/s^2, and every
+    tracker fell there."""
+    need = max(BRIDGE_S[0] + 0.5 * cost, abs(speed_change) / BRIDGE_ACCELERATION,
+               abs(turn_change) / BRIDGE_TURN_ACCELERATION)
+    return float(np.clip(need, *BRIDGE_S))
 
 
 def _hermite(p0, v0, p1, v1, T: float, s: np.ndarray) -> np.ndarray:
@@ -244,8 +257,10 @@ def stitch(library: MotionLibrary, plan: list[tuple[str, float]], *, name: str =
         if tr is None:
             break
         nxt_clip = library.get(nxt)
-        b, place = bridge(q[-1], _placed_qvel(clip, t_end, q[-1]), nxt_clip.sample_qpos(tr.t_b),
-                          nxt_clip.sample_qvel(tr.t_b), bridge_seconds(tr.cost))
+        exit_v, entry_q, entry_v = _placed_qvel(clip, t_end, q[-1]), nxt_clip.sample_qpos(tr.t_b), nxt_clip.sample_qvel(tr.t_b)
+        seconds = bridge_seconds(tr.cost, np.linalg.norm(entry_v[:2]) - np.linalg.norm(exit_v[:2]),
+                                 _turn_rate(entry_q[3:7], entry_v[3:6]) - _turn_rate(q[-1][3:7], exit_v[3:6]))
+        b, place = bridge(q[-1], exit_v, entry_q, entry_v, seconds)
         # The bridge's last frame is the next clip's entry pose, which the next clip's frames begin with.
         segments.append(Segment(clip=f"{c}->{nxt}", start=length, end=length + len(b) - 1, bridge=True,
                                 captions=base_name(nxt)))
