@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import signal
 import sys
@@ -27,6 +28,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", action="append", default=[],
                    help="an expert (checkpoints/experts/walk.pt) or a track/push policy, simulated in real time; "
                         "repeat to switch between several in the GUI (default: the shipped checkpoints)")
+    p.add_argument("--clip-file", action="append", default=[], metavar="FILE",
+                   help="add a clip file to the clip picker (repeatable): a stitched sequence from `pdp stitch`, "
+                        "an imported .npz, a .bvh; a checkpoint that tracks any reference (the universal tracker, "
+                        "a tracking policy) follows it, and the kinematic viewer plays it")
     p.add_argument("--kinematic", action="store_true", help="the kinematic viewer: library clips, no physics")
     p.add_argument("--max-sessions", type=int, default=4, help="characters simulated at once: one per browser tab")
     p.add_argument("--session-idle", type=float, default=120.0,
@@ -36,6 +41,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fall-reset", type=float, default=1.5, help="seconds a fallen character lies before it starts "
                                                                   "again (0: never)")
     return p
+
+
+def add_clip_files(library, paths: list[str]) -> tuple[str, ...]:
+    """Add each clip file to ``library`` under its file's stem; their names. A name the library
+    holds already, or a file that does not read, is a ``ClipError`` naming it."""
+    from pdp.sim.reference import library_clip
+
+    names = []
+    for path in paths:
+        clip = library_clip(path)  # .npz (pdp stitch, pdp import), .bvh, .txt, .json; or a clear ClipError
+        name = Path(path).stem
+        if name in library:
+            raise ClipError(f"{path}: the library has a clip named {name!r} already; rename the file")
+        library.add(dataclasses.replace(clip, name=name))
+        names.append(name)
+    return tuple(names)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -61,6 +82,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         library = MotionLibrary.default()
+        extra = add_clip_files(library, args.clip_file)
         if args.clip is not None:
             library.get(args.clip)
         paths = [] if args.kinematic else args.checkpoint or [str(p) for p in DEFAULT_CHECKPOINTS if p.exists()]
@@ -82,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     viewer_url = f"http://{args.host}:{server.get_port()}"
     api_url = f"http://{args.host}:{api_port}"
     manager = SessionManager(library, checkpoints, store, max_sessions=args.max_sessions, clip=args.clip,
-                             config=SessionConfig(fall_reset_s=args.fall_reset), api_url=api_url,
+                             config=SessionConfig(fall_reset_s=args.fall_reset, extra_clips=extra), api_url=api_url,
                              session_idle=args.session_idle)
     manager.attach(server)
     api = ApiServer(create_api(manager, viewer_url=viewer_url), args.host, api_port)

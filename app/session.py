@@ -36,6 +36,9 @@ class SessionConfig:
     # A session stepping slower than this fraction of its speed is flagged "behind real time"
     # (/api/state, the panel, /api/health): its character moves visibly in slow motion.
     behind_below: float = 0.9
+    # Clips added to the library beyond the shipped ones (pdp-sandbox --clip-file: stitched
+    # sequences, imported files): a checkpoint that tracks any reference offers them too.
+    extra_clips: tuple[str, ...] = ()
 
 
 def heading(quat: np.ndarray) -> float:
@@ -118,7 +121,8 @@ class Session(PacedPlayer):
         if name is None:
             return KinematicSim(self.library, clip or "walk")
         if name not in self._sims:
-            self._sims[name] = PhysicsSim(self.checkpoints[name], self.library, clip)
+            self._sims[name] = PhysicsSim(self.checkpoints[name], self.library, clip,
+                                          extra_clips=self.config.extra_clips)
         sim = self._sims[name]
         sim.reset(clip if clip in sim.clips else None)
         return sim

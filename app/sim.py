@@ -132,7 +132,10 @@ class PhysicsSim:
 
     physics = True
 
-    def __init__(self, checkpoint: str | Path, library: MotionLibrary, clip: str | None = None) -> None:
+    def __init__(self, checkpoint: str | Path, library: MotionLibrary, clip: str | None = None, *,
+                 extra_clips: tuple[str, ...] = ()) -> None:
+        """``extra_clips``: library clips beyond the checkpoint's own (stitched sequences, imported
+        files) that a controller tracking any reference (``tracks_any``) offers too."""
         self.checkpoint = str(checkpoint)
         self.name = Path(checkpoint).stem
         self.controller = load_controller(checkpoint)
@@ -140,6 +143,8 @@ class PhysicsSim:
         self.training_contacts = carried_contacts(checkpoint_contents(checkpoint))
         self.uses_prompt = self.controller.uses_prompt
         self.clips = list(self.controller.clips)
+        if self.controller.tracks_any:
+            self.clips += [c for c in extra_clips if c not in self.clips]
         if self.uses_prompt:
             # A text policy follows its prompt, not a reference: one cyclic clip gives the start pose.
             self.clips = [start_clip(self.clips, library)]
@@ -246,5 +251,7 @@ def push_force(direction_deg: float, fraction: float) -> np.ndarray:
     return horizontal_push(np.radians(direction_deg), fraction)
 
 
-def make_sim(checkpoint: str | None, library: MotionLibrary, clip: str | None = None):
-    return PhysicsSim(checkpoint, library, clip) if checkpoint else KinematicSim(library, clip or "walk")
+def make_sim(checkpoint: str | None, library: MotionLibrary, clip: str | None = None, *,
+             extra_clips: tuple[str, ...] = ()):
+    return (PhysicsSim(checkpoint, library, clip, extra_clips=extra_clips) if checkpoint
+            else KinematicSim(library, clip or "walk"))

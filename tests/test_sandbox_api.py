@@ -271,8 +271,12 @@ def test_a_killed_server_loses_no_finished_recording(tmp_path):
 
 
 def test_the_kinematic_viewer_has_no_physics_to_push(tmp_path):
-    box = Sandbox("--kinematic", recordings=tmp_path)
+    from pdp.cli import main
+
+    assert main(["stitch", "--clips", "walk", "run", "--plan", "--seconds", "4", "--out", str(tmp_path / "seq.npz")]) == 0
+    box = Sandbox("--kinematic", "--clip-file", str(tmp_path / "seq.npz"), recordings=tmp_path)
     try:
+        assert "seq" in [c["name"] for c in box.api.get("/api/clips").json()]  # --clip-file: in the picker
         assert box.api.get("/api/health").json()["mode"] == "kinematic"
         sid = box.api.post("/api/sessions").json()["session"]
         s = box.api.get("/api/state", params={"session": sid}).json()
@@ -281,6 +285,9 @@ def test_the_kinematic_viewer_has_no_physics_to_push(tmp_path):
         box.api.post("/api/reset", params={"session": sid}, json={"clip": "run"})
         assert box.wait_for(lambda: box.api.get("/api/state", params={"session": sid}).json()["clip"] == "run",
                             what="the clip switch")
+        box.api.post("/api/reset", params={"session": sid}, json={"clip": "seq"})
+        assert box.wait_for(lambda: box.api.get("/api/state", params={"session": sid}).json()["clip"] == "seq",
+                            what="the stitched sequence")
     finally:
         box.close()
 

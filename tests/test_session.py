@@ -10,6 +10,7 @@ import pytest
 
 from app import commands as cmd
 from app.session import ContactLog, Session, SessionConfig, checkpoint_names, heading
+from app.sim import PhysicsSim
 from app.store import RecordingStore, load_recording
 from conftest import ROOT
 from pdp.motion.library import MotionLibrary
@@ -259,8 +260,6 @@ def test_a_push_checkpoint_carries_its_training_landings_and_the_plot_overlays_t
 
 
 def test_a_getup_expert_lying_at_its_start_is_not_fallen():
-    from app.sim import PhysicsSim
-
     sim = PhysicsSim(ROOT / "checkpoints" / "experts" / "getup_facedown.pt", MotionLibrary.default())
     try:
         assert sim.env.fallen and not sim.pose().fallen  # the pelvis is down, as its reference's is
@@ -287,3 +286,36 @@ def test_the_sandbox_reads_a_checkpoint_once_for_its_check_and_all_its_sessions(
     sessions = [sim.PhysicsSim(walk, library), sim.PhysicsSim(walk, library)]
     assert reads == [str(walk.resolve())]
     assert sessions[0].controller is not sessions[1].controller  # each session keeps its own state
+
+
+def test_a_universal_tracker_offers_a_stitched_sequence_and_its_ghost_follows_it(tmp_path):
+    """``pdp-sandbox --checkpoint universal.pt --clip-file seq.npz``: the sequence is in the
+    clip picker of a checkpoint that tracks any reference (not of a phase-keyed specialist),
+    and the reference the character follows is the sequence's, frame by frame."""
+    from app.main import add_clip_files
+    from pdp.motion.clip import ClipError
+    from pdp.motion.io import save_npz
+    from pdp.motion.stitch import stitch
+
+    library = MotionLibrary.default()
+    seq = stitch(library, [("walk", 1.0), ("run", 1.0)], name="walk_run")
+    save_npz(seq, tmp_path / "walk_run.npz")
+    names = add_clip_files(library, [str(tmp_path / "walk_run.npz")])
+    assert names == ("walk_run",) and "walk_run" in library
+    with pytest.raises(ClipError, match="has a clip named 'walk_run' already"):
+        add_clip_files(library, [str(tmp_path / "walk_run.npz")])
+    (tmp_path / "bad.npz").write_bytes(b"not a clip")
+    with pytest.raises(ClipError, match="bad.npz"):
+        add_clip_files(MotionLibrary.default(), [str(tmp_path / "bad.npz")])
+    universal = PhysicsSim(ROOT / "checkpoints" / "wip" / "universal.pt", library, "walk_run", extra_clips=names)
+    assert universal.clips[-1] == "walk_run" and universal.clip == "walk_run"
+    specialist = PhysicsSim(ROOT / "checkpoints" / "experts" / "walk.pt", library, extra_clips=names)
+    assert specialist.clips == ["walk"]  # its observation holds the walk's phase: no other reference
+    want = seq.resample(30.0).qpos
+    for k in range(1, 40):
+        universal.step()
+        ghost = universal.pose().ref_qpos
+        np.testing.assert_allclose(ghost[7:], want[k, 7:], atol=1e-6)
+        np.testing.assert_allclose(ghost[:3], want[k, :3], atol=1e-6)
+    universal.close()
+    specialist.close()

@@ -28,6 +28,7 @@ class ExpertController:
         self.model, self.config = expert_from(ck, path)
         self.clips = list(self.config.clips)
         self.tracking = self.config.tracking
+        self.tracks_any = not self.tracking.phase  # the reference ahead alone: any clip (the universal tracker)
         self.action_scale = self.config.action_scale
 
     def reset(self, n: int = 1, seed: int = 0) -> None:

@@ -43,6 +43,7 @@ class PolicyController:
         self.predict_kwargs = predict_kwargs
         self.policy: SequencePolicy | None = None
         self.uses_prompt = self.task_name == "text"
+        self.tracks_any = self.task_name == "track"  # it observes the reference ahead, no clip phase
         self.prompt, self._encoder, self._embeddings = "", None, {}
         self.snap_prompts, self._caption_table = snap_prompts, None
         if self.uses_prompt:

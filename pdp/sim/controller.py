@@ -12,6 +12,9 @@ is set up:
     controller.clips        the references it tracks (its training clips)
     controller.tracking     the ``TrackingConfig`` to simulate it with
     controller.uses_prompt  whether it follows a text prompt (``set_prompt``) and no reference
+    controller.tracks_any   whether it observes only the reference ahead (no clip phase, no
+                            prompt), so any clip, stitched sequence or imported file is a
+                            reference it can be given
     controller.action_scale rad per unit of action noise (its experts' action unit)
 """
 
@@ -28,6 +31,7 @@ class Controller(Protocol):
     clips: list[str]
     tracking: TrackingConfig
     uses_prompt: bool
+    tracks_any: bool
     action_scale: float
 
     def reset(self, n: int = 1, seed: int = 0) -> None: ...
