@@ -48,24 +48,13 @@ def cmd_clips(args: argparse.Namespace) -> int:
 
 
 def cmd_import(args: argparse.Namespace) -> int:
-    from pdp.motion.bvh import import_bvh, write_bvh
-    from pdp.motion.io import load_any, save_npz
+    from pdp.motion.bvh import write_bvh
+    from pdp.motion.io import import_file, save_npz
     from pdp.motion.skeletons import read_joint_map
 
-    is_bvh = Path(args.file).suffix.lower() == ".bvh"
-    if (args.map or args.preview) and not is_bvh:
+    if (args.map or args.preview) and Path(args.file).suffix.lower() != ".bvh":
         raise ClipError(f"{args.file}: --map and --preview apply to .bvh files only")
-    try:
-        if is_bvh:
-            found = import_bvh(args.file, mapping=read_joint_map(args.map) if args.map else None)
-            clip, inferred = found.clip, found.describe()
-        else:
-            clip, inferred = load_any(args.file), None
-    except (ClipError, OSError):
-        raise
-    except Exception as e:  # noqa: BLE001 -- no file may end in a traceback: one line, and what to do
-        raise ClipError(f"{args.file}: cannot be imported ({type(e).__name__}: {e}); please report it with the "
-                        "file") from None
+    clip, inferred = import_file(args.file, mapping=read_joint_map(args.map) if args.map else None)
     if args.name:
         clip.name = args.name
     if args.fps:

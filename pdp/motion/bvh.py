@@ -273,9 +273,12 @@ def _canonical_frame(rest: np.ndarray, at: dict[str, int], eps: float, path: Pat
     k = int(np.argmax(np.abs(tall)))
     up = np.zeros(3)
     up[k] = np.sign(tall[k])  # files are authored along an axis: a leaning rest pose must not tilt the clip
-    left = rest[at["left_hip"]] - rest[at["right_hip"]]
-    left = left - up * (left @ up)
-    if np.linalg.norm(left) <= eps:
+    for a, b in (("left_hip", "right_hip"), ("left_knee", "right_knee"), ("left_ankle", "right_ankle")):
+        left = rest[at[a]] - rest[at[b]]  # hips at the pelvis (a zero-length link there): the legs below tell
+        left = left - up * (left @ up)
+        if np.linalg.norm(left) > eps:
+            break
+    else:
         raise ClipError(f"{path}: the left and right hips coincide across the up axis in the rest pose; cannot tell "
                         "the facing (check the map's hips)")
     left /= np.linalg.norm(left)

@@ -76,3 +76,24 @@ def load_any(path: str | Path, **kwargs) -> MotionClip:
     if suffix in (".txt", ".json"):
         return load_deepmimic(path, **kwargs)
     raise ClipError(f"{path}: unknown motion format {suffix!r}; use .bvh, .npz (ours or AMASS) or DeepMimic .txt")
+
+
+def import_file(path: str | Path, *, mapping: dict[str, str] | None = None) -> tuple[MotionClip, str | None]:
+    """A clip from any supported file (``load_any``; a BVH through ``pdp.motion.bvh.import_bvh``
+    with ``mapping``), and what the BVH importer inferred (its convention, axes and scale; None
+    for other files). Whatever the file holds, a failure is one ``ClipError`` naming it: no input
+    ends in a traceback (``pdp import``, the sandbox's uploads)."""
+    from pdp.motion.bvh import import_bvh
+
+    if mapping is not None and Path(path).suffix.lower() != ".bvh":
+        raise ClipError(f"{path}: a joint map applies to .bvh files only")
+    try:
+        if Path(path).suffix.lower() == ".bvh":
+            found = import_bvh(path, mapping=mapping)
+            return found.clip, found.describe()
+        return load_any(path), None
+    except (ClipError, OSError):
+        raise
+    except Exception as e:  # noqa: BLE001 -- one line, and what to do
+        raise ClipError(f"{path}: cannot be imported ({type(e).__name__}: {e}); please report it with the "
+                        "file") from None
