@@ -13,8 +13,11 @@ from pathlib import Path
 from typing import Annotated
 
 import uvicorn
-from fastapi import Body, FastAPI, Path as PathParam, Query, Response
+from fastapi import Body, FastAPI, Path as PathParam, Query, Request, Response
 from fastapi.responses import FileResponse, HTMLResponse
+from starlette.concurrency import run_in_threadpool
+
+from pdp.motion.clip import ClipError
 
 from app import commands as cmd
 from app import schemas as sc
@@ -22,6 +25,7 @@ from app.errors import ApiProblem, AsciiJSONResponse, install, responses
 from app.jobs import Job, submit_mp4
 from app.sessions import SessionError, SessionManager
 from app.store import RecordingError, UnknownRecording
+from app.uploads import FILENAME_PATTERN, MAX_UPLOAD_BYTES, import_upload
 
 WEB_DIR = Path(__file__).resolve().parents[1] / "web"
 STOP_TIMEOUT_S = 10.0  # how long a stop waits for the session thread to save the recording
@@ -30,6 +34,7 @@ SessionId = Annotated[str | None, Query(alias="session", pattern=sc.SESSION_ID_P
                                         description="session id (GET /api/sessions); optional with one session")]
 RecordingId = Annotated[str, PathParam(pattern=sc.RECORDING_ID_PATTERN, description="YYYYMMDD-HHMMSS-xxxx")]
 JobId = Annotated[str, PathParam(pattern=sc.JOB_ID_PATTERN)]
+UploadName = Annotated[str, Query(pattern=FILENAME_PATTERN, description="the file's name: NAME.bvh or NAME.npz")]
 
 
 def _checked(make, *args):
@@ -115,6 +120,35 @@ def create_api(manager: SessionManager, *, viewer_url: str) -> FastAPI:
         lib = manager.library
         return [{"name": n, "duration": lib.get(n).duration, "loop": lib.get(n).loop,
                  "captions": lib.captions(n)} for n in lib.names()]
+
+    @api.post("/api/clips", status_code=201, response_model=sc.ClipAdded, responses=responses(404, 409, 413, 422, 504),
+              openapi_extra={"requestBody": {"required": True, "description": "the file's bytes", "content": {
+                  "application/octet-stream": {"schema": {"type": "string", "format": "binary"}}}}})
+    async def add_clip(request: Request, filename: UploadName, session_id: SessionId = None) -> dict:
+        """Bring your own motion: a BVH or npz clip (``pdp import``, ``pdp stitch``) as the
+        request body; it is imported onto the character and the session switches to it (its
+        checkpoint must track any reference: the universal tracker, a tracking policy, or the
+        kinematic viewer). Only this session's picker holds it."""
+        s = session(session_id)
+        data = bytearray()
+        async for chunk in request.stream():
+            data += chunk
+            if len(data) > MAX_UPLOAD_BYTES:
+                raise ApiProblem(413, f"{filename}: larger than {MAX_UPLOAD_BYTES // 2**20} MiB; trim the clip")
+        try:
+            clip, inferred = await run_in_threadpool(import_upload, filename, bytes(data), set(s.library.names()))
+        except ClipError as e:
+            raise ApiProblem(422, str(e)) from None
+        reply: Future = Future()
+        s.commands.put(cmd.AddClip(clip, reply=reply))
+        try:
+            outcome = await run_in_threadpool(reply.result, STOP_TIMEOUT_S)
+        except FutureTimeout:
+            raise ApiProblem(504, f"session {s.id!r} did not take the clip within {STOP_TIMEOUT_S:g} s") from None
+        if isinstance(outcome, Exception):
+            raise ApiProblem(409, str(outcome))
+        return {"session": s.id, "clip": clip.name, "frames": clip.num_frames, "fps": clip.fps,
+                "duration_s": clip.duration, "inferred": inferred, "clips": outcome}
 
     @api.post("/api/push", response_model=sc.Queued, responses=with_body)
     def push(request: sc.PushRequest, session_id: SessionId = None) -> dict:

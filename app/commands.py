@@ -74,6 +74,22 @@ class ClearContacts:
     pass
 
 
+@dataclasses.dataclass(frozen=True)
+class Upload:
+    """A clip file's bytes from the panel's upload button: the session imports it (off the GUI
+    callback) and, as ``AddClip``, switches to it."""
+    filename: str
+    data: bytes = dataclasses.field(repr=False)
+
+
+@dataclasses.dataclass(frozen=True)
+class AddClip:
+    """An imported clip for this session's picker (``POST /api/clips``); the session switches to
+    it. ``reply`` gets the session's clips then, or the error that refused it."""
+    clip: object  # a pdp.motion.clip.MotionClip
+    reply: Future | None = dataclasses.field(default=None, compare=False, repr=False)
+
+
 def _finite(name: str, value: float) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise ValueError(f"{name} must be a finite number, got {value!r}")

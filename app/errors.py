@@ -25,6 +25,7 @@ DESCRIPTIONS = {
     400: "A body that is not JSON (in UTF-8)",
     404: "No such session, recording or job",
     409: "Not possible in the current state (kinematic viewer, several sessions, clip of another checkpoint)",
+    413: "An upload larger than the sandbox takes",
     422: "A value outside what the spec allows",
     500: "A recording file on disk that cannot be read (truncated or corrupt)",
     501: "Not available on this machine (MP4 rendering needs offscreen OpenGL)",

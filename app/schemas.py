@@ -71,11 +71,18 @@ def _names(values: list[str], fallback: type) -> type:
     return Literal[tuple(values)] if values else fallback  # type: ignore[return-value]
 
 
+CLIP_NAME_PATTERN = r"^[A-Za-z0-9_.:-]{1,100}$"
+
+
 def request_models(checkpoints: list[str], clips: list[str]) -> RequestModels:
-    clip = _names(clips, str)
+    """``clips`` (the library's at start-up) are documented; a session may hold more (its
+    uploads), so a clip is any name, and one the session's checkpoint does not offer is a 409."""
+    shown = ", ".join(clips[:20]) + (", ..." if len(clips) > 20 else "")
     reset = create_model("ResetRequest", __base__=Request,
-                         clip=(clip | None, Field(None, description="a library clip (GET /api/clips); "
-                                                                    "default: the current one")))
+                         clip=(str | None, Field(None, pattern=CLIP_NAME_PATTERN,
+                                                 description=f"a clip of the session (GET /api/state: clips; the "
+                                                             f"library: {shown}; or one uploaded with POST "
+                                                             "/api/clips); default: the current one")))
     about = "a loaded checkpoint (checkpoints in /api/health)"
     name = (_names(checkpoints, str), Field(description=about) if checkpoints else Field(max_length=200, description=about))
     checkpoint = create_model("CheckpointRequest", __base__=Request, name=name)
@@ -91,6 +98,16 @@ class Queued(BaseModel):
 
 class Created(BaseModel):
     session: str
+
+
+class ClipAdded(BaseModel):
+    session: str
+    clip: str = Field(description="its name in the session's clips (the file's stem, numbered if taken)")
+    frames: int
+    fps: float
+    duration_s: float
+    inferred: str | None = Field(description="what the BVH importer inferred: convention, axes, scale")
+    clips: list[str] = Field(description="the session's clips now; it switched to the new one")
 
 
 class Closed(BaseModel):

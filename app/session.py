@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from pdp.character import BODY_NAMES
+from pdp.motion.clip import ClipError
 from pdp.motion.library import MotionLibrary
 from pdp.motion.rotations import yaw
 
@@ -25,6 +26,7 @@ from app.loop import PacedPlayer
 from app.recorder import Recorder
 from app.sim import KinematicSim, PhysicsSim, push_force
 from app.store import RecordingStore
+from app.uploads import import_upload
 
 PROMPT_SETTLE_S = 0.4  # a prompt typed in the GUI applies once typing pauses this long
 
@@ -89,6 +91,8 @@ class Session(PacedPlayer):
         self.id, self.library, self.store, self.config = session_id, library, store, config
         self.checkpoints = dict(checkpoints)  # name -> path, in the order given
         self._sims: dict[str, object] = {}
+        self.uploads: tuple[str, ...] = ()  # clips this session's user brought (uploads)
+        self.upload_note = ""  # what the last upload did, for the panel
         self.sim = self._sim(next(iter(self.checkpoints), None), clip)
         self.period = self.sim.dt
         self.view = view
@@ -122,7 +126,7 @@ class Session(PacedPlayer):
             return KinematicSim(self.library, clip or "walk")
         if name not in self._sims:
             self._sims[name] = PhysicsSim(self.checkpoints[name], self.library, clip,
-                                          extra_clips=self.config.extra_clips)
+                                          extra_clips=self.config.extra_clips + self.uploads)
         sim = self._sims[name]
         sim.reset(clip if clip in sim.clips else None)
         return sim
@@ -194,6 +198,41 @@ class Session(PacedPlayer):
                 c.reply.set_result(saved)
         elif isinstance(c, cmd.ClearContacts):
             self.contacts.clear()
+        elif isinstance(c, cmd.Upload):
+            try:
+                clip, inferred = import_upload(c.filename, c.data, set(self.library.names()))
+                self.add_clip(clip)
+                self.upload_note = f"{c.filename}: tracking it as **{clip.name}**" + (f" ({inferred})" if inferred else "")
+            except (ClipError, ValueError) as e:
+                self.upload_note = f"Not added: {e}"
+        elif isinstance(c, cmd.AddClip):
+            try:
+                self.add_clip(c.clip)
+                outcome = list(self.sim.clips)
+            except ValueError as e:
+                outcome = e
+            if c.reply is not None and not c.reply.done():
+                c.reply.set_result(outcome)
+
+    def add_clip(self, clip) -> None:
+        """Put ``clip`` in this session's picker (its own copy of the library: other sessions do
+        not see it) and switch to it. ValueError when the checkpoint follows only its own clips."""
+        if not self.sim.tracks_any:
+            raise ValueError(f"{self.checkpoint} follows only its own clips ({', '.join(self.sim.clips)}); switch "
+                             "to a checkpoint that tracks any reference (the universal tracker, a tracking policy) "
+                             "or start pdp-sandbox --kinematic to play the clip")
+        self.library = self.library.copy()
+        self.library.add(clip)
+        self.uploads += (clip.name,)
+        name = self.checkpoint if self.sim.physics else None
+        for sim in self._sims.values():
+            sim.close()
+        self._sims.clear()
+        self.sim = self._sim(name, clip.name)
+        self.period = self.sim.dt / self.speed
+        if self.sim.uses_prompt and self.prompt:
+            self.sim.set_prompt(self.prompt)
+        self._after_reset()
 
     def _reset(self, clip: str | None = None) -> None:
         self.sim.reset(clip if clip in self.sim.clips else None)

@@ -77,6 +77,7 @@ class KinematicSim:
     physics = False
     uses_prompt = False
     has_reference = True
+    tracks_any = True  # it plays any clip of its library
     prompt_taken_as = ""
 
     def __init__(self, library: MotionLibrary, clip: str = "walk") -> None:
@@ -142,6 +143,7 @@ class PhysicsSim:
         # The landings after pushes it learnt from, if it carries them.
         self.training_contacts = carried_contacts(checkpoint_contents(checkpoint))
         self.uses_prompt = self.controller.uses_prompt
+        self.tracks_any = self.controller.tracks_any
         self.clips = list(self.controller.clips)
         if self.controller.tracks_any:
             self.clips += [c for c in extra_clips if c not in self.clips]

@@ -112,12 +112,16 @@ class SessionView:
             w["speed"] = gui.add_slider("Speed", min=0.1, max=2.0, step=0.1, initial_value=1.0)
             w["follow"] = gui.add_checkbox("Follow the character", initial_value=True)
             w["reset"] = gui.add_button("Reset")
+            w["upload"] = gui.add_upload_button("Upload a clip (.bvh, .npz)", hint="bring your own motion: the "
+                                                "character tracks it (a checkpoint that tracks any reference)")
+            w["upload_info"] = gui.add_markdown("")
         w["clip"].on_update(user(lambda v: q.put(cmd.Reset(v))))
         w["timeline"].on_update(user(lambda v: q.put(cmd.Seek(float(v)))))
         w["paused"].on_update(user(lambda v: q.put(cmd.Pause(bool(v)))))
         w["step"].on_click(lambda _: q.put(cmd.Step()))
         w["speed"].on_update(user(lambda v: q.put(cmd.Speed(float(v)))))
         w["reset"].on_click(lambda _: q.put(cmd.Reset()))
+        w["upload"].on_upload(lambda e: q.put(cmd.Upload(e.target.value.name, e.target.value.content)))
 
         with gui.add_folder("Push"):
             gui.add_markdown("Click the character to push its pelvis along your view; "
@@ -212,6 +216,8 @@ class SessionView:
             f"**{s.checkpoint}** · session `{s.id}`  \n"
             f"real-time factor {s.rtf:.2f} · policy {ms.get('policy', 0):.1f} ms · "
             f"{1 / s.sim.dt:.0f} Hz control{' · **fallen**' if s.pose.fallen else ''}{behind}")
+        if w["upload_info"].content != s.upload_note:
+            w["upload_info"].content = s.upload_note
         if tuple(w["clip"].options) != tuple(s.sim.clips):
             w["clip"].options = tuple(s.sim.clips)
         if w["clip"].value != s.sim.clip:

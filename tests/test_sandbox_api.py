@@ -114,7 +114,8 @@ def test_bad_inputs_get_a_clear_4xx_and_the_simulation_keeps_stepping(sandbox, s
         ("/api/prompt", {"text": "line\nbreak"}, 422, "text"),
         ("/api/push", {"direction_deg": 0, "fraction": "0.1", "duration": 0.3}, 422, "fraction"),  # a string
         ("/api/push", {"fractoin": 0.3}, 422, "fractoin"),  # a typo is an error, not the default push
-        ("/api/reset", {"clip": "moonwalk"}, 422, "moonwalk"),
+        ("/api/reset", {"clip": "moonwalk"}, 409, "moonwalk"),  # any name: a session may hold uploads
+        ("/api/reset", {"clip": "walk; rm -rf"}, 422, "clip"),
         ("/api/seek", {"time": -1}, 422, "time"),
         ("/api/speed", {"factor": 100}, 422, "factor"),
         ("/api/checkpoint", {"name": "nope"}, 422, "nope"),
@@ -128,6 +129,14 @@ def test_bad_inputs_get_a_clear_4xx_and_the_simulation_keeps_stepping(sandbox, s
     assert "JSON" in _error(r, 400)
     # A library clip that the walk expert does not track: the request is valid, the state forbids it.
     assert "switch the checkpoint" in _error(_post(sandbox, "/api/reset", session, {"clip": "cartwheel"}), 409)
+    # A clip of one's own for a checkpoint that follows only its own clips: valid, and refused by the state.
+    from pdp.motion.bvh import write_bvh
+    from pdp.motion.library import MotionLibrary
+
+    write_bvh(MotionLibrary.default().get("kick"), sandbox.recordings / "k.bvh")
+    up = sandbox.api.post("/api/clips", params={"session": session, "filename": "k.bvh"},
+                          content=(sandbox.recordings / "k.bvh").read_bytes())
+    assert "follows only its own clips" in _error(up, 409)
     # Raw NaN in the JSON body, as json.dumps writes it.
     r = sandbox.api.post("/api/push", params={"session": session}, headers={"content-type": "application/json"},
                          content=json.dumps({"direction_deg": float("nan"), "fraction": 0.1, "duration": 0.3}))
@@ -288,6 +297,19 @@ def test_the_kinematic_viewer_has_no_physics_to_push(tmp_path):
         box.api.post("/api/reset", params={"session": sid}, json={"clip": "seq"})
         assert box.wait_for(lambda: box.api.get("/api/state", params={"session": sid}).json()["clip"] == "seq",
                             what="the stitched sequence")
+        # Bring your own motion: a BVH as the body of POST /api/clips; the session switches to it.
+        assert main(["export", "kick", "--out", str(tmp_path / "kick.bvh")]) == 0
+        up = box.api.post("/api/clips", params={"session": sid, "filename": "my-kick.bvh"},
+                          content=(tmp_path / "kick.bvh").read_bytes(),
+                          headers={"content-type": "application/octet-stream"})
+        assert up.status_code == 201, up.text
+        added = up.json()
+        assert added["clip"] == "my-kick" and "my-kick" in added["clips"] and added["frames"] > 40
+        assert box.api.get("/api/state", params={"session": sid}).json()["clip"] == "my-kick"
+        assert "junk.bvh" in _error(box.api.post("/api/clips", params={"session": sid, "filename": "junk.bvh"},
+                                                 content=b"\xff" * 1000), 422)
+        assert "filename" in _error(box.api.post("/api/clips", params={"session": sid, "filename": "x.exe"},
+                                                 content=b"MZ"), 422)
     finally:
         box.close()
 

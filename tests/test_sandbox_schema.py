@@ -24,11 +24,17 @@ CI = os.environ.get("CI") == "true"
 CI_MIN_CASES = 1000
 EXAMPLES_PER_OPERATION = 60 if CI else 15  # 60 gives ~1,700 cases over the 20 operations
 SEED = 26
-# "The sandbox is full" is a 503 by design (--max-sessions); every other 5xx is a failure.
+# "The sandbox is full" is a 503 by design (--max-sessions); every other 5xx is a failure. An
+# upload's body is any bytes to the spec, and whether they hold a motion no schema can say:
+# bytes that are not a clip are a 422 (the importer's one line), which is no failure there.
 CONFIG = """
 [[operations]]
 include-name = "POST /api/sessions"
 checks.not_a_server_error.expected-statuses = ["2xx", "4xx", "503"]
+
+[[operations]]
+include-name = "POST /api/clips"
+checks.positive_data_acceptance.expected-statuses = ["2xx", "404", "409", "413", "422"]
 """
 
 

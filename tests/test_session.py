@@ -319,3 +319,45 @@ def test_a_universal_tracker_offers_a_stitched_sequence_and_its_ghost_follows_it
         np.testing.assert_allclose(ghost[:3], want[k, :3], atol=1e-6)
     universal.close()
     specialist.close()
+
+
+def test_a_clip_brought_by_the_user_is_tracked_in_its_session_only(tmp_path):
+    """The panel's upload button and POST /api/clips: the file's clip joins this session's
+    picker and the character follows it; another session's library does not change; a
+    checkpoint that follows only its own clips refuses it, and a bad file says which."""
+    from concurrent.futures import Future
+
+    from pdp.motion.bvh import write_bvh
+
+    write_bvh(MotionLibrary.default().get("kick"), tmp_path / "my kick.bvh")
+    data = (tmp_path / "my kick.bvh").read_bytes()
+    library = MotionLibrary.default()
+    universal = {"universal": str(ROOT / "checkpoints" / "wip" / "universal.pt")}
+    mine = Session("a", library, universal, RecordingStore(tmp_path / "a"))
+    other = Session("b", library, universal, RecordingStore(tmp_path / "b"))
+    try:
+        mine.apply(cmd.Upload("my kick.bvh", data))
+        assert mine.sim.clip == "my_kick" and "my_kick" in mine.sim.clips and mine.sim.physics
+        assert "tracking it as **my_kick**" in mine.upload_note and "ours" in mine.upload_note  # what it inferred
+        assert "my_kick" not in other.sim.clips and "my_kick" not in library
+        _run(mine, 20)
+        ref = MotionLibrary.default().get("kick").resample(30.0).qpos
+        np.testing.assert_allclose(mine.pose.ref_qpos[7:], ref[20, 7:], atol=1e-3)  # the ghost plays the upload
+        mine.apply(cmd.Upload("my kick.bvh", data))  # the same file again: numbered
+        assert mine.sim.clip == "my_kick_2"
+        mine.apply(cmd.Upload("junk.bvh", b"HIERARCHY\nnonsense"))
+        assert mine.upload_note.startswith("Not added: junk.bvh") and mine.sim.clip == "my_kick_2"
+    finally:
+        mine.stop()
+        other.stop()
+    walk = Session("c", MotionLibrary.default(), checkpoint_names([str(EXPERT)]), RecordingStore(tmp_path / "c"))
+    try:
+        from app.uploads import import_upload
+
+        clip, _ = import_upload("k.bvh", data, set())
+        reply: Future = Future()
+        walk.apply(cmd.AddClip(clip, reply=reply))
+        assert isinstance(reply.result(0), ValueError) and "follows only its own clips" in str(reply.result(0))
+        assert walk.sim.clips == ["walk"]
+    finally:
+        walk.stop()

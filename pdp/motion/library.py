@@ -108,6 +108,10 @@ class MotionLibrary:
         self.get(name)  # one clear error for an unknown clip or variant
         return list(self._captions[name if name in self._captions else name.split(":")[0]])
 
+    def copy(self) -> MotionLibrary:
+        """A library of the same clips that ``add`` can extend without changing this one."""
+        return MotionLibrary(self._clips, self._captions)
+
     def add(self, clip: MotionClip, captions: list[str] | None = None) -> None:
         self._clips[clip.name] = clip
         self._captions[clip.name] = list(captions or [])
