@@ -275,7 +275,7 @@ def test_collection_along_stitched_sequences_labels_each_row_with_the_clip_its_r
     tables = [ReferenceTable.build(q, 1.0 / 30.0, horizon_s=3.0) for q in seqs]
     assert np.all(ds.episode_ends - ds.episode_starts <= 90)  # episodes of 3 s along 8 s sequences
     checked, bridged = 0, 0
-    for row in range(0, ds.num_steps, 7):
+    for row in range(ds.num_steps):
         # Find the row's reference frame: ref_qpos[0] is the frame one step ahead of the row's.
         for q, t in zip(seqs, tables):
             hit = np.flatnonzero(np.abs(t.qpos - d["ref_qpos"][row, 0]).max(axis=1) < 1e-5)

@@ -8,11 +8,11 @@ frame at the pelvis), so where and which way the clips face does not count. A **
 plays a clip, leaves it at a cheap frame near the planned time, bridges to the next clip's entry
 frame, and plays that:
 
-- in a bridge the joints go linearly from the exit pose to the entry pose over 0.3-1.0 s
-  (longer for costlier pairs), the pelvis height and tilt likewise; the pelvis moves on with a
-  velocity blended from the exit's to the entry's (a cubic Hermite curve in x, y, and the yaw
-  with a blended turn rate), and the next clip is turned and moved to start where the bridge
-  ends;
+- a bridge cross-fades the two clips over 0.3-1.0 s (longer for costlier pairs, and for a change
+  of speed or turn rate that a person makes no faster): the first clip plays on past its exit,
+  the next one plays the bridge's length up to its entry, turned and moved so that the two
+  pelves meet halfway, and the pose goes from one to the other with a smoothstep weight
+  (``crossfade``); the next clip then starts where the bridge ends;
 - one-shot clips (kick, punch) are entered near their start and left near their end, into and
   from the cyclic standing motions (walk, run, dances, ...); a getup only starts a sequence;
   crawl only stitches with itself.
@@ -24,14 +24,18 @@ a bridge, and whose captions it carries (a bridge those of the clip it leads int
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 
+from pdp.character import BODY_NAMES
 from pdp.motion.clip import ClipError, MotionClip, Segment
+from pdp.motion.kinematics import ForwardKinematics
 from pdp.motion.library import MotionLibrary
 from pdp.motion.rotations import quat_slerp, quat_to_mat, rot_from_wxyz, wxyz, yaw, yaw_rotation
 
 FPS = 30.0
+FEET = [BODY_NAMES.index("left_ankle"), BODY_NAMES.index("right_ankle")]
 """Frames per second of a stitched sequence (the control rate)."""
 BRIDGE_S = (0.3, 1.0)
 """Shortest and longest bridge (s)."""
@@ -187,6 +191,71 @@ def bridge(exit_q: np.ndarray, exit_v: np.ndarray, entry_q: np.ndarray, entry_v:
     return np.concatenate([xy, z[:, None], quat, joints], axis=1), (float(y1), p1)
 
 
+def crossfade(a: MotionClip, t_a: float, placement_a: tuple | None, b: MotionClip, t_b: float,
+              seconds: float) -> tuple[np.ndarray, tuple[float, np.ndarray], float]:
+    """The bridge frames (K, 35) from leaving ``a`` at ``t_a`` to entering ``b`` at ``t_b``, its last
+    frame ``b``'s entry pose; where that entry pose goes (yaw, pelvis x, y); and ``b``'s entry
+    time (a cyclic clip entered within the bridge's length of its start is entered a cycle on).
+
+    Both clips play through the bridge, as a motion graph's transitions do: ``a`` on past its
+    exit (placed as its frames were, ``placement_a``; a one-shot clip holds its last pose), ``b``
+    over the ``seconds`` before its entry (a one-shot clip holds its first pose), turned and
+    moved so that the two pelves meet halfway; the pose goes from ``a``'s to ``b``'s with a
+    smoothstep weight (joints and pelvis linearly, the pelvis orientation by slerp). Each clip's
+    feet step as they do in its own motion, so the bridge walks where a blend of two frozen poses
+    would slide its feet over the floor, which no tracker can follow."""
+    k = max(2, int(round(seconds * FPS)))
+    T = k / FPS
+    s = np.arange(1, k + 1) / k
+    if b.loop and t_b < T:
+        t_b += b.duration  # the same pose a cycle on: the seconds before it are the clip's own
+
+    def clamp(clip: MotionClip, t: np.ndarray) -> np.ndarray:
+        return t if clip.loop else np.clip(t, 0.0, clip.duration)
+
+    qa = a.sample_qpos(clamp(a, t_a + s * T))
+    a_mid = a.sample_qpos(clamp(a, np.array([t_a + 0.5 * T])))
+    if placement_a is not None:
+        qa, a_mid = _moved(qa, *placement_a), _moved(a_mid, *placement_a)
+    b_mid = b.sample_qpos(clamp(b, np.array([t_b - 0.5 * T])))
+    placement_b = (float(yaw(b_mid[0, 3:7])), b_mid[0, :2].copy(), float(yaw(a_mid[0, 3:7])), a_mid[0, :2].copy())
+    qb = _moved(b.sample_qpos(clamp(b, t_b - (1.0 - s) * T)), *placement_b)
+    w = (3.0 * s**2 - 2.0 * s**3)[:, None]
+    quat = quat_slerp(qa[:, 3:7], qb[:, 3:7], w[:, 0])
+    out = np.concatenate([(1 - w) * qa[:, :3] + w * qb[:, :3], quat, (1 - w) * qa[:, 7:] + w * qb[:, 7:]], axis=1)
+    exit_pose = a.sample_qpos(clamp(a, np.array([t_a])))
+    if placement_a is not None:
+        exit_pose = _moved(exit_pose, *placement_a)
+    out = plant_feet(np.concatenate([exit_pose, out]))[1:]
+    return out, (float(yaw(out[-1, 3:7])), out[-1, :2].copy()), float(t_b)
+
+
+FOOT_CONTACT_M = 0.05
+"""A foot whose sole's lowest corner is this close to the floor bears weight."""
+
+
+def plant_feet(q: np.ndarray) -> np.ndarray:
+    """The frames (K, 35) moved in x, y so that the lower foot, while it and the frame before it
+    are on the floor (``FOOT_CONTACT_M``), stays where it is: a blend of two clips whose feet are
+    at different points of their steps slides the standing foot over the floor (0.9 m/s in the
+    median bridge against 0.3 m/s inside clips), which no character can follow."""
+    fk = _fk()
+    heights = fk.foot_heights(q)
+    feet = fk.body_pos(q)[:, FEET, :2]
+    out, shift = q.copy(), np.zeros(2)
+    for i in range(1, len(q)):
+        f = int(np.argmin(heights[i]))
+        if heights[i, f] < FOOT_CONTACT_M and heights[i - 1, f] < FOOT_CONTACT_M:
+            shift -= feet[i, f] - feet[i - 1, f]
+        out[i, :2] += shift
+    return out
+
+
+@functools.lru_cache(maxsize=1)
+def _fk() -> ForwardKinematics:
+    return ForwardKinematics()
+
+
 def _moved(q: np.ndarray, yaw_from: float, xy_from: np.ndarray, yaw_to: float, xy_to: np.ndarray) -> np.ndarray:
     """Frames ``q`` (N, 35) turned about z and moved so that (``xy_from``, ``yaw_from``) lands on
     (``xy_to``, ``yaw_to``)."""
@@ -235,6 +304,7 @@ def stitch(library: MotionLibrary, plan: list[tuple[str, float]], *, name: str =
     segments: list[Segment] = []
     length = 0
     t_in, place = 0.0, None  # the current clip's entry time (its own) and where its entry pose goes
+    placement = None  # how the current clip's frames were turned and moved (``_moved``'s last four arguments)
     for k, (c, seconds) in enumerate(plan):
         clip = library.get(c)
         nxt = plan[k + 1][0] if k + 1 < len(plan) else None
@@ -249,8 +319,9 @@ def stitch(library: MotionLibrary, plan: list[tuple[str, float]], *, name: str =
             tr = graph.best(c, nxt, exits)  # features are heading-invariant: a loop's later cycles alike
         t_end = tr.t_a if tr is not None else planned
         q = clip.sample_qpos(np.arange(t_in, t_end + 1e-9, 1.0 / FPS))
-        if place is not None:
-            q = _moved(q, float(yaw(q[0, 3:7])), q[0, :2].copy(), place[0], place[1])
+        placement = None if place is None else (float(yaw(q[0, 3:7])), q[0, :2].copy(), place[0], place[1])
+        if placement is not None:
+            q = _moved(q, *placement)
         segments.append(Segment(clip=c, start=length, end=length + len(q), bridge=False, captions=base_name(c)))
         frames.append(q)
         length += len(q)
@@ -260,13 +331,13 @@ def stitch(library: MotionLibrary, plan: list[tuple[str, float]], *, name: str =
         exit_v, entry_q, entry_v = _placed_qvel(clip, t_end, q[-1]), nxt_clip.sample_qpos(tr.t_b), nxt_clip.sample_qvel(tr.t_b)
         seconds = bridge_seconds(tr.cost, np.linalg.norm(entry_v[:2]) - np.linalg.norm(exit_v[:2]),
                                  _turn_rate(entry_q[3:7], entry_v[3:6]) - _turn_rate(q[-1][3:7], exit_v[3:6]))
-        b, place = bridge(q[-1], exit_v, entry_q, entry_v, seconds)
+        b, place, t_b = crossfade(clip, t_end, placement, nxt_clip, tr.t_b, seconds)
         # The bridge's last frame is the next clip's entry pose, which the next clip's frames begin with.
         segments.append(Segment(clip=f"{c}->{nxt}", start=length, end=length + len(b) - 1, bridge=True,
                                 captions=base_name(nxt)))
         frames.append(b[:-1])
         length += len(b) - 1
-        t_in = tr.t_b
+        t_in = t_b
     q = np.concatenate(frames)
     return MotionClip(name=name, fps=FPS, root_pos=q[:, :3], root_quat=q[:, 3:7], joints=q[:, 7:], loop=False,
                       source="stitched: " + " -> ".join(clips), segments=tuple(segments))
