@@ -33,7 +33,7 @@ def _server():
     return viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
 
 
-def _session(server, checkpoint: str | None, name: str, store):
+def _session(server, checkpoint: str | None, name: str, store, predictors=None):
     from pdp.motion.library import MotionLibrary
 
     from app.session import Session, SessionConfig, checkpoint_names
@@ -41,7 +41,7 @@ def _session(server, checkpoint: str | None, name: str, store):
 
     view = SessionView(server.scene, prefix=f"/{name}", atomic=server.atomic)
     return Session(name, MotionLibrary.default(), checkpoint_names([checkpoint] if checkpoint else []), store,
-                   config=SessionConfig(fall_reset_s=0.5), view=view)
+                   config=SessionConfig(fall_reset_s=0.5), view=view, predictors=predictors)
 
 
 def prompt_response(checkpoint: str, prompt: str, *, before_s: float = 2.0, after_s: float = 3.0,
@@ -87,18 +87,24 @@ def prompt_response(checkpoint: str, prompt: str, *, before_s: float = 2.0, afte
 
 
 def bench_sandbox(checkpoint: str | None, *, seconds: float = 10.0, sessions: int = 0,
-                  load_seconds: float = 60.0, prompts: list[str] | None = None) -> dict:
+                  load_seconds: float = 60.0, prompts: list[str] | None = None, batched: bool = True) -> dict:
+    """One session unpaced (its stages' milliseconds), then ``sessions`` paced ones for
+    ``load_seconds`` (each one's real-time factor); ``batched``: their policy calls share one
+    forward pass per tick, as in the server (``app.inference``)."""
     import torch
 
+    from app.inference import Predictors
+    from app.sim import checkpoint_contents
     from app.store import RecordingStore
 
     torch.set_num_threads(1)
+    predictors = Predictors(checkpoint_contents) if batched else None
     server = _server()
     store = RecordingStore(Path(tempfile.mkdtemp(prefix="pdp-bench-")))
     out: dict = {"checkpoint": checkpoint, "machine": f"{platform.machine()}, {os.cpu_count()} cores",
-                 "load_before": os.getloadavg()[0]}
+                 "load_before": os.getloadavg()[0], "batched": batched}
     try:
-        s = _session(server, checkpoint, "bench", store)
+        s = _session(server, checkpoint, "bench", store, predictors)
         for _ in range(30):  # warm up
             s.tick()
         totals = dict.fromkeys(STAGES, 0.0)
@@ -113,7 +119,7 @@ def bench_sandbox(checkpoint: str | None, *, seconds: float = 10.0, sessions: in
         out["single"] = {"ticks": ticks, "wall_s": wall, "real_time_factor": ticks * s.sim.dt / wall,
                          "ms_per_tick": 1e3 * wall / ticks, "stage_ms": {k: v / ticks for k, v in totals.items()}}
         if sessions:
-            group = [_session(server, checkpoint, f"load{i}", store) for i in range(sessions)]
+            group = [_session(server, checkpoint, f"load{i}", store, predictors) for i in range(sessions)]
             first = [g.steps for g in group]
             start = time.perf_counter()
             for g in group:
@@ -124,17 +130,21 @@ def bench_sandbox(checkpoint: str | None, *, seconds: float = 10.0, sessions: in
             for g in group:
                 g.stop()
             out["load"] = {"sessions": sessions, "seconds": wall, "real_time_factor": rtf,
-                           "min_real_time_factor": float(np.min(rtf)), "load_during": os.getloadavg()[0]}
+                           "min_real_time_factor": float(np.min(rtf)), "load_during": os.getloadavg()[0],
+                           "batches": predictors.stats() if predictors is not None else None}
         if prompts:
             out["prompts"] = [prompt_response(checkpoint, p) for p in prompts]
     finally:
         server.stop()
+        if predictors is not None:
+            predictors.close()
     return out
 
 
 def format_table(r: dict) -> str:
     single = r["single"]
-    lines = [f"checkpoint {r['checkpoint'] or '(kinematic viewer)'} · {r['machine']} · load {r['load_before']:.2f}",
+    lines = [f"checkpoint {r['checkpoint'] or '(kinematic viewer)'} · {r['machine']} · load {r['load_before']:.2f} · "
+             f"{'batched' if r.get('batched') else 'per-session'} inference",
              "", "| one session, unpaced, 1 core | value |", "|---|---|",
              f"| real-time factor | {single['real_time_factor']:.2f} |",
              f"| ms per control step (all stages) | {single['ms_per_tick']:.2f} |"]
@@ -144,6 +154,8 @@ def format_table(r: dict) -> str:
         lines += ["", f"| {load['sessions']} paced sessions for {load['seconds']:.0f} s | real-time factor |", "|---|---|"]
         lines += [f"| session {i} | {v:.3f} |" for i, v in enumerate(load["real_time_factor"])]
         lines += [f"| load average during | {load['load_during']:.2f} |"]
+        for name, b in (load.get("batches") or {}).items():
+            lines += [f"| {name}: sessions per forward pass | {b['rows_per_batch']:.2f} |"]
     if "prompts" in r:
         lines += ["", "| prompt change (from the default, 2 s in) | poses part after (s) | embedding (ms) | "
                       "gap after 3 s (m) |", "|---|---|---|---|"]

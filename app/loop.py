@@ -3,11 +3,21 @@ pacing without a backlog, a stoppable thread and a thread-safe snapshot for the 
 
 from __future__ import annotations
 
+import math
 import queue
 import threading
 import time
 
 from pdp.character import CONTROL_DT
+
+CLOCK_EPOCH = time.perf_counter()
+"""Every player ticks on multiples of its period from this one instant, so the sessions of a
+server tick together and their policy calls meet in one batch (``app.inference``)."""
+
+
+def next_boundary(now: float, period: float) -> float:
+    """The first tick of the shared clock at or after ``now``."""
+    return CLOCK_EPOCH + math.ceil((now - CLOCK_EPOCH) / period) * period
 
 
 class PacedPlayer:
@@ -49,7 +59,8 @@ class PacedPlayer:
 
     # ----------------------------------------------------------------------------- loop
     def _run(self) -> None:
-        next_tick = time.perf_counter()
+        next_tick = next_boundary(time.perf_counter(), self.period)
+        self._stop.wait(max(0.0, next_tick - time.perf_counter()))
         while not self._stop.is_set():
             while True:
                 try:
@@ -59,6 +70,7 @@ class PacedPlayer:
             self.tick()
             next_tick += self.period
             delay = next_tick - time.perf_counter()
-            if delay < -self.period:  # too slow for real time: carry on, no backlog
-                next_tick = time.perf_counter()
+            if delay < -self.period:  # too slow for real time: carry on from the clock's next tick, no backlog
+                next_tick = next_boundary(time.perf_counter(), self.period)
+                delay = next_tick - time.perf_counter()
             self._stop.wait(max(0.0, delay))

@@ -32,6 +32,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="add a clip file to the clip picker (repeatable): a stitched sequence from `pdp stitch`, "
                         "an imported .npz, a .bvh; a checkpoint that tracks any reference (the universal tracker, "
                         "a tracking policy) follows it, and the kinematic viewer plays it")
+    p.add_argument("--unbatched", action="store_true",
+                   help="each session runs its policy's forward passes itself, instead of one batch per control "
+                        "tick for every session of a checkpoint (to compare)")
     p.add_argument("--kinematic", action="store_true", help="the kinematic viewer: library clips, no physics")
     p.add_argument("--max-sessions", type=int, default=4, help="characters simulated at once: one per browser tab")
     p.add_argument("--session-idle", type=float, default=120.0,
@@ -105,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     api_url = f"http://{args.host}:{api_port}"
     manager = SessionManager(library, checkpoints, store, max_sessions=args.max_sessions, clip=args.clip,
                              config=SessionConfig(fall_reset_s=args.fall_reset, extra_clips=extra), api_url=api_url,
-                             session_idle=args.session_idle)
+                             session_idle=args.session_idle, batched=not args.unbatched)
     manager.attach(server)
     api = ApiServer(create_api(manager, viewer_url=viewer_url), args.host, api_port)
     api.start()

@@ -86,11 +86,15 @@ class Session(PacedPlayer):
     """A character driven by one of the loaded checkpoints (or the kinematic viewer)."""
 
     def __init__(self, session_id: str, library: MotionLibrary, checkpoints: dict[str, str], store: RecordingStore,
-                 *, clip: str | None = None, config: SessionConfig = SessionConfig(), view=None) -> None:
+                 *, clip: str | None = None, config: SessionConfig = SessionConfig(), view=None,
+                 predictors=None) -> None:
+        """``predictors``: the server's shared policy batches (``app.inference.Predictors``);
+        without them each session runs its policy's forward passes itself."""
         super().__init__(f"session-{session_id}")
         self.id, self.library, self.store, self.config = session_id, library, store, config
         self.checkpoints = dict(checkpoints)  # name -> path, in the order given
         self._sims: dict[str, object] = {}
+        self.predictors = predictors
         self.uploads: tuple[str, ...] = ()  # clips this session's user brought (uploads)
         self.upload_note = ""  # what the last upload did, for the panel
         self.sim = self._sim(next(iter(self.checkpoints), None), clip)
@@ -125,8 +129,9 @@ class Session(PacedPlayer):
         if name is None:
             return KinematicSim(self.library, clip or "walk")
         if name not in self._sims:
-            self._sims[name] = PhysicsSim(self.checkpoints[name], self.library, clip,
-                                          extra_clips=self.config.extra_clips + self.uploads)
+            path = self.checkpoints[name]
+            self._sims[name] = PhysicsSim(path, self.library, clip, extra_clips=self.config.extra_clips + self.uploads,
+                                          predictor=self.predictors.predictor(path) if self.predictors else None)
         sim = self._sims[name]
         sim.reset(clip if clip in sim.clips else None)
         return sim

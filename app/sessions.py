@@ -22,7 +22,9 @@ import viser
 from pdp.motion.library import MotionLibrary
 
 from app.jobs import JobRunner
+from app.inference import Predictors
 from app.session import Session, SessionConfig
+from app.sim import checkpoint_contents
 from app.store import RecordingStore
 from app.view import SessionView
 
@@ -41,7 +43,9 @@ class SessionError(Exception):
 class SessionManager:
     def __init__(self, library: MotionLibrary, checkpoints: dict[str, str], store: RecordingStore, *,
                  max_sessions: int = 4, clip: str | None = None, config: SessionConfig = SessionConfig(),
-                 api_url: str = "", session_idle: float = DEFAULT_SESSION_IDLE_S) -> None:
+                 api_url: str = "", session_idle: float = DEFAULT_SESSION_IDLE_S, batched: bool = True) -> None:
+        """``batched``: the sessions of a policy checkpoint share one forward pass per control
+        tick (``app.inference``); off, each runs its own."""
         if not (session_idle > 0 and math.isfinite(session_idle)):
             raise ValueError(f"--session-idle must be a positive number of seconds, got {session_idle!r}")
         self.library, self.checkpoints, self.store = library, checkpoints, store
@@ -54,6 +58,7 @@ class SessionManager:
         self._endings: OrderedDict[str, str] = OrderedDict()
         self.refused = self.expired = 0
         self.jobs = JobRunner()
+        self.predictors = Predictors(checkpoint_contents) if batched else None
         self._closing = threading.Event()
         self._reaper = threading.Thread(target=self._expire_idle, name="session-reaper", daemon=True)
         self._reaper.start()
@@ -74,6 +79,7 @@ class SessionManager:
             self.sessions[session_id] = None  # reserve the slot while the session builds
         try:
             session = Session(session_id, self.library, self.checkpoints, self.store, clip=self.clip,
+                              predictors=self.predictors,
                               config=self.config, view=view)
         except BaseException:
             with self._lock:
@@ -162,7 +168,8 @@ class SessionManager:
                 "sessions": len(sessions), "max_sessions": self.max_sessions,
                 "behind_real_time": [s["session"] for s in sessions if s["behind_real_time"]],
                 "real_time_factors": {s["session"]: s["real_time_factor"] for s in sessions},
-                "session_idle_s": self.session_idle, "expired": self.expired, "refused": self.refused}
+                "session_idle_s": self.session_idle, "expired": self.expired, "refused": self.refused,
+                "batched_inference": self.predictors.stats() if self.predictors is not None else None}
 
     def close(self, session_id: str, reason: str = "closed") -> bool:
         """End a session (its recording in progress is saved first) and free its slot."""
@@ -184,3 +191,5 @@ class SessionManager:
         for sid in list(self.sessions):
             self.close(sid, reason="the server stopped")
         self.jobs.close()
+        if self.predictors is not None:
+            self.predictors.close()

@@ -58,10 +58,11 @@ def _read_once(path: str, stamp: tuple[int, int] | None) -> dict:
     return read_checkpoint(path)
 
 
-def load_controller(path: str | Path):
+def load_controller(path: str | Path, predictor=None):
     """The controller of an expert file or a policy checkpoint, with a fast sampler for policies
-    (DDIM in 3 steps)."""
-    controller = controller_of(path, contents=checkpoint_contents(path), steps=3, sampler="ddim")
+    (DDIM in 3 steps); ``predictor``: who denoises a policy's actions (``app.inference``: the
+    server's batch of every session's calls; default the session's own model)."""
+    controller = controller_of(path, contents=checkpoint_contents(path), steps=3, sampler="ddim", predictor=predictor)
     controller.reset(1, 0)
     return controller
 
@@ -134,12 +135,13 @@ class PhysicsSim:
     physics = True
 
     def __init__(self, checkpoint: str | Path, library: MotionLibrary, clip: str | None = None, *,
-                 extra_clips: tuple[str, ...] = ()) -> None:
+                 extra_clips: tuple[str, ...] = (), predictor=None) -> None:
         """``extra_clips``: library clips beyond the checkpoint's own (stitched sequences, imported
-        files) that a controller tracking any reference (``tracks_any``) offers too."""
+        files) that a controller tracking any reference (``tracks_any``) offers too;
+        ``predictor``: a shared batch of policy predictions (``load_controller``)."""
         self.checkpoint = str(checkpoint)
         self.name = Path(checkpoint).stem
-        self.controller = load_controller(checkpoint)
+        self.controller = load_controller(checkpoint, predictor)
         # The landings after pushes it learnt from, if it carries them.
         self.training_contacts = carried_contacts(checkpoint_contents(checkpoint))
         self.uses_prompt = self.controller.uses_prompt

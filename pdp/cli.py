@@ -124,7 +124,7 @@ def cmd_bench_sandbox(args: argparse.Namespace) -> int:
     from app.bench import bench_sandbox, format_table
 
     result = bench_sandbox(args.checkpoint, seconds=args.seconds, sessions=args.sessions,
-                           load_seconds=args.load_seconds, prompts=args.prompt)
+                           load_seconds=args.load_seconds, prompts=args.prompt, batched=not args.unbatched)
     print(format_table(result))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))
@@ -715,6 +715,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--seconds", type=float, default=10.0, help="wall time of the unpaced one-session run")
     b.add_argument("--sessions", type=int, default=0, help="then run this many paced sessions at once")
     b.add_argument("--load-seconds", type=float, default=60.0, help="for this long")
+    b.add_argument("--unbatched", action="store_true",
+                   help="each session runs its policy's forward passes itself (the server batches them per tick)")
     b.add_argument("--prompt", action="append", help="text policies: how soon this prompt changes the motion "
                                                      "(repeatable)")
     b.add_argument("--json", help="write the measurements here")

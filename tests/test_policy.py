@@ -398,8 +398,8 @@ def test_each_episode_of_a_batch_can_hold_its_own_prompt(tiny_dataset, tmp_path,
     assert actor.prompt_clips == ["run", "walk", "walk"]
     assert actor.taken_as_each == ["a person runs", "a person walks", "a person walks"]
     seen = []
-    real = actor.model.predict
-    monkeypatch.setattr(actor.model, "predict", lambda o, text, **kw: (seen.append(text.clone()), real(o, text, **kw))[1])
+    real = actor.policy.predictor
+    monkeypatch.setattr(actor.policy, "predictor", lambda o, text, **kw: (seen.append(text.clone()), real(o, text, **kw))[1])
     obs = np.zeros((3, actor.model.net_cfg.obs_dim), dtype=np.float32)
     actor.policy.act(obs)
     want = np.stack([actor._encode(t) for t in actor.taken_as_each])

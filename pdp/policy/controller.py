@@ -29,7 +29,7 @@ class PolicyController:
     step, behind ``SequencePolicy``'s history and action queue)."""
 
     def __init__(self, path: str | Path, *, contents: dict | None = None, snap_prompts: bool = True,
-                 **predict_kwargs) -> None:
+                 predictor=None, **predict_kwargs) -> None:
         """``contents``: the file's dict when the caller read it already (else it is read)."""
         ck = load_checkpoint(path, expect=POLICY_FORMAT) if contents is None else contents
         self.model, _ = policy_from(ck, path)
@@ -41,6 +41,7 @@ class PolicyController:
         self.tracking = TrackingConfig()  # whoever drives it pushes; no random pushes
         self.action_scale = DEFAULT_ACTION_SCALE  # the unit of action noise: its experts'
         self.predict_kwargs = predict_kwargs
+        self.predictor = predictor  # computes the predictions (default: the model; ``SequencePolicy``)
         self.policy: SequencePolicy | None = None
         self.uses_prompt = self.task_name == "text"
         self.tracks_any = self.task_name == "track"  # it observes the reference ahead, no clip phase
@@ -111,7 +112,8 @@ class PolicyController:
 
     # ----------------------------------------------------------------------------- contract
     def reset(self, n: int = 1, seed: int = 0) -> None:
-        self.policy = SequencePolicy(self.model, seed=seed, **self.predict_kwargs)  # all n envs in one batch
+        self.policy = SequencePolicy(self.model, seed=seed, predictor=self.predictor,
+                                     **self.predict_kwargs)  # all n envs in one batch
         if self.uses_prompt:
             self.policy.set_text(self._encode(self.taken_as))
 

@@ -93,13 +93,16 @@ class DiffusionModel(BCModel):
 
     @torch.no_grad()
     def predict(self, obs, text=None, *, steps: int | None = None, sampler: str | None = None,
-                generator: torch.Generator | None = None) -> torch.Tensor:
-        """Sample an action sequence (B, Ta, Da) by denoising from Gaussian noise."""
+                generator: torch.Generator | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
+        """Sample an action sequence (B, Ta, Da) by denoising from Gaussian noise: ``noise``
+        (B, Ta, Da) when given (each row drawn by its own episode's generator, so a batch of
+        episodes from several callers samples what each would alone), else drawn here."""
         scheduler = make_scheduler(self.diffusion, sampler)
         scheduler.set_timesteps(steps or self.diffusion.inference_steps)
         o = self.obs_norm.normalize(obs)
         memory_text = text
-        x = torch.randn((len(obs), self.net_cfg.action_horizon, self.net_cfg.action_dim), generator=generator)
+        x = noise if noise is not None else torch.randn(
+            (len(obs), self.net_cfg.action_horizon, self.net_cfg.action_dim), generator=generator)
         for k in scheduler.timesteps:
             pred = self.net(x, k.expand(len(x)), o, memory_text)
             x = scheduler.step(pred, k, x, generator=generator).prev_sample

@@ -36,8 +36,11 @@ class SequencePolicy:
     """A BC model (``predict(obs (1, To, Do), text) -> (1, Ta, Da)``) behind the Policy contract."""
 
     def __init__(self, model, *, execute: int | None = None, text_embedding: np.ndarray | None = None,
-                 seed: int = 0, **predict_kwargs) -> None:
+                 seed: int = 0, predictor=None, **predict_kwargs) -> None:
+        """``predictor``: what computes the predictions (``model.predict``'s signature; default
+        the model itself), e.g. a server's batch of every session's calls of one control tick."""
         self.model = model.eval()
+        self.predictor = predictor or self.model.predict
         cfg = model.net_cfg
         self.obs_horizon, self.action_horizon = cfg.obs_horizon, cfg.action_horizon
         self.execute = execute or cfg.action_horizon
@@ -77,7 +80,13 @@ class SequencePolicy:
             text = None if self.text is None else self.text.expand(len(o), -1) if len(self.text) == 1 else self.text
             if text is not None and len(text) != len(o):
                 raise ValueError(f"{len(text)} text embeddings for a batch of {len(o)} episodes")
-            seq = self.model.predict(o, text, generator=self.generator, **self.predict_kwargs).numpy()
+            if getattr(self.model, "kind", "") == "diffusion":  # this episode's own noise, wherever it is denoised
+                noise = torch.randn((len(o), self.model.net_cfg.action_horizon, self.model.net_cfg.action_dim),
+                                    generator=self.generator)
+                seq = self.predictor(o, text, generator=self.generator, noise=noise, **self.predict_kwargs)
+            else:
+                seq = self.predictor(o, text, generator=self.generator, **self.predict_kwargs)
+            seq = seq.numpy()
             self.queue.extend(seq[:, : self.execute].transpose(1, 0, 2))  # Te arrays of (N, Da)
         action = self.queue.popleft().astype(np.float64)
         return action if obs.ndim == 2 else action[0]

@@ -1,0 +1,101 @@
+"""Batched inference across sandbox sessions: the same actions as each session alone."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from conftest import ROOT
+
+from app.inference import BatchedPredictor, Predictors
+from app.sim import checkpoint_contents, load_controller
+from pdp.motion.library import MotionLibrary
+from pdp.sim.reference import ReferenceTable
+from pdp.sim.tracking import TrackingSim
+
+TEXT = ROOT / "checkpoints" / "text.pt"
+PROMPTS = ["a person walks forward", "a person kicks", "a person punches"]
+
+
+def _rows(steps: int) -> list[list[dict]]:
+    """Three characters' observation rows for ``steps`` steps (their own reference walks)."""
+    table = ReferenceTable.build(MotionLibrary.default().get("walk"), 1 / 30, horizon_s=10)
+    sim = TrackingSim([table], 3, threads=1, seed=0, observe_after_step=False)
+    sim.reset(np.ones(3, dtype=bool), clip=np.zeros(3, dtype=int), start=np.array([0, 11, 23]))
+    out = []
+    for _ in range(steps):
+        rows = sim.state_rows()
+        out.append([{k: v[i:i + 1] for k, v in rows.items()} for i in range(3)])
+        sim.step(sim.reference("qpos", 1)[:, 7:])
+    sim.close()
+    return out
+
+
+def _controllers(predictor=None):
+    out = []
+    for seed, prompt in enumerate(PROMPTS):
+        c = load_controller(TEXT, predictor)
+        c.reset(1, seed)
+        c.set_prompt(prompt)
+        out.append(c)
+    return out
+
+
+def test_sessions_batched_in_one_forward_pass_act_as_each_would_alone():
+    rows = _rows(6)
+    alone = _controllers()
+    expected = [[c.act(r) for c, r in zip(alone, step)] for step in rows]
+    shared = Predictors(checkpoint_contents)
+    batched = _controllers(shared.predictor(TEXT))
+    got = [[None] * 3 for _ in rows]
+
+    def session(i: int) -> None:  # each in its own thread, as the sandbox's sessions are
+        for t, step in enumerate(rows):
+            got[t][i] = batched[i].act(step[i])
+
+    threads = [threading.Thread(target=session, args=(i,)) for i in range(3)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join(timeout=60)
+    stats = shared.stats()["text"]
+    shared.close()
+    for t in range(len(rows)):
+        for i in range(3):
+            np.testing.assert_allclose(got[t][i], expected[t][i], atol=1e-4)
+    # Each session's own prompt and random stream: their actions differ from one another.
+    assert not np.allclose(expected[0][0], expected[0][1])
+    assert stats["rows"] == 3 * len(rows) and stats["rows_per_batch"] > 1.5  # they met in batches
+
+
+def test_an_expert_is_not_batched_and_a_failing_batch_reaches_every_caller():
+    import pytest
+    import torch
+
+    shared = Predictors(checkpoint_contents)
+    assert shared.predictor(ROOT / "checkpoints" / "experts" / "walk.pt") is None
+
+    class Broken(torch.nn.Module):
+        def predict(self, obs, text=None, **_):
+            raise RuntimeError("out of memory")
+
+    b = BatchedPredictor(Broken(), window_s=0.01)
+    errors = []
+
+    def call():
+        try:
+            b.predict(torch.zeros(1, 4, 3))
+        except RuntimeError as e:
+            errors.append(str(e))
+
+    threads = [threading.Thread(target=call) for _ in range(2)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join(timeout=10)
+    b.close()
+    assert errors == ["out of memory"] * 2
+    with pytest.raises(RuntimeError, match="stopped"):
+        b.predict(torch.zeros(1, 4, 3))
+    shared.close()
