@@ -1,0 +1,140 @@
+"""The sandbox under a room of users: N headless Chromium tabs on one server for M minutes,
+each tab's character pushed at random and given a new prompt every few seconds.
+
+    python benchmarks/sandbox_load.py --tabs 8 --minutes 10 --checkpoint checkpoints/text.pt
+
+Each tab opens the 3D view (its own session, rendered by the browser as a user's would be);
+the pushes and prompts go to that tab's session through the HTTP API, as the panel's own
+requests would. It prints one table: each session's real-time factor (minimum and median of
+the once-a-second samples of ``/api/sessions``), the server's resident memory at the start
+and the end, and every error (HTTP status other than 2xx, a tab that lost its connection, a
+session that vanished). Needs Chromium (``apt-get install chromium``) and Playwright.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import random
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+PROMPTS = ["a person walks forward", "a person kicks", "a person punches", "a person dances", "a person runs forward",
+           "a person jumps forward", "a person spins around"]
+
+
+def _port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _rss_mib(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--tabs", type=int, default=8)
+    p.add_argument("--minutes", type=float, default=10.0)
+    p.add_argument("--checkpoint", default=str(ROOT / "checkpoints" / "text.pt"))
+    p.add_argument("--every", type=float, default=5.0, help="seconds between a tab's prompt changes and pushes")
+    p.add_argument("--unbatched", action="store_true", help="the server without batched inference, to compare")
+    p.add_argument("--chromium", default=shutil.which("chromium") or "/usr/bin/chromium")
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args()
+    from playwright.sync_api import sync_playwright
+
+    port, api_port = _port(), _port()
+    recordings = tempfile.mkdtemp(prefix="pdp-load-")
+    server = subprocess.Popen([sys.executable, "-m", "app.main", "--port", str(port), "--api-port", str(api_port),
+                               "--checkpoint", args.checkpoint, "--max-sessions", str(args.tabs),
+                               "--recordings", recordings, *(["--unbatched"] if args.unbatched else [])],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, cwd=ROOT)
+    api = httpx.Client(base_url=f"http://127.0.0.1:{api_port}", timeout=30.0)
+    errors: list[str] = []
+    rtf: dict[str, list[float]] = {}
+    rng = random.Random(args.seed)
+    try:
+        for _ in range(240):
+            try:
+                if api.get("/api/health").status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.5)
+        with tempfile.TemporaryDirectory() as profile, sync_playwright() as pw:
+            browser = pw.chromium.launch_persistent_context(profile, executable_path=args.chromium, args=CHROMIUM_ARGS,
+                                                            viewport={"width": 960, "height": 640})
+            pages = []
+            for _ in range(args.tabs):
+                page = browser.new_page()
+                page.goto(f"http://127.0.0.1:{port}", timeout=120000)
+                page.get_by_text("Connected", exact=True).wait_for(timeout=120000)
+                pages.append(page)
+            deadline = time.time() + 120
+            while len(api.get("/api/sessions").json()) < args.tabs and time.time() < deadline:
+                time.sleep(0.5)
+            sessions = [s["session"] for s in api.get("/api/sessions").json()]
+            if len(sessions) < args.tabs:
+                errors.append(f"only {len(sessions)} of {args.tabs} tabs got a session")
+            rss_start = _rss_mib(server.pid)
+            next_action = {s: time.time() + rng.uniform(0, args.every) for s in sessions}
+            end = time.time() + 60 * args.minutes
+            next_sample = time.time() + 1.0
+            while time.time() < end:
+                now = time.time()
+                for s in sessions:
+                    if now >= next_action[s]:
+                        next_action[s] = now + args.every
+                        for route, body in (("/api/prompt", {"text": rng.choice(PROMPTS)}),
+                                            ("/api/push", {"direction_deg": rng.uniform(-180, 180),
+                                                           "fraction": rng.uniform(0.05, 0.2), "duration": 0.3})):
+                            r = api.post(route, params={"session": s}, json=body)
+                            if r.status_code // 100 != 2:
+                                errors.append(f"{route} {s}: {r.status_code} {r.text[:120]}")
+                if now >= next_sample:
+                    next_sample = now + 1.0
+                    live = {x["session"]: x for x in api.get("/api/sessions").json()}
+                    for s in sessions:
+                        if s not in live:
+                            errors.append(f"{s} vanished")
+                        elif now > end - 60 * args.minutes + 10:  # the first 10 s settle
+                            rtf.setdefault(s, []).append(live[s]["real_time_factor"])
+                    for i, page in enumerate(pages):
+                        if page.is_closed():
+                            errors.append(f"tab {i} closed")
+                time.sleep(0.05)
+            rss_end = _rss_mib(server.pid)
+            browser.close()
+    finally:
+        server.terminate()
+        server.wait(timeout=30)
+    print(f"{args.tabs} headless Chromium tabs on {Path(args.checkpoint).name} for {args.minutes:g} min "
+          f"({'per-session' if args.unbatched else 'batched'} inference; {os.cpu_count()} cores, "
+          f"load {os.getloadavg()[0]:.2f} at the end)")
+    print("\n| session | real-time factor, min | median |\n|---|---|---|")
+    for s, v in rtf.items():
+        print(f"| {s} | {min(v):.3f} | {float(np.median(v)):.3f} |")
+    print(f"\nserver RSS: {rss_start:.0f} MiB at the start, {rss_end:.0f} MiB at the end "
+          f"({100 * (rss_end / rss_start - 1):+.1f} %); errors: {len(errors)}")
+    for e in errors[:20]:
+        print(f"- {e}")
+
+
+if __name__ == "__main__":
+    main()
