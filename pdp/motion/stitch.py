@@ -242,13 +242,26 @@ def plant_feet(q: np.ndarray) -> np.ndarray:
     fk = _fk()
     heights = fk.foot_heights(q)
     feet = fk.body_pos(q)[:, FEET, :2]
-    out, shift = q.copy(), np.zeros(2)
+    steps = np.zeros((len(q), 2))  # the correction each frame adds to the one before
     for i in range(1, len(q)):
         f = int(np.argmin(heights[i]))
         if heights[i, f] < FOOT_CONTACT_M and heights[i - 1, f] < FOOT_CONTACT_M:
-            shift -= feet[i, f] - feet[i - 1, f]
-        out[i, :2] += shift
+            steps[i] = -(feet[i, f] - feet[i - 1, f])
+    # Spread each frame's correction over its neighbours (a Hann window of PLANT_SMOOTH frames),
+    # the total kept: a foot planted or let go from one frame to the next must not jerk the pelvis.
+    width = min(PLANT_SMOOTH, len(q) - 1 + len(q) % 2)  # odd, and no longer than the frames
+    kernel = np.hanning(width + 2)[1:-1]
+    kernel /= kernel.sum()
+    smooth = np.stack([np.convolve(steps[:, k], kernel, mode="same") for k in range(2)], axis=1)
+    smooth[1:] += (steps.sum(0) - smooth.sum(0)) / max(1, len(q) - 1)
+    smooth[0] = 0.0
+    out = q.copy()
+    out[:, :2] += np.cumsum(smooth, axis=0)
     return out
+
+
+PLANT_SMOOTH = 9
+"""Frames a foot-planting correction is spread over (0.3 s)."""
 
 
 @functools.lru_cache(maxsize=1)
@@ -331,7 +344,8 @@ def stitch(library: MotionLibrary, plan: list[tuple[str, float]], *, name: str =
         exit_v, entry_q, entry_v = _placed_qvel(clip, t_end, q[-1]), nxt_clip.sample_qpos(tr.t_b), nxt_clip.sample_qvel(tr.t_b)
         seconds = bridge_seconds(tr.cost, np.linalg.norm(entry_v[:2]) - np.linalg.norm(exit_v[:2]),
                                  _turn_rate(entry_q[3:7], entry_v[3:6]) - _turn_rate(q[-1][3:7], exit_v[3:6]))
-        b, place, t_b = crossfade(clip, t_end, placement, nxt_clip, tr.t_b, seconds)
+        t_last = t_in + (len(q) - 1) / FPS  # the clip time of its last frame (t_end, to the frame grid from t_in)
+        b, place, t_b = crossfade(clip, t_last, placement, nxt_clip, tr.t_b, seconds)
         # The bridge's last frame is the next clip's entry pose, which the next clip's frames begin with.
         segments.append(Segment(clip=f"{c}->{nxt}", start=length, end=length + len(b) - 1, bridge=True,
                                 captions=base_name(nxt)))
