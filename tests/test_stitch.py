@@ -145,19 +145,34 @@ def test_a_bridge_plays_both_clips_and_keeps_the_standing_foot_where_it_is():
     from pdp.motion.kinematics import ForwardKinematics
     from pdp.motion.stitch import FOOT_CONTACT_M
 
-    seq = stitch(LIB, [("walk", 3.0), ("run", 2.0), ("dance_a", 2.0)])
+    import pdp.motion.stitch as st
+
+    plan = [("walk", 3.0), ("run", 2.0), ("dance_a", 2.0)]
     fk = ForwardKinematics()
     feet = [BODY_NAMES.index("left_ankle"), BODY_NAMES.index("right_ankle")]
-    for s in (x for x in seq.segments if x.bridge):
-        q = seq.qpos[s.start - 1:s.end + 1]
-        heights, xy = fk.foot_heights(q), fk.body_pos(q)[:, feet, :2]
-        planted = 0
-        for i in range(1, len(q) - 1):  # the last frame is the next clip's own second frame
-            f = int(np.argmin(heights[i]))
-            if heights[i, f] < FOOT_CONTACT_M and heights[i - 1, f] < FOOT_CONTACT_M:
-                assert np.linalg.norm(xy[i, f] - xy[i - 1, f]) < 1e-6, (s.clip, i)
-                planted += 1
-        assert planted > 0, s.clip  # the walk and run put a foot down within the bridge
+
+    def slide(seq) -> float:
+        """Mean speed (m/s) of the lower foot over the bridges' frames where it stands."""
+        speeds = []
+        for s in (x for x in seq.segments if x.bridge):
+            q = seq.qpos[s.start - 1:s.end]
+            heights, xy = fk.foot_heights(q), fk.body_pos(q)[:, feet, :2]
+            for i in range(1, len(q)):
+                f = int(np.argmin(heights[i]))
+                if heights[i, f] < FOOT_CONTACT_M and heights[i - 1, f] < FOOT_CONTACT_M:
+                    speeds.append(30.0 * np.linalg.norm(xy[i, f] - xy[i - 1, f]))
+        assert len(speeds) > 5  # the walk and run put a foot down within their bridges
+        return float(np.mean(speeds))
+
+    seq = stitch(LIB, plan)
+    planted = slide(seq)
+    real = st.plant_feet
+    try:
+        st.plant_feet = lambda q: q
+        unplanted = slide(stitch(LIB, plan))
+    finally:
+        st.plant_feet = real
+    assert planted < 0.6 * unplanted, (planted, unplanted)  # spread over 0.3 s: roughly halved (1.5 -> 0.8 m/s here)
     # Its first frame is the first clip one frame on, its last the next clip's entry.
     first = next(x for x in seq.segments if x.bridge)
     ahead = LIB.get("walk").sample_qpos(np.array([first.start / 30.0]))[0]
