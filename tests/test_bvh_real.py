@@ -114,3 +114,28 @@ def test_each_release_is_read_as_its_own_convention(name, convention):
     assert (found.up, found.forward) == ("+Y", "+Z")
     # cgspeed's Head ends in a zero-length End Site; the import gives it its parent's alignment.
     assert np.all(np.isfinite(found.clip.joints))
+
+
+def test_the_sandbox_plays_every_real_file_in_its_kinematic_viewer(tmp_path):
+    """The visual check: each file, added with --clip-file, plays in the kinematic viewer: the
+    clip picker holds it, its time runs, and the character stands on the floor as it moves."""
+    if not FILES:
+        pytest.skip(f"{BVH_DIR} is absent (it lives in ../shared)")
+    from conftest import Sandbox
+
+    args = [a for f in FILES for a in ("--clip-file", str(f))]
+    box = Sandbox("--kinematic", *args, recordings=tmp_path)
+    try:
+        names = [c["name"] for c in box.api.get("/api/clips").json()]
+        assert all(f.stem in names for f in FILES)
+        sid = box.api.post("/api/sessions").json()["session"]
+        for f in FILES:
+            assert box.api.post("/api/reset", params={"session": sid}, json={"clip": f.stem}).status_code == 200
+            first = box.wait_for(lambda: (lambda s: s if s["clip"] == f.stem and s["clip_time"] > 0.2 else None)(
+                box.api.get("/api/state", params={"session": sid}).json()), what=f"{f.name} to play")
+            body = np.array(first["body_pos"])
+            assert np.isfinite(body).all() and 0.4 < body[0, 2] < 1.3, f.name  # the pelvis at a person's height
+            feet = body[[BODY_NAMES.index("left_ankle"), BODY_NAMES.index("right_ankle")], 2]
+            assert feet.min() < 0.2, f.name  # a foot near the floor
+    finally:
+        box.close()
