@@ -6,7 +6,8 @@ and random stream: ``SequencePolicy`` draws each episode's initial noise from it
 generator), and only hands the denoising to a ``BatchedPredictor``: the calls that arrive
 within ``window_s`` of the first one (sessions tick on one shared clock, ``app.loop``) are
 stacked and predicted together (as soon as every session that asked lately is in, at most
-``window_s`` after the first), and each caller gets its rows back. With the deterministic
+``window_s`` after the first), and each caller gets its rows back. The shared model's denoiser
+runs in ONNX Runtime (``pdp.policy.runtime``). With the deterministic
 sampler the sandbox uses (DDIM), a session's actions are those it would compute alone.
 
 Measured on one core (``pdp bench sandbox``): see the README's sandbox section.
@@ -22,6 +23,7 @@ from pathlib import Path
 import torch
 
 from pdp.policy.checkpoint import FORMAT as POLICY_FORMAT, policy_from
+from pdp.policy.runtime import accelerated
 
 WINDOW_S = 0.004
 """How long a batch waits for more sessions after its first request (s) at most: sessions on the
@@ -126,7 +128,8 @@ class Predictors:
         with self._lock:
             if key not in self._by_path:
                 model, _ = policy_from(ck, path)
-                self._by_path[key] = BatchedPredictor(model, window_s=self.window_s, name=f"inference-{Path(path).stem}")
+                self._by_path[key] = BatchedPredictor(accelerated(model), window_s=self.window_s,
+                                                      name=f"inference-{Path(path).stem}")
             return self._by_path[key].predict
 
     def stats(self) -> dict[str, dict]:

@@ -99,3 +99,23 @@ def test_an_expert_is_not_batched_and_a_failing_batch_reaches_every_caller():
     with pytest.raises(RuntimeError, match="stopped"):
         b.predict(torch.zeros(1, 4, 3))
     shared.close()
+
+
+def test_the_denoiser_in_onnx_runtime_predicts_what_torch_does():
+    import torch
+
+    from pdp.policy.checkpoint import policy_from
+    from pdp.policy.runtime import OnnxDenoiser, accelerated
+
+    model, _ = policy_from(checkpoint_contents(TEXT), TEXT)
+    fast = accelerated(model)
+    assert isinstance(fast.net, OnnxDenoiser) and not isinstance(model.net, OnnxDenoiser)  # the original untouched
+    g = torch.Generator().manual_seed(3)
+    obs = torch.randn(5, model.net_cfg.obs_horizon, model.net_cfg.obs_dim, generator=g)
+    text = torch.randn(5, model.net_cfg.text_dim, generator=g)
+    noise = torch.randn(5, model.net_cfg.action_horizon, model.net_cfg.action_dim, generator=g)
+    want = model.predict(obs, text, noise=noise, steps=3, sampler="ddim")
+    got = fast.predict(obs, text, noise=noise, steps=3, sampler="ddim")
+    np.testing.assert_allclose(got.numpy(), want.numpy(), atol=1e-5)
+    expert_like = type("M", (), {"kind": "mlp"})()
+    assert accelerated(expert_like) is expert_like  # only diffusion policies are exported
