@@ -22,7 +22,8 @@ import numpy as np
 STAGES = ("physics", "observation", "policy", "scene")
 
 
-def _server():
+def throwaway_server():
+    """A viser server on a free local port, for sessions nobody watches (benchmarks, probes)."""
     import socket
 
     import viser
@@ -33,7 +34,8 @@ def _server():
     return viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
 
 
-def _session(server, checkpoint: str | None, name: str, store, predictors=None):
+def session_with_view(server, checkpoint: str | None, name: str, store, predictors=None):
+    """A session drawing its scene on ``server`` (under /NAME), not started: tick it yourself."""
     from pdp.motion.library import MotionLibrary
 
     from app.session import Session, SessionConfig, checkpoint_names
@@ -99,12 +101,12 @@ def bench_sandbox(checkpoint: str | None, *, seconds: float = 10.0, sessions: in
 
     torch.set_num_threads(1)
     predictors = Predictors(checkpoint_contents) if batched else None
-    server = _server()
+    server = throwaway_server()
     store = RecordingStore(Path(tempfile.mkdtemp(prefix="pdp-bench-")))
     out: dict = {"checkpoint": checkpoint, "machine": f"{platform.machine()}, {os.cpu_count()} cores",
                  "load_before": os.getloadavg()[0], "batched": batched}
     try:
-        s = _session(server, checkpoint, "bench", store, predictors)
+        s = session_with_view(server, checkpoint, "bench", store, predictors)
         for _ in range(30):  # warm up
             s.tick()
         totals = dict.fromkeys(STAGES, 0.0)
@@ -119,7 +121,8 @@ def bench_sandbox(checkpoint: str | None, *, seconds: float = 10.0, sessions: in
         out["single"] = {"ticks": ticks, "wall_s": wall, "real_time_factor": ticks * s.sim.dt / wall,
                          "ms_per_tick": 1e3 * wall / ticks, "stage_ms": {k: v / ticks for k, v in totals.items()}}
         if sessions:
-            group = [_session(server, checkpoint, f"load{i}", store, predictors) for i in range(sessions)]
+            group = [session_with_view(server, checkpoint, f"load{i}", store, predictors)
+                     for i in range(sessions)]
             first = [g.steps for g in group]
             start = time.perf_counter()
             for g in group:

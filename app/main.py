@@ -36,7 +36,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="each session runs its policy's forward passes itself, instead of one batch per control "
                         "tick for every session of a checkpoint (to compare)")
     p.add_argument("--kinematic", action="store_true", help="the kinematic viewer: library clips, no physics")
-    p.add_argument("--max-sessions", type=int, default=4, help="characters simulated at once: one per browser tab")
+    p.add_argument("--max-sessions", type=int, default=None,
+                   help="characters simulated at once, one per browser tab (default: as many as this machine keeps "
+                        "at real time, measured at start-up on the first checkpoint)")
     p.add_argument("--session-idle", type=float, default=120.0,
                    help="seconds an API session (POST /api/sessions) lives without a request before it ends and "
                         "frees its slot, saving a recording in progress (default 120; browser tabs end when closed)")
@@ -62,6 +64,31 @@ def add_clip_files(library, paths: list[str]) -> tuple[str, ...]:
     return tuple(names)
 
 
+KINEMATIC_SESSIONS = 16
+"""The kinematic viewer's default --max-sessions: it plays clips, no physics or policy."""
+
+
+def measured_capacity(manager, library) -> int:
+    """How many sessions this machine keeps at real time on the first checkpoint (``app.capacity``):
+    a probe session with its own view, on a throwaway viser server, ticked unpaced."""
+    from app.bench import session_with_view, throwaway_server
+    from app.capacity import describe, measure, sessions_for
+
+    if not manager.checkpoints:
+        return KINEMATIC_SESSIONS
+    server = throwaway_server()
+    probe = session_with_view(server, next(iter(manager.checkpoints.values())), "capacity", manager.store,
+                              manager.predictors)
+    try:
+        costs = measure(probe)
+    finally:
+        probe.stop()
+        server.stop()
+    n = sessions_for(costs)
+    print(f"pdp-sandbox: {describe(costs, n)}", flush=True)
+    return n
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     import viser
@@ -76,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)  # sessions run in threads of their own: one core each, no oversubscription
-    if args.max_sessions < 1:
+    if args.max_sessions is not None and args.max_sessions < 1:
         print(f"pdp-sandbox: error: --max-sessions must be >= 1, got {args.max_sessions}", file=sys.stderr)
         return 2
     if not (args.session_idle > 0 and math.isfinite(args.session_idle)):
@@ -106,9 +133,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     viewer_url = f"http://{args.host}:{server.get_port()}"
     api_url = f"http://{args.host}:{api_port}"
-    manager = SessionManager(library, checkpoints, store, max_sessions=args.max_sessions, clip=args.clip,
+    manager = SessionManager(library, checkpoints, store, max_sessions=args.max_sessions or 1, clip=args.clip,
                              config=SessionConfig(fall_reset_s=args.fall_reset, extra_clips=extra), api_url=api_url,
                              session_idle=args.session_idle, batched=not args.unbatched)
+    if args.max_sessions is None:
+        manager.max_sessions = measured_capacity(manager, library)
     manager.attach(server)
     api = ApiServer(create_api(manager, viewer_url=viewer_url), args.host, api_port)
     api.start()

@@ -119,3 +119,33 @@ def test_the_denoiser_in_onnx_runtime_predicts_what_torch_does():
     np.testing.assert_allclose(got.numpy(), want.numpy(), atol=1e-5)
     expert_like = type("M", (), {"kind": "mlp"})()
     assert accelerated(expert_like) is expert_like  # only diffusion policies are exported
+
+
+def test_the_default_capacity_is_what_the_measured_costs_keep_at_real_time():
+    from app.capacity import PROBE_BATCH, Costs, sessions_for
+
+    period = 1000 / 30
+    # A policy batch of 1 at 3 ms, of 8 at 9 ms; 1.5 ms of physics a session; 2 cores.
+    n = sessions_for(Costs(step_ms=1.5, policy_ms=3.0, policy_batch_ms=9.0, period_ms=period, cores=2))
+    policy = lambda k: 3.0 + 6.0 * (k - 1) / (PROBE_BATCH - 1)  # noqa: E731
+    assert n * 1.5 + policy(n) <= 0.8 * 2 * period and policy(n) <= 0.8 * period
+    assert (n + 1) * 1.5 + policy(n + 1) > 0.8 * 2 * period or policy(n + 1) > 0.8 * period
+    # Per-session inference (batch 8 costs 8 x batch 1) carries fewer; a slow machine still one.
+    assert sessions_for(Costs(step_ms=1.5, policy_ms=7.0, policy_batch_ms=56.0, period_ms=period, cores=2)) < n
+    assert sessions_for(Costs(step_ms=80.0, policy_ms=0.0, policy_batch_ms=0.0, period_ms=period, cores=1)) == 1
+
+
+def test_the_capacity_is_measured_on_the_machine(tmp_path):
+    from app.bench import session_with_view, throwaway_server
+    from app.capacity import measure, sessions_for
+    from app.store import RecordingStore
+
+    shared = Predictors(checkpoint_contents)
+    server = throwaway_server()
+    probe = session_with_view(server, str(TEXT), "probe", RecordingStore(tmp_path), shared)
+    costs = measure(probe, ticks=5)
+    probe.stop()
+    server.stop()
+    shared.close()
+    assert costs.step_ms > 0 and costs.policy_batch_ms > costs.policy_ms > 0 and costs.cores >= 1
+    assert 1 <= sessions_for(costs) <= 32
