@@ -339,6 +339,7 @@ class Session(PacedPlayer):
             "pushing": bool(np.any(p.push_force)), "push_force": p.push_force.tolist(), "pushes": self.pushes,
             "resets": self.resets, "fallen": p.fallen, "prompt": self.prompt_in_effect, "uses_prompt": self.uses_prompt,
             "prompt_taken_as": self.sim.prompt_taken_as,
+            "prompt_ambiguous_with": (self.sim.prompt_rivals() or (None,))[0] if self.sim.uses_prompt else None,
             "recording": self.recorder is not None, "recorded_steps": self.recorder.steps if self.recorder else 0,
             "last_recording": self.last_recording,
             "qpos": p.qpos.tolist(), "reference_qpos": p.ref_qpos.tolist(), "body_names": list(BODY_NAMES),

@@ -24,6 +24,10 @@ from pdp.sim.env import push_force as horizontal_push
 from pdp.sim.reference import ReferenceTable
 from pdp.sim.tracking import TrackingSim
 
+AMBIGUOUS_MARGIN = 0.05
+"""A prompt whose nearest training caption is less than this (cosine) ahead of another clip's
+is ambiguous: the panel says which other skill it nearly asked for."""
+
 SESSION_SECONDS = 600.0  # a cyclic reference runs this long, then the character starts the clip again
 
 
@@ -158,6 +162,7 @@ class PhysicsSim:
         self.tables = [ReferenceTable.build(library.get(c), CONTROL_DT, horizon_s=SESSION_SECONDS) for c in self.clips]
         self.library = library
         self._one_shot_steps: int | None = None  # steps left of a one-shot clip's prompt
+        self._rivals: tuple[str | None, tuple[str, float] | None] = (None, None)  # prompt_rivals's answer
         # The controller observes the rows before its next action: no expert observation after a step.
         self.tracker = TrackingSim(self.tables, 1, config=tracking, threads=1, observe_after_step=False)
         self.env = self.tracker.envs[0]
@@ -198,6 +203,17 @@ class PhysicsSim:
     @property
     def prompt(self) -> str:
         return getattr(self.controller, "prompt", "")
+
+    def prompt_rivals(self) -> tuple[str, float] | None:
+        """For an ambiguous prompt (its nearest clip less than ``AMBIGUOUS_MARGIN`` ahead of the
+        next): the next clip and the margin; else None. Worked out once per prompt."""
+        if not self.uses_prompt:
+            return None
+        if self._rivals[0] != self.prompt:
+            ranked = self.controller.nearest_clips(self.prompt)
+            close = len(ranked) > 1 and ranked[0][1] - ranked[1][1] < AMBIGUOUS_MARGIN
+            self._rivals = (self.prompt, (ranked[1][0], ranked[0][1] - ranked[1][1]) if close else None)
+        return self._rivals[1]
 
     @property
     def prompt_taken_as(self) -> str:

@@ -236,6 +236,10 @@ class SessionView:
         error = f"  \nNot applied: {self.prompt_error}" if self.prompt_error else ""
         taken = s.sim.prompt_taken_as
         heard = f" — taken as its nearest training caption: **{taken}**" if taken and taken != shown else ""
+        rival = s.sim.prompt_rivals() if s.sim.uses_prompt else None
+        if rival is not None:
+            heard += (f"  \nAmbiguous: it nearly asked for **{rival[0]}** (only {rival[1]:.2f} behind in the text "
+                      "encoder); say more to pick one")
         w["prompt_info"].content = f"Current prompt: **{shown}**{heard}{uses}{error}"
         if s.contacts.version != self._plot_version:
             self._plot_version = s.contacts.version

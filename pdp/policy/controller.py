@@ -76,17 +76,22 @@ class PolicyController:
         e = self._encode(prompt)
         return self.caption_pairs[int(np.argmax(self._caption_table @ (e / max(np.linalg.norm(e), 1e-12))))]
 
+    def nearest_clips(self, prompt: str) -> list[tuple[str, float]]:
+        """Every clip with the cosine of its training caption nearest to the prompt, best first."""
+        self.caption_for(prompt)  # builds the caption table
+        e = self._encode(prompt)
+        cos = self._caption_table @ (e / max(np.linalg.norm(e), 1e-12))
+        best: dict[str, float] = {}
+        for (clip, _), c in zip(self.caption_pairs, cos):
+            best[clip] = max(best.get(clip, -1.0), float(c))
+        return sorted(best.items(), key=lambda kv: -kv[1])
+
     def caption_margin(self, prompt: str) -> float:
         """How clearly the prompt names one clip: the cosine of its nearest training caption
         minus that of the nearest caption of any other clip (near 0: the prompt is ambiguous
         between two skills)."""
-        self.caption_for(prompt)  # builds the caption table
-        e = self._encode(prompt)
-        cos = self._caption_table @ (e / max(np.linalg.norm(e), 1e-12))
-        clips = np.array([c for c, _ in self.caption_pairs])
-        best = int(np.argmax(cos))
-        others = cos[clips != clips[best]]
-        return float(cos[best] - others.max()) if len(others) else 1.0
+        ranked = self.nearest_clips(prompt)
+        return ranked[0][1] - ranked[1][1] if len(ranked) > 1 else 1.0
 
     def set_prompts(self, prompts: list[str]) -> None:
         """One prompt per episode of the batch (``reset(n)``'s n), each taken as its nearest
