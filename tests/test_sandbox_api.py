@@ -310,6 +310,20 @@ def test_the_kinematic_viewer_has_no_physics_to_push(tmp_path):
                                                  content=b"\xff" * 1000), 422)
         assert "filename" in _error(box.api.post("/api/clips", params={"session": sid, "filename": "x.exe"},
                                                  content=b"MZ"), 422)
+        # A path in the name, a skeleton of names nothing maps, 50 MB of junk: one line each.
+        assert "filename" in _error(box.api.post("/api/clips", params={"session": sid, "filename": "../../etc/x.bvh"},
+                                                 content=b"HIERARCHY"), 422)
+        odd = (tmp_path / "kick.bvh").read_text()
+        for ours in ("pelvis", "chest", "neck", "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle",
+                     "right_ankle", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow"):
+            odd = odd.replace(f"JOINT {ours}\n", f"JOINT bone_{ours[::-1]}\n").replace(f"ROOT {ours}\n", "ROOT b0\n")
+        detail = _error(box.api.post("/api/clips", params={"session": sid, "filename": "odd.bvh"},
+                                     content=odd.encode()), 422)
+        assert "odd.bvh" in detail and "--map" in detail
+        junk = os.urandom(1 << 20) * 50
+        assert "32 MiB" in _error(box.api.post("/api/clips", params={"session": sid, "filename": "big.npz"},
+                                               content=junk), 413)
+        assert box.api.get("/api/state", params={"session": sid}).json()["clip"] == "my-kick"  # nothing changed
     finally:
         box.close()
 
