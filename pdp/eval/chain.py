@@ -23,16 +23,13 @@ import os
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from pdp.character import CONTROL_DT, CONTROL_HZ
-from pdp.checkpoint import CheckpointError
 from pdp.eval.judge import Judge, motion_features
 from pdp.eval.metrics import fall_time
-from pdp.eval.prompts import PROTOCOL, alternatives, check_prompts, prompt_steps, start_clip
+from pdp.eval.prompts import PROTOCOL, alternatives, prompt_steps, start_clip, text_setup
 from pdp.motion.library import MotionLibrary
 from pdp.motion.stitch import allowed
-from pdp.policy.controller import load_controller
 from pdp.sim.reference import ReferenceTable
 from pdp.sim.tracking import TrackingSim
 
@@ -90,13 +87,7 @@ def evaluate_chain(path: str | Path, prompts: dict[str, str] | None = None, *, e
         raise ValueError(f"chain and episodes must be >= 1, got {chain}, {episodes}")
     if not 0 < prompt_s[0] <= prompt_s[1]:
         raise ValueError(f"prompt seconds must be 0 < low <= high, got {prompt_s}")
-    torch.set_num_threads(1)
-    actor = load_controller(path, snap_prompts=snap_prompts, **predict_kwargs)
-    if not actor.uses_prompt:
-        raise CheckpointError(f"{path}: not a text policy; evaluate it with --task track or push")
-    library = MotionLibrary.default()
-    prompts = prompts or {next(t for c, t in actor.caption_pairs if c == clip): clip for clip in actor.clips}
-    check_prompts(prompts, library)
+    actor, prompts, library = text_setup(path, prompts, snap_prompts=snap_prompts, **predict_kwargs)
     rng = np.random.default_rng(seed)
     first = start_clip(actor.clips, library)
     chains = [draw_chain(list(prompts), prompts, library, rng, chain=chain, prompt_s=prompt_s, start=first)

@@ -87,6 +87,20 @@ def check_prompts(prompts: dict[str, str], library: MotionLibrary) -> None:
                                  f"({', '.join(library.names())})")
 
 
+def text_setup(path: str | Path, prompts: dict[str, str] | None, *, snap_prompts: bool = True,
+               **predict_kwargs) -> tuple:
+    """(controller, prompts, library) of a text evaluation: the policy (one torch thread), its
+    prompts (default: one training caption per clip), checked against the library."""
+    torch.set_num_threads(1)
+    actor = load_controller(path, snap_prompts=snap_prompts, **predict_kwargs)
+    if not actor.uses_prompt:
+        raise CheckpointError(f"{path}: not a text policy; evaluate it with --task track or push")
+    library = MotionLibrary.default()
+    prompts = prompts or {next(t for c, t in actor.caption_pairs if c == clip): clip for clip in actor.clips}
+    check_prompts(prompts, library)
+    return actor, prompts, library
+
+
 def start_clip(clips: list[str], library: MotionLibrary) -> str:
     return "walk" if "walk" in clips else next((c for c in clips if library.get(c).loop), clips[0])
 
@@ -100,13 +114,7 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
     episodes). A prompt for a one-shot clip (a kick) lasts the clip's length and is judged over
     it (entered from a walk); then the policy walks on (its walking caption) for
     ONE_SHOT_MARGIN_S, during which it must not fall either (all within ``seconds``)."""
-    torch.set_num_threads(1)
-    actor = load_controller(path, snap_prompts=snap_prompts, **predict_kwargs)
-    if not actor.uses_prompt:
-        raise CheckpointError(f"{path}: not a text policy; evaluate it with --task track or push")
-    library = MotionLibrary.default()
-    prompts = prompts or {next(t for c, t in actor.caption_pairs if c == clip): clip for clip in actor.clips}
-    check_prompts(prompts, library)
+    actor, prompts, library = text_setup(path, prompts, snap_prompts=snap_prompts, **predict_kwargs)
     judge = Judge.from_library(library)
     table = ReferenceTable.build(library.get(start_clip(actor.clips, library)), CONTROL_DT, horizon_s=seconds + 1)
 
