@@ -64,8 +64,9 @@ def test_the_card_names_the_focus_its_lead_the_blended_starts_and_the_demonstrat
     assert ship.demo_text({"demos": [], "ppo": {"demo_coef": 0.0}}) == ""
     demos = {"demos": ["runs/demos/jump_0.80.pt", "runs/demos/jump_1.30.pt"], "ppo": {"demo_coef": 1.0}}
     assert ship.demo_text(demos) == (
-        "; behaviour cloning (weight 1) of 2 corrected episodes from starts it failed (jump_0.80, jump_1.30; "
-        "scripts/start_feasibility.py --demos)")
+        "; behaviour cloning (weight 1) of the demonstrations in jump_0.80, jump_1.30 (`--demos`: corrected "
+        "episodes from starts it failed, scripts/start_feasibility.py --demos, or a student's DAgger set, pdp "
+        "distill --demos-out)")
 
 
 def test_a_universal_card_holds_every_clip_and_the_stitched_sequences_with_their_commands(tmp_path):

@@ -96,8 +96,9 @@ def focus_text(curriculum: dict) -> str:
 
 def demo_text(cfg: dict) -> str:
     demos = cfg.get("demos", ())
-    return (f"; behaviour cloning (weight {cfg['ppo']['demo_coef']:g}) of {len(demos)} corrected episodes "
-            f"from starts it failed ({', '.join(Path(d).stem for d in demos)}; scripts/start_feasibility.py --demos)"
+    return (f"; behaviour cloning (weight {cfg['ppo']['demo_coef']:g}) of the demonstrations in "
+            f"{', '.join(Path(d).stem for d in demos)} (`--demos`: corrected episodes from starts it failed, "
+            "scripts/start_feasibility.py --demos, or a student's DAgger set, pdp distill --demos-out)"
             if demos else "")
 
 
@@ -122,7 +123,8 @@ def expert_card(ck: dict, name: str, shown: str) -> str:
     ev = lineage["evaluation"]
     runs = {e["name"]: e["result"] for e in ev["runs"]}
     episodes = next((e["result"]["episodes"] for e in ev["runs"] if e["name"] != EVERY_START), 100)
-    failures = "; ".join(f"{k}: {where}" for k, r in runs.items() if (where := failure_summary(r)))
+    failures = "; ".join(f"{k}: {where}" for k, r in runs.items()
+                         if "failures_per_transition" not in r and (where := failure_summary(r)))
     failures = f"\nWhere the failed episodes lost the reference (clip time): {failures}\n" if failures else ""
     failures += transitions_text(runs)
     notes = "".join(f"- {n}\n" for n in lineage["notes"])
