@@ -6,7 +6,8 @@ and random stream: ``SequencePolicy`` draws each episode's initial noise from it
 generator), and only hands the denoising to a ``BatchedPredictor``: the calls that arrive
 within ``window_s`` of the first one (sessions tick on one shared clock, ``app.loop``) are
 stacked and predicted together (as soon as every session that asked lately is in, at most
-``window_s`` after the first), and each caller gets its rows back. The shared model's denoiser
+``window_s`` after the first), and each caller gets its rows back; a session alone predicts in
+its own thread. The shared model's denoiser
 runs in ONNX Runtime (``pdp.policy.runtime``). With the deterministic
 sampler the sandbox uses (DDIM), a session's actions are those it would compute alone.
 
@@ -25,10 +26,12 @@ import torch
 from pdp.policy.checkpoint import FORMAT as POLICY_FORMAT, policy_from
 from pdp.policy.runtime import accelerated
 
-WINDOW_S = 0.004
+WINDOW_S = 0.012
 """How long a batch waits for more sessions after its first request (s) at most: sessions on the
-shared clock ask within about a millisecond of each other. A batch closes as soon as every
-session that asked within the last ``RECENT_S`` is in it, so one session alone never waits."""
+shared clock ask one after another as each gets the interpreter (8 sessions over ~10 ms). A batch
+closes as soon as every session that asked within the last ``RECENT_S`` is in it, and a session
+alone predicts in its own thread. With 4 ms, 8 sessions of ``text.pt`` met 3.6 to a pass and
+kept 0.91-0.93 of real time; with 12 ms, 5.6 to a pass and 0.98-0.99."""
 
 RECENT_S = 1.0
 
@@ -52,12 +55,21 @@ class BatchedPredictor:
         """The caller's rows of the next batch (``generator`` stays the caller's: DDIM does not
         draw from it; ``noise`` carries the caller's own draw)."""
         fut: Future = Future()
+        me, now = threading.get_ident(), time.perf_counter()
         with self._cv:
             if self._stop:
                 raise RuntimeError("the inference thread has stopped")
-            self._pending.append((obs, text, noise, kwargs, fut))
-            self._callers[threading.get_ident()] = time.perf_counter()
-            self._cv.notify()
+            self._callers[me] = now
+            alone = not self._pending and all(k == me or now - t >= RECENT_S for k, t in self._callers.items())
+            if not alone:
+                self._pending.append((obs, text, noise, kwargs, fut))
+                self._cv.notify()
+        if alone:  # nobody to batch with: predict here, without the hand-over to the inference thread
+            with torch.no_grad():
+                out = self.model.predict(obs, text, noise=noise, **kwargs)
+            self.batches += 1
+            self.rows += len(obs)
+            return out
         return fut.result()
 
     def close(self) -> None:
