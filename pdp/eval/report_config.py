@@ -183,11 +183,17 @@ class CollectSection(_Section):
     failure_margin_s: float | None = None
     """Transition episodes, from another clip's pose: their share and length (s); and the
     seconds of rows dropped before a failure."""
+    sequences: int | None = None
+    sequence_seconds: float | None = None
+    sequence_seed: int | None = None
+    """Episodes along this many stitched sequences of each expert's clips (a universal tracker),
+    their length (s) and the seed of the set."""
 
     def check(self) -> None:
         from pdp.data.collect import CollectConfig
 
         _at_least(self, 1, "episodes", "num_envs")
+        _at_least(self, 0, "sequences")
         _at_least(self, 0, "episode_seconds", "recovery_seconds", "transition_seconds", strict=True)
         self.check_by(CollectConfig)
 
