@@ -269,9 +269,3 @@ class PhysicsSim:
 def push_force(direction_deg: float, fraction: float) -> np.ndarray:
     """The horizontal force (N) of a push of ``fraction`` of body weight towards ``direction_deg``."""
     return horizontal_push(np.radians(direction_deg), fraction)
-
-
-def make_sim(checkpoint: str | None, library: MotionLibrary, clip: str | None = None, *,
-             extra_clips: tuple[str, ...] = ()):
-    return (PhysicsSim(checkpoint, library, clip, extra_clips=extra_clips) if checkpoint
-            else KinematicSim(library, clip or "walk"))

@@ -175,7 +175,8 @@ def test_video_timing_keeps_at_most_30_fps():
     assert video_timing(1 / 20) == (1, pytest.approx(20.0))
 
 
-def test_mp4_export(store, recorder, tmp_path):
+def _needs_offscreen():
+    """imageio, after checking offscreen rendering works (a failure in CI, else a skip)."""
     imageio = pytest.importorskip("imageio.v2")
     try:
         offscreen_backend()
@@ -183,6 +184,11 @@ def test_mp4_export(store, recorder, tmp_path):
         if os.environ.get("CI") == "true":
             pytest.fail(f"CI needs offscreen rendering: {e}")
         pytest.skip(str(e))
+    return imageio
+
+
+def test_mp4_export(store, recorder, tmp_path):
+    imageio = _needs_offscreen()
     rid = store.save(recorder)["id"]
     data, media, name = store.export(rid, "mp4", width=320, height=240)
     assert (media, name) == ("video/mp4", f"{rid}.mp4")
@@ -208,13 +214,7 @@ def _until(predicate, what: str, timeout: float = 30.0):
 
 
 def test_mp4_render_reports_progress_part_by_part_and_joins_the_parts(store, recorder, monkeypatch):
-    imageio = pytest.importorskip("imageio.v2")
-    try:
-        offscreen_backend()
-    except RenderError as e:
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"CI needs offscreen rendering: {e}")
-        pytest.skip(str(e))
+    imageio = _needs_offscreen()
     monkeypatch.setattr(app.store, "MP4_PART_FRAMES", 25)  # 60 frames: three parts
     rid = store.save(recorder)["id"]
     seen: list[float] = []
