@@ -9,6 +9,12 @@ requests would. It prints one table: each session's real-time factor (minimum an
 the once-a-second samples of ``/api/sessions``), the server's resident memory at the start
 and the end, and every error (HTTP status other than 2xx, a tab that lost its connection, a
 session that vanished). Needs Chromium (``apt-get install chromium``) and Playwright.
+
+The tabs run on the server's own machine, where users' browsers would not: by default this
+script, and the browsers it starts, run at the lowest CPU priority (``--client-nice 19``), so
+the server is measured as it serves remote users, its cores taken first by its sessions and
+whatever they leave going to the rendering of the tabs. ``--client-nice 0`` puts the tabs on
+equal terms with the server (each renders WebGL in software on the same cores).
 """
 
 from __future__ import annotations
@@ -56,6 +62,8 @@ def main() -> None:
     p.add_argument("--unbatched", action="store_true", help="the server without batched inference, to compare")
     p.add_argument("--chromium", default=shutil.which("chromium") or "/usr/bin/chromium")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--client-nice", type=int, default=19,
+                   help="CPU niceness of this script and the browsers it starts (the server keeps its own)")
     args = p.parse_args()
     from playwright.sync_api import sync_playwright
 
@@ -65,6 +73,7 @@ def main() -> None:
                                "--checkpoint", args.checkpoint, "--max-sessions", str(args.tabs),
                                "--recordings", recordings, *(["--unbatched"] if args.unbatched else [])],
                               stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, cwd=ROOT)
+    os.nice(args.client_nice)  # after the server started: Playwright's driver and the browsers inherit it
     api = httpx.Client(base_url=f"http://127.0.0.1:{api_port}", timeout=30.0)
     errors: list[str] = []
     rtf: dict[str, list[float]] = {}
@@ -125,7 +134,8 @@ def main() -> None:
         server.terminate()
         server.wait(timeout=30)
     print(f"{args.tabs} headless Chromium tabs on {Path(args.checkpoint).name} for {args.minutes:g} min "
-          f"({'per-session' if args.unbatched else 'batched'} inference; {os.cpu_count()} cores, "
+          f"({'per-session' if args.unbatched else 'batched'} inference; tabs at nice {args.client_nice}; "
+          f"{os.cpu_count()} cores, "
           f"load {os.getloadavg()[0]:.2f} at the end)")
     print("\n| session | real-time factor, min | median |\n|---|---|---|")
     for s, v in rtf.items():

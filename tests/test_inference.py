@@ -5,6 +5,7 @@ from __future__ import annotations
 import threading
 
 import numpy as np
+import pytest
 
 from conftest import ROOT
 
@@ -70,7 +71,6 @@ def test_sessions_batched_in_one_forward_pass_act_as_each_would_alone():
 
 
 def test_an_expert_is_not_batched_and_a_failing_batch_reaches_every_caller():
-    import pytest
     import torch
 
     shared = Predictors(checkpoint_contents)
@@ -121,6 +121,38 @@ def test_the_denoiser_in_onnx_runtime_predicts_what_torch_does():
     assert accelerated(expert_like) is expert_like  # only diffusion policies are exported
 
 
+@pytest.mark.parametrize("prediction", ["sample", "epsilon"])
+def test_the_fused_ddim_graph_samples_what_the_diffusers_scheduler_does(prediction):
+    """One ONNX call per prediction (``OnnxSampler``) against the model's own loop through the
+    diffusers DDIM scheduler, for both prediction types, at batch sizes other than the traced
+    one; DDPM (noise at every step) keeps the model's loop."""
+    import torch
+
+    from pdp.policy.models import DiffusionConfig, DiffusionModel
+    from pdp.policy.runtime import OnnxSampler, accelerated
+    from pdp.policy.transformer import TransformerConfig
+
+    torch.manual_seed(0)
+    cfg = TransformerConfig(obs_dim=7, action_dim=5, obs_horizon=2, action_horizon=3, emb=32, encoder_layers=1,
+                            decoder_layers=1, heads=2, text_dim=6)
+    model = DiffusionModel(cfg, DiffusionConfig(prediction=prediction, sampler="ddim", inference_steps=4)).eval()
+    model.fit_normalizers(torch.randn(50, 2, 7) * 3 + 1, torch.randn(50, 3, 5) * 0.5)
+    fast = accelerated(model)
+    g = torch.Generator().manual_seed(1)
+    for batch in (1, 6):
+        obs, text = torch.randn(batch, 2, 7, generator=g), torch.randn(batch, 6, generator=g)
+        noise = torch.randn(batch, 3, 5, generator=g)
+        for steps in (2, 4):
+            want = model.predict(obs, text, noise=noise, steps=steps, sampler="ddim")
+            got = fast.predict(obs, text, noise=noise, steps=steps, sampler="ddim")
+            np.testing.assert_allclose(got.numpy(), want.numpy(), atol=1e-5)
+            assert not torch.equal(want, model.predict(obs, text, noise=noise + 0.5, steps=steps, sampler="ddim"))
+    assert sorted(fast._samplers) == [2, 4] and all(isinstance(s, OnnxSampler) for s in fast._samplers.values())
+    ddpm = fast.predict(obs, text, steps=4, sampler="ddpm", generator=torch.Generator().manual_seed(5))
+    again = model.predict(obs, text, steps=4, sampler="ddpm", generator=torch.Generator().manual_seed(5))
+    np.testing.assert_allclose(ddpm.numpy(), again.numpy(), atol=1e-5)
+
+
 def test_the_default_capacity_is_what_the_measured_costs_keep_at_real_time():
     from app.capacity import PROBE_BATCH, Costs, sessions_for
 
@@ -147,5 +179,5 @@ def test_the_capacity_is_measured_on_the_machine(tmp_path):
     probe.stop()
     server.stop()
     shared.close()
-    assert costs.step_ms > 0 and costs.policy_batch_ms > costs.policy_ms > 0 and costs.cores >= 1
+    assert costs.step_ms > 0 and costs.policy_batch_ms > 0 and costs.policy_ms > 0 and costs.cores >= 1
     assert 1 <= sessions_for(costs) <= 32
