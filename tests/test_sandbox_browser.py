@@ -134,3 +134,45 @@ def test_prompt_scrub_click_push_record_and_download(sandbox, chromium_path):
         assert len(api.get("/api/sessions").json()) == 1
 
     _browse(sandbox, chromium_path, scenario)
+
+
+UNIVERSAL = ROOT / "checkpoints" / "wip" / "universal.pt"
+
+
+def test_a_bvh_uploaded_from_the_panel_is_tracked_by_the_character(tmp_path, chromium_path):
+    """Bring your own motion in the browser: the panel's upload button takes a BVH file, the
+    session switches to it, and the character (a checkpoint that tracks any reference) follows it."""
+    from pdp.motion.bvh import write_bvh
+    from pdp.motion.clip import MotionClip
+    from pdp.motion.library import MotionLibrary
+
+    walk = MotionLibrary.default().get("walk")  # 8 s of the cyclic walk, as a file of one's own holds a take
+    q = walk.sample_qpos(np.arange(0.0, 8.0, 1.0 / walk.fps))
+    mine = write_bvh(MotionClip("take", walk.fps, q[:, :3], q[:, 3:7], q[:, 7:]), tmp_path / "my-walk.bvh")
+    box = Sandbox("--checkpoint", str(UNIVERSAL), "--max-sessions", "1", recordings=tmp_path / "rec")
+    api = box.api
+
+    def state():
+        return api.get("/api/state").json()
+
+    def scenario(browser, page):
+        assert state()["clip"] != "my-walk"
+        with page.expect_file_chooser(timeout=30000) as chooser:
+            page.get_by_text("Upload a clip (.bvh, .npz)").click()
+        chooser.value.set_files(str(mine))
+        box.wait_for(lambda: state()["clip"] == "my-walk", timeout=60, what="the session to switch to the upload")
+        page.get_by_text("tracking it as").wait_for(timeout=30000)  # the panel says what it did
+        start = box.wait_for(lambda: (lambda s: s if s["clip"] == "my-walk" and s["time"] >= 0.5 else None)(state()),
+                             what="0.5 s of the uploaded clip")
+        end = box.wait_for(lambda: (lambda s: s if s["time"] >= start["time"] + 3.0 else None)(state()), timeout=120,
+                           what="3 s of simulation along the upload")  # not wall time: a loaded machine steps slower
+        travelled = np.linalg.norm(np.array(end["qpos"][:2]) - np.array(start["qpos"][:2]))
+        gap = np.linalg.norm(np.array(end["qpos"][:2]) - np.array(end["reference_qpos"][:2]))
+        assert end["clip"] == "my-walk" and end["qpos"][2] > 0.7, "the character stands along the uploaded walk"
+        assert travelled > 2.0, f"the character walked {travelled:.2f} m in 3 s"
+        assert gap < 0.3, f"the character is {gap:.2f} m from the uploaded reference's pelvis"
+
+    try:
+        _browse(box, chromium_path, scenario)
+    finally:
+        box.close()
