@@ -8,11 +8,19 @@ import queue
 import threading
 import time
 
+import numpy as np
+
 from pdp.character import CONTROL_DT
 
 CLOCK_EPOCH = time.perf_counter()
 """Every player ticks on multiples of its period from this one instant, so the sessions of a
 server tick together and their policy calls meet in one batch (``app.inference``)."""
+
+
+def _plain(value):
+    if callable(value):
+        value = value()
+    return value.tolist() if isinstance(value, np.ndarray) else value
 
 
 def next_boundary(now: float, period: float) -> float:
@@ -49,11 +57,15 @@ class PacedPlayer:
             self._thread.join(timeout=2.0)
 
     def snapshot(self) -> dict:
-        """The latest published state as plain data."""
+        """The latest published state as plain data (arrays as lists, deferred values computed)."""
         with self._lock:
-            return dict(self._snapshot)
+            state = self._snapshot
+        return {k: _plain(v) for k, v in state.items()}
 
     def publish(self, state: dict) -> None:
+        """Publish this tick's state. Its values may be arrays or functions of no arguments (of
+        values of this tick only): they become lists when a snapshot is asked for, so a tick does
+        not convert what nobody reads (8 sessions publish 240 times a second)."""
         with self._lock:
             self._snapshot = state
 

@@ -10,6 +10,7 @@ view (if it has one) and publishes a snapshot for the HTTP API.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import threading
 import time
 from pathlib import Path
@@ -267,6 +268,7 @@ class Session(PacedPlayer):
 
     # ----------------------------------------------------------------------------- loop
     def tick(self) -> None:
+        began = time.perf_counter()
         if self._pending_prompt is not None and time.perf_counter() >= self._pending_prompt[1]:
             self._set_prompt(self._pending_prompt[0])
             self._pending_prompt = None
@@ -297,6 +299,7 @@ class Session(PacedPlayer):
             self._paused_in_window = False
             start, sim_seconds = now, 0.0
         self._window = (start, sim_seconds)
+        self.stage_ms = {**self.stage_ms, "tick": 1e3 * (time.perf_counter() - began)}  # the whole tick but its publishing
         self._publish()
 
     def _check_fall(self) -> None:
@@ -342,11 +345,23 @@ class Session(PacedPlayer):
             "prompt_ambiguous_with": (self.sim.prompt_rivals() or (None,))[0] if self.sim.uses_prompt else None,
             "recording": self.recorder is not None, "recorded_steps": self.recorder.steps if self.recorder else 0,
             "last_recording": self.last_recording,
-            "qpos": p.qpos.tolist(), "reference_qpos": p.ref_qpos.tolist(), "body_names": list(BODY_NAMES),
-            "body_pos": p.body_pos.tolist(), "reference_body_pos": p.ref_body_pos.tolist(),
-            "contacts": [{"foot": f, "pos": pos.tolist()} for f, pos in p.contacts],
-            "contacts_since_push": [{"foot": f, "x": x, "y": y, "t": t} for f, x, y, t in self.contacts.points],
+            # Arrays and functions of this tick's values: lists only when a snapshot is asked for.
+            "qpos": p.qpos, "reference_qpos": p.ref_qpos, "body_names": BODY_NAMES_LIST,
+            "body_pos": p.body_pos, "reference_body_pos": p.ref_body_pos,
+            "contacts": functools.partial(_contacts, tuple(p.contacts)),
+            "contacts_since_push": functools.partial(_landings, tuple(self.contacts.points)),
         })
+
+
+BODY_NAMES_LIST = list(BODY_NAMES)
+
+
+def _contacts(contacts: tuple) -> list[dict]:
+    return [{"foot": f, "pos": pos.tolist()} for f, pos in contacts]
+
+
+def _landings(points: tuple) -> list[dict]:
+    return [{"foot": f, "x": x, "y": y, "t": t} for f, x, y, t in points]
 
 
 def checkpoint_names(paths: list[str]) -> dict[str, str]:

@@ -17,7 +17,10 @@ from app import commands as cmd
 from app.jobs import JobRunner, submit_mp4
 from app.scene import CharacterView, add_ground, add_world, follow, set_camera
 
-PANEL_HZ = 5.0  # refresh rate of text, timeline and plot
+PANEL_HZ = 5.0  # refresh rate of text and timeline
+PLOT_HZ = 1.0
+"""The foot-contact plot at most once a second: a new figure costs ~5 ms of the interpreter
+(plotly), and walking lands a foot twice a second in each session."""
 LISTED_RECORDINGS = 8  # the newest recordings the panel links to
 FOOT_COLORS = {"left": "#d6604d", "right": "#4393c3"}
 HOTKEYS = {"arrowleft": (-90.0, "from the left"), "arrowright": (90.0, "from the right"),
@@ -66,11 +69,11 @@ class SessionView:
         self.api_url = api_url.rstrip("/")
         self.captions = captions or []
         self._panel_at = 0.0
-        self._plot_version = -1
+        self._plot_version, self._plot_at = -1, 0.0
         self.prompt_error = ""
         self.ghost_shown = True
         self._ticks = 0
-        self._recordings_names: tuple | None = None
+        self._recordings_names: int | None = None  # the recordings folder's mtime when last listed
         self._recordings: list[dict] = []
         self._recordings_version: tuple | None = None
         self.jobs = jobs  # where MP4 renders run (the server's); without it the panel offers none
@@ -209,6 +212,7 @@ class SessionView:
 
     def _draw_panel(self, s) -> None:
         w = self.w
+        now = time.perf_counter()
         ms = s.stage_ms
         behind = (f"  \n**Behind real time** (below {s.config.behind_below:g}): the machine is too busy, "
                   "the character moves in slow motion" if s.behind else "")
@@ -241,14 +245,14 @@ class SessionView:
             heard += (f"  \nAmbiguous: it nearly asked for **{rival[0]}** (only {rival[1]:.2f} behind in the text "
                       "encoder); say more to pick one")
         w["prompt_info"].content = f"Current prompt: **{shown}**{heard}{uses}{error}"
-        if s.contacts.version != self._plot_version:
-            self._plot_version = s.contacts.version
+        if s.contacts.version != self._plot_version and now - self._plot_at >= 1.0 / PLOT_HZ:
+            self._plot_version, self._plot_at = s.contacts.version, now
             w["plot"].figure = contact_figure(s.contacts.points, s.training_contacts())
         recording = s.recorder is not None
         w["record"].label = "Stop recording" if recording else "Start recording"
         w["record_info"].content = (f"Recording: {s.recorder.steps} steps" if recording else
                                     "Not recording")
-        names = tuple(sorted(f.name for f in s.store.root.glob("*.npz")))
+        names = s.store.root.stat().st_mtime_ns  # the folder changes when a recording is saved or removed
         if names != self._recordings_names:
             self._recordings_names = names
             self._recordings = [r for r in s.store.list() if "error" not in r][:LISTED_RECORDINGS]

@@ -11,10 +11,12 @@ and the end, and every error (HTTP status other than 2xx, a tab that lost its co
 session that vanished). Needs Chromium (``apt-get install chromium``) and Playwright.
 
 The tabs run on the server's own machine, where users' browsers would not: by default this
-script, and the browsers it starts, run at the lowest CPU priority (``--client-nice 19``), so
-the server is measured as it serves remote users, its cores taken first by its sessions and
-whatever they leave going to the rendering of the tabs. ``--client-nice 0`` puts the tabs on
-equal terms with the server (each renders WebGL in software on the same cores).
+script, and the browsers it starts, run under Linux's idle scheduling class (``SCHED_IDLE``),
+so the server is measured as it serves remote users: its sessions take the cores first, and
+what they leave renders the tabs. Chromium sets its own threads' classes and priorities (its GPU
+process, which renders the tabs' WebGL in software, at nice -8), so every thread under this
+script is put back in the idle class once a second. ``--clients-share`` puts the tabs on equal terms
+with the server (each renders WebGL in software on the same cores).
 """
 
 from __future__ import annotations
@@ -53,6 +55,36 @@ def _rss_mib(pid: int) -> float:
     return float("nan")
 
 
+def _descendants(root: int) -> list[int]:
+    """The processes under ``root`` (from /proc)."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    out, todo = [], [root]
+    while todo:
+        for c in children.get(todo.pop(), []):
+            out.append(c)
+            todo.append(c)
+    return out
+
+
+def _idle_threads(root: int, skip: int) -> None:
+    """Every thread of every process under ``root`` (``skip``'s excepted: the server) in SCHED_IDLE."""
+    for pid in _descendants(root):
+        if pid == skip:
+            continue
+        for task in Path(f"/proc/{pid}/task").glob("*"):
+            try:
+                if os.sched_getscheduler(int(task.name)) != os.SCHED_IDLE:
+                    os.sched_setscheduler(int(task.name), os.SCHED_IDLE, os.sched_param(0))
+            except OSError:  # gone, or not ours
+                pass
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--tabs", type=int, default=8)
@@ -62,8 +94,8 @@ def main() -> None:
     p.add_argument("--unbatched", action="store_true", help="the server without batched inference, to compare")
     p.add_argument("--chromium", default=shutil.which("chromium") or "/usr/bin/chromium")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--client-nice", type=int, default=19,
-                   help="CPU niceness of this script and the browsers it starts (the server keeps its own)")
+    p.add_argument("--clients-share", action="store_true",
+                   help="the browsers compete with the server for the cores (default: they get only the idle time)")
     args = p.parse_args()
     from playwright.sync_api import sync_playwright
 
@@ -73,10 +105,12 @@ def main() -> None:
                                "--checkpoint", args.checkpoint, "--max-sessions", str(args.tabs),
                                "--recordings", recordings, *(["--unbatched"] if args.unbatched else [])],
                               stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, cwd=ROOT)
-    os.nice(args.client_nice)  # after the server started: Playwright's driver and the browsers inherit it
+    if not args.clients_share:  # after the server started: Playwright's driver and the browsers inherit it
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
     api = httpx.Client(base_url=f"http://127.0.0.1:{api_port}", timeout=30.0)
     errors: list[str] = []
     rtf: dict[str, list[float]] = {}
+    stages: dict[str, dict[str, list[float]]] = {}  # per session, per tick stage: its ms, once a second
     rng = random.Random(args.seed)
     try:
         for _ in range(240):
@@ -118,12 +152,17 @@ def main() -> None:
                                 errors.append(f"{route} {s}: {r.status_code} {r.text[:120]}")
                 if now >= next_sample:
                     next_sample = now + 1.0
+                    if not args.clients_share:
+                        _idle_threads(os.getpid(), skip=server.pid)
                     live = {x["session"]: x for x in api.get("/api/sessions").json()}
                     for s in sessions:
                         if s not in live:
                             errors.append(f"{s} vanished")
                         elif now > end - 60 * args.minutes + 10:  # the first 10 s settle
                             rtf.setdefault(s, []).append(live[s]["real_time_factor"])
+                            st = api.get("/api/state", params={"session": s}).json().get("stage_ms", {})
+                            for k, v in st.items():
+                                stages.setdefault(s, {}).setdefault(k, []).append(v)
                     for i, page in enumerate(pages):
                         if page.is_closed():
                             errors.append(f"tab {i} closed")
@@ -134,12 +173,16 @@ def main() -> None:
         server.terminate()
         server.wait(timeout=30)
     print(f"{args.tabs} headless Chromium tabs on {Path(args.checkpoint).name} for {args.minutes:g} min "
-          f"({'per-session' if args.unbatched else 'batched'} inference; tabs at nice {args.client_nice}; "
+          f"({'per-session' if args.unbatched else 'batched'} inference; tabs "
+          f"{'sharing the cores' if args.clients_share else 'on idle time (SCHED_IDLE)'}; "
           f"{os.cpu_count()} cores, "
           f"load {os.getloadavg()[0]:.2f} at the end)")
-    print("\n| session | real-time factor, min | median |\n|---|---|---|")
+    names = ["physics", "observation", "policy", "scene", "tick"]
+    print("\n| session | real-time factor, min | median | " + " | ".join(f"{n} ms, median" for n in names)
+          + " |\n|---|---|---|" + "---|" * len(names))
     for s, v in rtf.items():
-        print(f"| {s} | {min(v):.3f} | {float(np.median(v)):.3f} |")
+        ms = [float(np.median(stages.get(s, {}).get(n, [np.nan]))) for n in names]
+        print(f"| {s} | {min(v):.3f} | {float(np.median(v)):.3f} | " + " | ".join(f"{x:.2f}" for x in ms) + " |")
     print(f"\nserver RSS: {rss_start:.0f} MiB at the start, {rss_end:.0f} MiB at the end "
           f"({100 * (rss_end / rss_start - 1):+.1f} %); errors: {len(errors)}")
     for e in errors[:20]:
