@@ -39,8 +39,10 @@ RECENT_S = 1.0
 class BatchedPredictor:
     """``predict`` (``model.predict``'s signature) from any thread; one thread runs the batches."""
 
-    def __init__(self, model, *, window_s: float = WINDOW_S, name: str = "inference") -> None:
+    def __init__(self, model, *, window_s: float = WINDOW_S, name: str = "inference", turns=None) -> None:
+        """``turns``: the server's ``app.loop.Turns``; a caller waiting for its batch lets its turn go."""
         self.model = model.eval()
+        self._turns = turns
         self.window_s = window_s
         self._pending: list[tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None, dict, Future]] = []
         self._cv = threading.Condition()
@@ -70,7 +72,10 @@ class BatchedPredictor:
             self.batches += 1
             self.rows += len(obs)
             return out
-        return fut.result()
+        if self._turns is None:
+            return fut.result()
+        with self._turns.released():  # the other sessions ask meanwhile: the batch fills
+            return fut.result()
 
     def close(self) -> None:
         with self._cv:
@@ -126,9 +131,10 @@ class Predictors:
     """A server's ``BatchedPredictor`` of each policy checkpoint, made when a session first
     needs it (``predictor(path)``: None for an expert, whose small network each session runs)."""
 
-    def __init__(self, contents, *, window_s: float = WINDOW_S) -> None:
-        """``contents(path)``: the checkpoint file's dict (read once per server)."""
-        self._contents, self.window_s = contents, window_s
+    def __init__(self, contents, *, window_s: float = WINDOW_S, turns=None) -> None:
+        """``contents(path)``: the checkpoint file's dict (read once per server); ``turns``: the
+        server's ``app.loop.Turns`` (``BatchedPredictor``)."""
+        self._contents, self.window_s, self._turns = contents, window_s, turns
         self._by_path: dict[str, BatchedPredictor] = {}
         self._lock = threading.Lock()
 
@@ -140,7 +146,7 @@ class Predictors:
         with self._lock:
             if key not in self._by_path:
                 model, _ = policy_from(ck, path)
-                self._by_path[key] = BatchedPredictor(accelerated(model), window_s=self.window_s,
+                self._by_path[key] = BatchedPredictor(accelerated(model), window_s=self.window_s, turns=self._turns,
                                                       name=f"inference-{Path(path).stem}")
             return self._by_path[key].predict
 

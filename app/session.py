@@ -88,10 +88,11 @@ class Session(PacedPlayer):
 
     def __init__(self, session_id: str, library: MotionLibrary, checkpoints: dict[str, str], store: RecordingStore,
                  *, clip: str | None = None, config: SessionConfig = SessionConfig(), view=None,
-                 predictors=None) -> None:
+                 predictors=None, turns=None) -> None:
         """``predictors``: the server's shared policy batches (``app.inference.Predictors``);
-        without them each session runs its policy's forward passes itself."""
-        super().__init__(f"session-{session_id}")
+        without them each session runs its policy's forward passes itself. ``turns``: the
+        server's ``app.loop.Turns``, taken for each tick."""
+        super().__init__(f"session-{session_id}", turns=turns)
         self.id, self.library, self.store, self.config = session_id, library, store, config
         self.checkpoints = dict(checkpoints)  # name -> path, in the order given
         self._sims: dict[str, object] = {}

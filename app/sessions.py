@@ -22,6 +22,7 @@ import viser
 from pdp.motion.library import MotionLibrary
 
 from app.jobs import JobRunner
+from app.loop import Turns
 from app.inference import Predictors
 from app.session import Session, SessionConfig
 from app.sim import checkpoint_contents
@@ -58,7 +59,8 @@ class SessionManager:
         self._endings: OrderedDict[str, str] = OrderedDict()
         self.refused = self.expired = 0
         self.jobs = JobRunner()
-        self.predictors = Predictors(checkpoint_contents) if batched else None
+        self.turns = Turns()
+        self.predictors = Predictors(checkpoint_contents, turns=self.turns) if batched else None
         self._closing = threading.Event()
         self._reaper = threading.Thread(target=self._expire_idle, name="session-reaper", daemon=True)
         self._reaper.start()
@@ -79,7 +81,7 @@ class SessionManager:
             self.sessions[session_id] = None  # reserve the slot while the session builds
         try:
             session = Session(session_id, self.library, self.checkpoints, self.store, clip=self.clip,
-                              predictors=self.predictors,
+                              predictors=self.predictors, turns=self.turns,
                               config=self.config, view=view)
         except BaseException:
             with self._lock:

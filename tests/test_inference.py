@@ -43,17 +43,27 @@ def _controllers(predictor=None):
     return out
 
 
-def test_sessions_batched_in_one_forward_pass_act_as_each_would_alone():
+@pytest.mark.parametrize("taking_turns", [False, True])
+def test_sessions_batched_in_one_forward_pass_act_as_each_would_alone(taking_turns):
+    """Each session in its own thread, as the sandbox's are; taking turns at the interpreter
+    (``app.loop.Turns``, as the server's sessions do), a session waiting for its batch lets its
+    turn go, so the others' calls still join the batch."""
+    import contextlib
+
+    from app.loop import Turns
+
     rows = _rows(6)
     alone = _controllers()
     expected = [[c.act(r) for c, r in zip(alone, step)] for step in rows]
-    shared = Predictors(checkpoint_contents)
+    turns = Turns() if taking_turns else None
+    shared = Predictors(checkpoint_contents, turns=turns)
     batched = _controllers(shared.predictor(TEXT))
     got = [[None] * 3 for _ in rows]
 
-    def session(i: int) -> None:  # each in its own thread, as the sandbox's sessions are
+    def session(i: int) -> None:
         for t, step in enumerate(rows):
-            got[t][i] = batched[i].act(step[i])
+            with turns.held() if turns is not None else contextlib.nullcontext():
+                got[t][i] = batched[i].act(step[i])
 
     threads = [threading.Thread(target=session, args=(i,)) for i in range(3)]
     for th in threads:
@@ -151,6 +161,31 @@ def test_the_fused_ddim_graph_samples_what_the_diffusers_scheduler_does(predicti
     ddpm = fast.predict(obs, text, steps=4, sampler="ddpm", generator=torch.Generator().manual_seed(5))
     again = model.predict(obs, text, steps=4, sampler="ddpm", generator=torch.Generator().manual_seed(5))
     np.testing.assert_allclose(ddpm.numpy(), again.numpy(), atol=1e-5)
+
+
+def test_turns_let_one_thread_in_at_a_time_and_let_go_while_released():
+    from app.loop import Turns
+
+    turns, order = Turns(), []
+    a_in, b_in = threading.Event(), threading.Event()
+
+    def b() -> None:
+        with turns.held():
+            order.append("b in")
+            b_in.set()
+
+    with turns.held():
+        order.append("a in")
+        th = threading.Thread(target=b)
+        th.start()
+        assert not b_in.wait(0.2)  # b waits for the turn
+        with turns.released():
+            assert b_in.wait(10)  # released: b takes its turn meanwhile
+        order.append("a back")
+    th.join(timeout=10)
+    with turns.released():  # not held by this thread: nothing to let go
+        pass
+    assert order == ["a in", "b in", "a back"]
 
 
 def test_the_default_capacity_is_what_the_measured_costs_keep_at_real_time():
