@@ -34,8 +34,9 @@ def throwaway_server():
     return viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
 
 
-def session_with_view(server, checkpoint: str | None, name: str, store, predictors=None):
-    """A session drawing its scene on ``server`` (under /NAME), not started: tick it yourself."""
+def session_with_view(server, checkpoint: str | None, name: str, store, predictors=None, turns=None):
+    """A session drawing its scene on ``server`` (under /NAME), not started: tick it yourself.
+    ``turns``: the group's ``app.loop.Turns``, as a server's sessions take them."""
     from pdp.motion.library import MotionLibrary
 
     from app.session import Session, SessionConfig, checkpoint_names
@@ -43,7 +44,7 @@ def session_with_view(server, checkpoint: str | None, name: str, store, predicto
 
     view = SessionView(server.scene, prefix=f"/{name}", atomic=server.atomic)
     return Session(name, MotionLibrary.default(), checkpoint_names([checkpoint] if checkpoint else []), store,
-                   config=SessionConfig(fall_reset_s=0.5), view=view, predictors=predictors)
+                   config=SessionConfig(fall_reset_s=0.5), view=view, predictors=predictors, turns=turns)
 
 
 def prompt_response(checkpoint: str, prompt: str, *, before_s: float = 2.0, after_s: float = 3.0,
@@ -96,11 +97,13 @@ def bench_sandbox(checkpoint: str | None, *, seconds: float = 10.0, sessions: in
     import torch
 
     from app.inference import Predictors
+    from app.loop import Turns
     from app.sim import checkpoint_contents
     from app.store import RecordingStore
 
     torch.set_num_threads(1)
-    predictors = Predictors(checkpoint_contents) if batched else None
+    turns = Turns()  # the paced sessions take turns at the interpreter, as the server's do
+    predictors = Predictors(checkpoint_contents, turns=turns) if batched else None
     server = throwaway_server()
     store = RecordingStore(Path(tempfile.mkdtemp(prefix="pdp-bench-")))
     out: dict = {"checkpoint": checkpoint, "machine": f"{platform.machine()}, {os.cpu_count()} cores",
@@ -121,7 +124,7 @@ def bench_sandbox(checkpoint: str | None, *, seconds: float = 10.0, sessions: in
         out["single"] = {"ticks": ticks, "wall_s": wall, "real_time_factor": ticks * s.sim.dt / wall,
                          "ms_per_tick": 1e3 * wall / ticks, "stage_ms": {k: v / ticks for k, v in totals.items()}}
         if sessions:
-            group = [session_with_view(server, checkpoint, f"load{i}", store, predictors)
+            group = [session_with_view(server, checkpoint, f"load{i}", store, predictors, turns)
                      for i in range(sessions)]
             first = [g.steps for g in group]
             start = time.perf_counter()

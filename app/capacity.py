@@ -1,15 +1,15 @@
 """How many characters this machine keeps at real time: the default of ``--max-sessions``.
 
 Measured at start-up on the checkpoint sessions open on, with a session of it drawing its
-scene: one tick's work less the policy's (physics, observation, the scene and panel; each
-session's own, spread over the cores) and the policy's batched prediction at 1 and at
-``PROBE_BATCH`` sessions (one forward pass per tick for all of them, on one thread,
-``app.inference``), then the largest N with
+scene: one tick's work less the policy's (physics, observation, the scene and panel) and the
+policy's batched prediction at 1 and at ``PROBE_BATCH`` sessions (one forward pass per tick for
+all of them, ``app.inference``), then the largest N with
 
-    policy(N) <= HEADROOM x period                         (the inference thread keeps up)
-    N x (physics + observation) + policy(N) <= HEADROOM x cores x period   (the machine does)
+    N x step + policy(N) <= HEADROOM x period
 
-with ``policy(N)`` interpolated linearly in N.
+with ``policy(N)`` interpolated linearly in N. The sessions take turns at the one interpreter
+(``app.loop.Turns``), so their ticks add up on one core whatever the machine has: measured with
+8 browser tabs, sessions spread over the 2 cores by threads ran at 0.64-0.69 of real time.
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ def sessions_for(c: Costs) -> int:
     best = 1
     for n in range(1, MAX_SESSIONS + 1):
         policy = c.policy_ms + (c.policy_batch_ms - c.policy_ms) * (n - 1) / (PROBE_BATCH - 1)
-        if policy > HEADROOM * c.period_ms or n * c.step_ms + policy > HEADROOM * c.cores * c.period_ms:
+        if n * c.step_ms + policy > HEADROOM * c.period_ms:
             break
         best = n
     return best
@@ -88,4 +88,5 @@ def describe(c: Costs, n: int) -> str:
     policy = (f", the policy {c.policy_ms:.1f} ms for one session and {c.policy_batch_ms:.1f} ms for {PROBE_BATCH} "
               "in one pass" if c.policy_ms else "")
     return (f"{n} sessions keep real time here (measured: {c.step_ms:.1f} ms a session's step besides the "
-            f"policy{policy}; {c.cores} cores, {c.period_ms:.1f} ms a step; --max-sessions sets it)")
+            f"policy{policy}; the sessions take turns at one interpreter, {c.period_ms:.1f} ms a step; "
+            "--max-sessions sets it)")

@@ -192,11 +192,12 @@ def test_the_default_capacity_is_what_the_measured_costs_keep_at_real_time():
     from app.capacity import PROBE_BATCH, Costs, sessions_for
 
     period = 1000 / 30
-    # A policy batch of 1 at 3 ms, of 8 at 9 ms; 1.5 ms of physics a session; 2 cores.
+    # A policy batch of 1 at 3 ms, of 8 at 9 ms; 1.5 ms of physics a session; 2 cores, one
+    # interpreter, which the sessions take in turns: their ticks add up on it.
     n = sessions_for(Costs(step_ms=1.5, policy_ms=3.0, policy_batch_ms=9.0, period_ms=period, cores=2))
     policy = lambda k: 3.0 + 6.0 * (k - 1) / (PROBE_BATCH - 1)  # noqa: E731
-    assert n * 1.5 + policy(n) <= 0.8 * 2 * period and policy(n) <= 0.8 * period
-    assert (n + 1) * 1.5 + policy(n + 1) > 0.8 * 2 * period or policy(n + 1) > 0.8 * period
+    assert n * 1.5 + policy(n) <= 0.8 * period < (n + 1) * 1.5 + policy(n + 1)
+    assert n == sessions_for(Costs(step_ms=1.5, policy_ms=3.0, policy_batch_ms=9.0, period_ms=period, cores=16))
     # Per-session inference (batch 8 costs 8 x batch 1) carries fewer; a slow machine still one.
     assert sessions_for(Costs(step_ms=1.5, policy_ms=7.0, policy_batch_ms=56.0, period_ms=period, cores=2)) < n
     assert sessions_for(Costs(step_ms=80.0, policy_ms=0.0, policy_batch_ms=0.0, period_ms=period, cores=1)) == 1
