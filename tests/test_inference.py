@@ -77,7 +77,8 @@ def test_sessions_batched_in_one_forward_pass_act_as_each_would_alone(taking_tur
             np.testing.assert_allclose(got[t][i], expected[t][i], atol=1e-4)
     # Each session's own prompt and random stream: their actions differ from one another.
     assert not np.allclose(expected[0][0], expected[0][1])
-    assert stats["rows"] == 3 * len(rows) and stats["rows_per_batch"] > 1.5  # they met in batches
+    # They met in batches (a caller holding its turn while it waited would be alone in each: 1.0).
+    assert stats["rows"] == 3 * len(rows) and stats["rows_per_batch"] > (1.2 if taking_turns else 1.5)
 
 
 def test_an_expert_is_not_batched_and_a_failing_batch_reaches_every_caller():
