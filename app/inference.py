@@ -7,15 +7,17 @@ generator), and only hands the denoising to a ``BatchedPredictor``: the calls th
 within ``window_s`` of the first one (sessions tick on one shared clock, ``app.loop``) are
 stacked and predicted together (as soon as every session that asked lately is in, at most
 ``window_s`` after the first), and each caller gets its rows back; a session alone predicts in
-its own thread. The shared model's denoiser
-runs in ONNX Runtime (``pdp.policy.runtime``). With the deterministic
-sampler the sandbox uses (DDIM), a session's actions are those it would compute alone.
+its own thread. Each of the shared model's DDIM predictions is one ONNX Runtime call
+(``pdp.policy.runtime``). With the deterministic sampler the sandbox uses (DDIM), a session's
+actions are those it would compute alone. Sessions that take turns at the interpreter
+(``app.loop.Turns``) let their turn go while they wait for their batch.
 
 Measured on one core (``pdp bench sandbox``): see the README's sandbox section.
 """
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from concurrent.futures import Future
@@ -72,10 +74,8 @@ class BatchedPredictor:
             self.batches += 1
             self.rows += len(obs)
             return out
-        if self._turns is None:
-            return fut.result()
-        with self._turns.released():  # the other sessions ask meanwhile: the batch fills
-            return fut.result()
+        with self._turns.released() if self._turns is not None else contextlib.nullcontext():
+            return fut.result()  # with turns: the other sessions ask meanwhile, and the batch fills
 
     def close(self) -> None:
         with self._cv:
