@@ -41,6 +41,13 @@ class SessionError(Exception):
         self.status = status
 
 
+FULL_RATE_SESSIONS = 4
+"""Up to this many sessions, each tab's scene is drawn at every control tick (30 Hz); past it,
+at every second one (15 Hz), while the physics keeps its 30 Hz. The sessions take turns at one
+interpreter, and drawing a tab's scene (30 pose messages a tick, serialised by viser's websocket
+thread) is a quarter of the server's work with 8 tabs."""
+
+
 class SessionManager:
     def __init__(self, library: MotionLibrary, checkpoints: dict[str, str], store: RecordingStore, *,
                  max_sessions: int = 4, clip: str | None = None, config: SessionConfig = SessionConfig(),
@@ -90,7 +97,16 @@ class SessionManager:
         with self._lock:
             self.sessions[session_id] = session
         session.start()
+        self._set_scene_rates()
         return session
+
+    def _set_scene_rates(self) -> None:
+        """Past ``FULL_RATE_SESSIONS`` sessions, each tab's scene is drawn at half the control rate."""
+        with self._lock:
+            live = [s for s in self.sessions.values() if s is not None]
+        for s in live:
+            if s.view is not None:
+                s.view.scene_every = 2 if len(live) > FULL_RATE_SESSIONS else 1
 
     # ----------------------------------------------------------------------------- browser tabs
     def attach(self, server: viser.ViserServer) -> None:
@@ -185,6 +201,7 @@ class SessionManager:
             while len(self._endings) > KEPT_ENDINGS:
                 self._endings.popitem(last=False)
         session.stop()
+        self._set_scene_rates()
         return True
 
     def close_all(self) -> None:

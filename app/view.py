@@ -70,6 +70,7 @@ class SessionView:
         self.captions = captions or []
         self._panel_at = 0.0
         self._plot_version, self._plot_at = -1, 0.0
+        self.scene_every = 1  # draw the scene every n-th tick (the server sets 2 when crowded)
         self.prompt_error = ""
         self.ghost_shown = True
         self._ticks = 0
@@ -189,6 +190,15 @@ class SessionView:
             self._draw(s)
 
     def _draw(self, s) -> None:
+        self._ticks += 1
+        if s.paused or self._ticks % self.scene_every == 0:
+            self._draw_scene(s)
+        now = time.perf_counter()
+        if self.gui is not None and now - self._panel_at >= 1.0 / PANEL_HZ:
+            self._panel_at = now
+            self._draw_panel(s)
+
+    def _draw_scene(self, s) -> None:
         p = s.pose
         follow_on = self.w["follow"].value if "follow" in self.w else True
         follow(self.world, p.body_pos[0] if follow_on else np.zeros(3))
@@ -196,8 +206,7 @@ class SessionView:
         if self.ghost_shown != s.sim.has_reference:  # a text policy has no reference to show
             self.ghost_shown = s.sim.has_reference
             self.ghost.set_visible(self.ghost_shown)
-        self._ticks += 1
-        if self.ghost_shown and (self._ticks % 2 == 0 or s.paused):  # the translucent ghost at half rate
+        if self.ghost_shown and (self._ticks % (2 * self.scene_every) == 0 or s.paused):  # the ghost at half rate
             self.ghost.update(p.ref_body_pos, p.ref_body_quat)
         pushing = bool(np.any(p.push_force))
         if pushing:
@@ -205,10 +214,6 @@ class SessionView:
             self.arrow.wxyz = _yaw_quat(float(np.arctan2(p.push_force[1], p.push_force[0])))
         if self.arrow.visible != pushing:
             self.arrow.visible = pushing
-        now = time.perf_counter()
-        if self.gui is not None and now - self._panel_at >= 1.0 / PANEL_HZ:
-            self._panel_at = now
-            self._draw_panel(s)
 
     def _draw_panel(self, s) -> None:
         w = self.w

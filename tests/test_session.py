@@ -378,3 +378,34 @@ def test_an_ambiguous_prompt_names_the_skill_it_nearly_asked_for():
         assert sim.prompt_rivals() is None
     finally:
         sim.close()
+
+
+def test_a_crowded_server_draws_each_scene_at_half_rate_while_the_physics_keeps_its_own(tmp_path):
+    from types import SimpleNamespace
+
+    from app.bench import session_with_view, throwaway_server
+    from app.sessions import FULL_RATE_SESSIONS, SessionManager
+
+    server = throwaway_server()
+    s = session_with_view(server, str(EXPERT), "crowd", RecordingStore(tmp_path))
+    drawn = []
+    inner = s.view._draw_scene
+    s.view._draw_scene = lambda session: (drawn.append(session.steps), inner(session))
+    for every in (1, 2):
+        s.view.scene_every, start, drawn[:] = every, s.steps, []
+        for _ in range(12):
+            s.tick()
+        assert s.steps == start + 12 and len(drawn) == 12 // every  # every step simulated, every n-th drawn
+    s.stop()
+    server.stop()
+    # The manager sets the rate from the number of sessions.
+    manager = SessionManager(MotionLibrary.default(), {}, RecordingStore(tmp_path / "m"))
+    views = [SimpleNamespace(scene_every=1) for _ in range(FULL_RATE_SESSIONS + 1)]
+    manager.sessions = {f"s{i}": SimpleNamespace(view=v) for i, v in enumerate(views[:FULL_RATE_SESSIONS])}
+    manager._set_scene_rates()
+    assert [v.scene_every for v in views[:FULL_RATE_SESSIONS]] == [1] * FULL_RATE_SESSIONS
+    manager.sessions["crowd"] = SimpleNamespace(view=views[-1])
+    manager._set_scene_rates()
+    assert [v.scene_every for v in views] == [2] * len(views)
+    manager.sessions = {}
+    manager.close_all()
