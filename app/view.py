@@ -74,7 +74,7 @@ class SessionView:
         self.prompt_error = ""
         self.ghost_shown = True
         self._ticks = 0
-        self._recordings_names: int | None = None  # the recordings folder's mtime when last listed
+        self._recordings_mtime: int | None = None  # the recordings folder's mtime when last listed
         self._recordings: list[dict] = []
         self._recordings_version: tuple | None = None
         self.jobs = jobs  # where MP4 renders run (the server's); without it the panel offers none
@@ -257,13 +257,13 @@ class SessionView:
         w["record"].label = "Stop recording" if recording else "Start recording"
         w["record_info"].content = (f"Recording: {s.recorder.steps} steps" if recording else
                                     "Not recording")
-        names = s.store.root.stat().st_mtime_ns  # the folder changes when a recording is saved or removed
-        if names != self._recordings_names:
-            self._recordings_names = names
+        mtime = s.store.root.stat().st_mtime_ns  # the folder changes when a recording is saved or removed
+        if mtime != self._recordings_mtime:
+            self._recordings_mtime = mtime
             self._recordings = [r for r in s.store.list() if "error" not in r][:LISTED_RECORDINGS]
         videos = tuple(self._video_state(s.store, r["id"]) for r in self._recordings)
-        if (names, videos) != self._recordings_version:
-            self._recordings_version = (names, videos)
+        if (mtime, videos) != self._recordings_version:
+            self._recordings_version = (mtime, videos)
             w["recordings"].content = self._recordings_markdown(self._recordings, videos)
 
     def _video_state(self, store, recording_id: str) -> str:
