@@ -54,7 +54,7 @@ def cmd_import(args: argparse.Namespace) -> int:
 
     if (args.map or args.preview) and Path(args.file).suffix.lower() != ".bvh":
         raise ClipError(f"{args.file}: --map and --preview apply to .bvh files only")
-    clip, inferred = import_file(args.file, mapping=read_joint_map(args.map) if args.map else None)
+    clip, inferred = import_file(args.file, mapping=read_joint_map(args.map) if args.map else None, floor=args.floor)
     if args.name:
         clip.name = args.name
     if args.fps:
@@ -458,6 +458,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="BVH: our body names -> the file's joints, for a skeleton no known naming fits "
                         "(see pdp/motion/skeletons.py)")
     s.add_argument("--preview", metavar="OUT.bvh", help="BVH: also write the imported clip as BVH, to check in Blender")
+    s.add_argument("--floor", choices=("contacts", "lowest"), default="contacts",
+                   help="BVH/AMASS: contacts puts the floor under the feet frame by frame (a capture floor that "
+                        "drifts is undone); lowest shifts the whole clip once, keeping the file's heights exactly")
     s.set_defaults(func=cmd_import)
 
     s = sub.add_parser("export", help="write a library clip or clip file as BVH or npz")

@@ -65,7 +65,7 @@ def _our_leg() -> float:
 
 @pytest.mark.parametrize("path", _file_param())
 def test_a_real_file_imports_with_its_motion_kept(path, tmp_path):
-    found = import_bvh(path)
+    found = import_bvh(path, floor="lowest")  # the file's heights kept exactly, its floor's drift too
     clip, bvh = found.clip, parse_bvh(path)
     assert clip.num_frames == len(bvh.motion)
     assert clip.fps == pytest.approx(1.0 / bvh.frame_time, rel=1e-9)
@@ -139,3 +139,15 @@ def test_the_sandbox_plays_every_real_file_in_its_kinematic_viewer(tmp_path):
             assert feet.min() < 0.2, f.name  # a foot near the floor
     finally:
         box.close()
+
+
+def test_a_capture_whose_floor_drifts_is_imported_with_no_flight_it_does_not_have():
+    """CMU 02_01 is a plain walk whose capture floor rises about 5 cm; one shift for the whole
+    clip left it 1.3 s 'airborne'."""
+    from pdp.expert.train import flight_problems
+
+    path = BVH_DIR / "real" / "cmu_02_01_walk.bvh"
+    if not path.exists():
+        pytest.skip(f"{path} is absent")
+    assert flight_problems(load_bvh(path)) == []
+    assert len(flight_problems(load_bvh(path, floor="lowest"))) >= 1

@@ -109,3 +109,23 @@ def test_bad_clip_files_give_one_clear_error(tmp_path):
 def test_unknown_clip_name_lists_the_library(library):
     with pytest.raises(ClipError, match="unknown clip 'moonwalk'.*walk"):
         library.get("moonwalk")
+
+
+def _played_for(clip: MotionClip, seconds: float) -> MotionClip:
+    """A one-shot clip of a cyclic one carried on for ``seconds`` (an imported capture's shape)."""
+    q = clip.sample_qpos(np.arange(0.0, seconds, 1.0 / 30.0))
+    return MotionClip(name=f"{clip.name}_long", fps=30.0, root_pos=q[:, :3], root_quat=q[:, 3:7], joints=q[:, 7:])
+
+
+def test_a_drifting_floor_is_brought_back_under_the_feet_and_flights_keep_their_height(library):
+    fk = ForwardKinematics()
+    walk = _played_for(library.get("walk"), 6.0)
+    ramp = np.linspace(0.0, 0.06, walk.num_frames)  # a capture floor that rises 6 cm over 6 s
+    drifting = walk.shifted(0.0)
+    drifting.root_pos[:, 2] += ramp
+    per_second = lambda c: fk.lowest_point(c.qpos).reshape(6, 30).min(axis=1)  # noqa: E731
+    assert per_second(drifting.on_floor()).max() > 0.05  # one shift for the whole clip leaves it floating
+    assert np.abs(per_second(drifting.on_contact_floor())).max() < 0.006
+    jump = _played_for(library.get("jump"), 5.31)  # three jumps; each flight is shorter than the window
+    low, kept = fk.lowest_point(jump.qpos), fk.lowest_point(jump.on_contact_floor().qpos)
+    assert low.max() > 0.15 and abs(kept.max() - low.max()) < 0.01

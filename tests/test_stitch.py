@@ -177,3 +177,27 @@ def test_a_bridge_plays_both_clips_and_keeps_the_standing_foot_where_it_is():
     first = next(x for x in seq.segments if x.bridge)
     ahead = LIB.get("walk").sample_qpos(np.array([first.start / 30.0]))[0]
     np.testing.assert_allclose(seq.qpos[first.start, 7:], ahead[7:], atol=0.05)
+
+
+def test_a_clip_file_takes_variants_and_is_entered_at_its_start_in_a_sequence(tmp_path):
+    from pdp.motion.clip import MotionClip
+    from pdp.motion.io import save_npz
+    from pdp.motion.stitch import ENTRY_WINDOW_S, random_sequences
+    from pdp.sim.reference import library_clip, reference_library
+
+    q = LIB.get("walk").sample_qpos(np.arange(0.0, 3.0, 1.0 / 30.0))  # a 3 s capture, not a loop
+    path = str(save_npz(MotionClip(name="capture", fps=30.0, root_pos=q[:, :3], root_quat=q[:, 3:7], joints=q[:, 7:]),
+                        tmp_path / "capture.npz"))
+    mirrored = library_clip(f"{path}:mirrored")
+    assert np.allclose(mirrored.qpos, library_clip(path).mirrored().qpos)
+    names = ["run", "spin", path, f"{path}:mirrored"]
+    lib = reference_library(names)
+    entries = []
+    for seq in random_sequences(lib, names, 12, seconds=20.0, seed=4):
+        for s in seq.segments:
+            if s.clip.startswith(path) and not s.bridge and s.start > 0:
+                clip = lib.get(s.clip)  # where the file's frames were entered: the pose it starts from
+                first = seq.qpos[s.start, 7:]
+                t = np.arange(0.0, clip.duration, 1.0 / 30.0)
+                entries.append(t[np.argmin(np.abs(clip.sample_qpos(t)[:, 7:] - first).sum(axis=1))])
+    assert entries and max(entries) <= ENTRY_WINDOW_S + 1e-6

@@ -23,9 +23,8 @@ from pdp.expert.curriculum import TrainingStarts
 from pdp.expert.demos import load_demos
 from pdp.runs import RunLog, StopFlag, describe_differences
 from pdp.sim.env import GRAVITY
-from pdp.motion.library import MotionLibrary
 from pdp.motion.stitch import random_sequences
-from pdp.sim.reference import ReferenceTable, build_tables
+from pdp.sim.reference import ReferenceTable, build_tables, reference_library
 from pdp.sim.tracking import TrackingSim
 
 
@@ -85,9 +84,10 @@ def reference_problems(clip) -> list[str]:
 def training_references(cfg: ExpertConfig) -> list[ReferenceTable]:
     """The references a run tracks: its clips, then its ``cfg.sequences`` stitched sequences over
     them (sequence i drawn with seed ``cfg.sequence_seed * 100_000 + i``)."""
-    tables = build_tables(cfg.clips, CONTROL_DT, cfg.tracking.horizon_s)
+    lib = reference_library(cfg.clips)
+    tables = build_tables(cfg.clips, CONTROL_DT, cfg.tracking.horizon_s, lib)
     if cfg.sequences:
-        seqs = random_sequences(MotionLibrary.default(), list(cfg.clips), cfg.sequences,
+        seqs = random_sequences(lib, list(cfg.clips), cfg.sequences,
                                 seconds=cfg.sequence_seconds, seed=cfg.sequence_seed, prefix="train_seq")
         tables += [ReferenceTable.build(q, CONTROL_DT, horizon_s=cfg.tracking.horizon_s) for q in seqs]
     return tables

@@ -74,9 +74,13 @@ def _read(path: Path) -> tuple[np.ndarray, np.ndarray, float]:
     return poses, trans, fps
 
 
-def load_amass(path: str | Path, *, name: str | None = None, scale: float | None = None) -> MotionClip:
-    """Read an AMASS npz as a clip on our character (put on the floor)."""
+def load_amass(path: str | Path, *, name: str | None = None, scale: float | None = None,
+               floor: str = "contacts") -> MotionClip:
+    """Read an AMASS npz as a clip on our character, put on the floor as ``import_bvh``'s
+    ``floor`` says ("contacts": under its contacts frame by frame; "lowest": one shift)."""
     path = Path(path)
+    if floor not in ("contacts", "lowest"):
+        raise ClipError(f"{path}: floor must be 'contacts' or 'lowest', got {floor!r}")
     poses, trans, fps = _read(path)
     t, j = len(poses), len(SMPL_JOINTS)
     local = [Rotation.from_rotvec(poses[:, 3 * k : 3 * k + 3]) for k in range(j)]
@@ -104,4 +108,4 @@ def load_amass(path: str | Path, *, name: str | None = None, scale: float | None
         scale = our_leg_length() / leg
     skel = PosedSkeleton(names=list(SMPL_JOINTS), rotations=rebased, positions=pos, bone_dirs=bone_dirs, fps=fps)
     clip = retarget(skel, SMPL_MAPPING, scale=scale, name=name or path.stem, source=str(path), hips=("l_hip", "r_hip"))
-    return clip.on_floor()
+    return clip.on_contact_floor() if floor == "contacts" else clip.on_floor()

@@ -344,14 +344,20 @@ class BvhImport:
 
 
 def import_bvh(path: str | Path, *, mapping: dict[str, str] | None = None, scale: float | None = None,
-               name: str | None = None) -> BvhImport:
+               name: str | None = None, floor: str = "contacts") -> BvhImport:
     """Read a BVH file onto our character (see the module docstring).
 
     Args:
         mapping: our body -> the file's joint (``pdp.motion.skeletons.read_joint_map``); by
             default the first convention of ``CONVENTIONS`` that fits.
         scale: metres per file unit; by default from the leg length (1 for a file of ours).
+        floor: where a foreign skeleton's clip is put: "contacts", the floor under its
+            contacts frame by frame (``MotionClip.on_contact_floor``: a capture floor that
+            drifts is undone); "lowest", one shift that puts its lowest point over the clip on
+            the floor (the file's heights kept exactly).
     """
+    if floor not in ("contacts", "lowest"):
+        raise ClipError(f"{path}: floor must be 'contacts' or 'lowest', got {floor!r}")
     path = Path(path)
     bvh = parse_bvh(path)
     names = bvh.names
@@ -384,17 +390,18 @@ def import_bvh(path: str | Path, *, mapping: dict[str, str] | None = None, scale
                          bone_dirs=bone_dirs, fps=1.0 / bvh.frame_time)
     clip = retarget(skel, found.mapping, scale=scale, name=name or path.stem, source=str(path),
                     hips=(found.mapping["left_hip"], found.mapping["right_hip"]))
-    # A file of ours keeps its heights; a foreign skeleton's feet differ from ours, so its
-    # clip is put on the floor.
-    return BvhImport(clip=clip if ours else clip.on_floor(), convention=found.convention.name,
+    # A file of ours keeps its heights; a foreign skeleton's feet differ from ours, and a
+    # capture's floor may drift, so its clip's floor follows its contacts.
+    placed = clip.on_contact_floor() if floor == "contacts" else clip.on_floor()
+    return BvhImport(clip=clip if ours else placed, convention=found.convention.name,
                      mapping=dict(found.mapping), scale=float(scale), up=_axis_label(world[2]),
                      forward=_axis_label(world[0]), leg=leg)
 
 
 def load_bvh(path: str | Path, *, mapping: dict[str, str] | None = None, scale: float | None = None,
-             name: str | None = None) -> MotionClip:
+             name: str | None = None, floor: str = "contacts") -> MotionClip:
     """Read a BVH file as a clip on our character (``import_bvh``'s clip)."""
-    return import_bvh(path, mapping=mapping, scale=scale, name=name).clip
+    return import_bvh(path, mapping=mapping, scale=scale, name=name, floor=floor).clip
 
 
 # ----------------------------------------------------------------------------- export

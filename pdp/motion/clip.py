@@ -31,6 +31,9 @@ from pdp.motion.rotations import (
 )
 
 # Hinges that change sign under a left/right mirror: rotations about x and z.
+FLOOR_WINDOW_S = 1.5
+"""Imported mocap's floor follows its contacts over windows this long (s): longer than any
+flight of the library's clips (the jump's 0.6 s), shorter than a floor's drift."""
 _MIRROR_SIGN = np.array([-1.0 if n.endswith(("_x", "_z")) else 1.0 for n in JOINT_NAMES])
 _MIRROR_PERM = np.array([
     JOINT_NAMES.index(n.replace("left_", "@").replace("right_", "left_").replace("@", "right_"))
@@ -289,6 +292,22 @@ class MotionClip:
     def on_floor(self) -> MotionClip:
         """The clip moved vertically so that its lowest body point over all frames is at z = 0."""
         return self.shifted(-float(ForwardKinematics().lowest_point(self.qpos).min()))
+
+    def on_contact_floor(self, window_s: float = FLOOR_WINDOW_S) -> MotionClip:
+        """The clip moved vertically, frame by frame, so that the floor follows its contacts:
+        the floor under frame k is the lower envelope of the lowest body point (a morphological
+        opening over ``window_s``), smoothed over the same window. Mocap whose floor drifts (a capture volume's calibration, or a
+        skeleton retargeted at a slightly wrong scale) otherwise walks centimetres above or below
+        ours, and a tracker is asked to follow a reference that floats. Flights shorter than
+        the window keep their height; a clip shorter than it is moved as ``on_floor`` does."""
+        low = ForwardKinematics().lowest_point(self.qpos)
+        half = max(1, int(round(window_s * self.fps / 2)))
+        if len(low) <= 2 * half + 1:
+            return self.on_floor()
+        window = lambda a: np.lib.stride_tricks.sliding_window_view(np.pad(a, half, mode="edge"), 2 * half + 1)  # noqa: E731
+        floor = window(window(low).min(axis=1)).max(axis=1)  # an opening: the lower envelope, flights cut off
+        floor = window(floor).mean(axis=1)
+        return dataclasses.replace(self, root_pos=self.root_pos - np.outer(floor, [0.0, 0.0, 1.0]))
 
     def looped_seamlessly(self) -> MotionClip:
         """A cyclic version whose last frame is exactly the first moved by the cycle's heading

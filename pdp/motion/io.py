@@ -78,19 +78,23 @@ def load_any(path: str | Path, **kwargs) -> MotionClip:
     raise ClipError(f"{path}: unknown motion format {suffix!r}; use .bvh, .npz (ours or AMASS) or DeepMimic .txt")
 
 
-def import_file(path: str | Path, *, mapping: dict[str, str] | None = None) -> tuple[MotionClip, str | None]:
+def import_file(path: str | Path, *, mapping: dict[str, str] | None = None,
+                floor: str = "contacts") -> tuple[MotionClip, str | None]:
     """A clip from any supported file (``load_any``; a BVH through ``pdp.motion.bvh.import_bvh``
     with ``mapping``), and what the BVH importer inferred (its convention, axes and scale; None
     for other files). Whatever the file holds, a failure is one ``ClipError`` naming it: no input
-    ends in a traceback (``pdp import``, the sandbox's uploads)."""
+    ends in a traceback (``pdp import``, the sandbox's uploads). ``floor``: where mocap is put
+    (``pdp.motion.bvh.import_bvh``'s; a clip of ours or DeepMimic's keeps its heights)."""
     from pdp.motion.bvh import import_bvh
 
     if mapping is not None and Path(path).suffix.lower() != ".bvh":
         raise ClipError(f"{path}: a joint map applies to .bvh files only")
     try:
         if Path(path).suffix.lower() == ".bvh":
-            found = import_bvh(path, mapping=mapping)
+            found = import_bvh(path, mapping=mapping, floor=floor)
             return found.clip, found.describe()
+        if Path(path).suffix.lower() == ".npz" and "meta" not in np.load(path, allow_pickle=False).files:
+            return load_any(path, floor=floor), None  # AMASS
         return load_any(path), None
     except (ClipError, OSError):
         raise

@@ -54,6 +54,12 @@ def base_name(name: str) -> str:
     return name.split(":")[0]
 
 
+def played_once(name: str, clip: MotionClip) -> bool:
+    """Whether a sequence plays the clip once, entered near its start and left near its end: the
+    one-shot clips and any clip that does not loop (an imported file)."""
+    return base_name(name) in ONE_SHOT or not clip.loop
+
+
 def allowed(a: str, b: str) -> bool:
     """Whether a sequence may go from clip ``a`` to clip ``b`` (variant names allowed)."""
     ba, bb = base_name(a), base_name(b)
@@ -121,7 +127,7 @@ class MotionGraph:
     def entry_times(self, b: str) -> np.ndarray:
         """Where clip ``b`` may be entered: a one-shot clip within ENTRY_WINDOW_S of its start."""
         t = self.times[b]
-        return t[t <= ENTRY_WINDOW_S] if base_name(b) in ONE_SHOT else t
+        return t[t <= ENTRY_WINDOW_S] if played_once(b, self.library.get(b)) else t
 
     def best(self, a: str, b: str, exit_times: np.ndarray) -> Transition:
         """The cheapest transition from ``a`` at one of ``exit_times`` into ``b``."""
@@ -321,12 +327,13 @@ def stitch(library: MotionLibrary, plan: list[tuple[str, float]], *, name: str =
     for k, (c, seconds) in enumerate(plan):
         clip = library.get(c)
         nxt = plan[k + 1][0] if k + 1 < len(plan) else None
-        one_shot = base_name(c) in ONE_SHOT or not clip.loop
+        one_shot = played_once(c, clip)
         planned = clip.duration if one_shot else t_in + seconds
         tr = None
         if nxt is not None:
             if one_shot:
                 exits = graph.times[c][(graph.times[c] >= clip.duration - ENTRY_WINDOW_S) & (graph.times[c] > t_in)]
+                exits = exits if len(exits) else graph.times[c][-1:]  # a clip shorter than two windows
             else:
                 exits = np.arange(max(t_in + 1.0 / FPS, planned - search_s), planned + search_s + 1e-9, 1.0 / FPS)
             tr = graph.best(c, nxt, exits)  # features are heading-invariant: a loop's later cycles alike
@@ -405,7 +412,7 @@ def random_plan(library: MotionLibrary, clips: list[str], config: StitchConfig,
     current = starts[int(rng.integers(len(starts)))]
     while True:
         clip = library.get(current)
-        one_shot = base_name(current) in ONE_SHOT or not clip.loop
+        one_shot = played_once(current, clip)
         seconds = clip.duration if one_shot else float(rng.uniform(*config.segment_s))
         plan.append((current, seconds))
         total += seconds + BRIDGE_S[0]

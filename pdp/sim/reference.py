@@ -93,17 +93,38 @@ CLIP_FILES = (".npz", ".bvh", ".txt", ".json")
 """Suffixes of the clip files a reference may be read from (``pdp.motion.io.load_any``)."""
 
 
+def _file_of(name: str) -> str | None:
+    """The clip file a reference name reads (``walk.bvh``, ``walk.bvh:mirrored``), or None."""
+    base = name.split(":")[0]
+    return base if Path(base).suffix.lower() in CLIP_FILES else None
+
+
+def reference_library(names, lib: MotionLibrary | None = None) -> MotionLibrary:
+    """The library (default: ``MotionLibrary.default``) with the clip files among ``names``
+    added under their paths, so that a file takes variants (``z_walk.bvh:mirrored``) and
+    stitched sequences draw from it as from a library clip."""
+    lib = lib or MotionLibrary.default()
+    files = sorted({f for f in map(_file_of, names) if f is not None and f not in lib.names()})
+    if not files:
+        return lib
+    lib = lib.copy()
+    for f in files:
+        lib.add(dataclasses.replace(load_any(f), name=f))
+    return lib
+
+
 def library_clip(name: str, lib: MotionLibrary | None = None) -> MotionClip:
     """A library clip by name, variants included (``MotionLibrary.get``: ``walk:mirrored``,
-    ``spin:x1.35``), or a clip file (``seq.npz`` from ``pdp stitch``, a ``.bvh``)."""
-    if Path(name).suffix.lower() in CLIP_FILES:
+    ``spin:x1.35``), or a clip file (``seq.npz`` from ``pdp stitch``, a ``.bvh``), which keeps
+    its own name and takes variants too (``z_walk.bvh:mirrored``)."""
+    if _file_of(name) == name:
         return load_any(name)
-    return (lib or MotionLibrary.default()).get(name)
+    return reference_library([name], lib).get(name)
 
 
-def build_tables(clips, dt: float, horizon_s: float) -> list[ReferenceTable]:
-    """The reference tables of library clips (names or variants) on the control grid ``dt``."""
-    lib = MotionLibrary.default()
+def build_tables(clips, dt: float, horizon_s: float, lib: MotionLibrary | None = None) -> list[ReferenceTable]:
+    """The reference tables of library clips or clip files (names or variants) on the control grid ``dt``."""
+    lib = reference_library(clips, lib)
     return [ReferenceTable.build(library_clip(c, lib), dt, horizon_s=horizon_s) for c in clips]
 
 
