@@ -185,6 +185,17 @@ class SessionView:
         session.commands.put(self._push(float(np.degrees(np.arctan2(d[1], d[0]))), relative=False))
 
     # ----------------------------------------------------------------------------- draw
+    @property
+    def panel_period(self) -> float:
+        """Seconds between the panel's refreshes: 1 / PANEL_HZ, stretched as the scene's rate is
+        on a crowded server (the panel and the contact plot were a fifth of its work with 8 tabs)."""
+        return self.scene_every / PANEL_HZ
+
+    @property
+    def plot_period(self) -> float:
+        """Seconds between the contact plot's redraws (at most; only when a foot lands)."""
+        return self.scene_every / PLOT_HZ
+
     def draw(self, s) -> None:
         with self.atomic():
             self._draw(s)
@@ -194,7 +205,7 @@ class SessionView:
         if s.paused or self._ticks % self.scene_every == 0:
             self._draw_scene(s)
         now = time.perf_counter()
-        if self.gui is not None and now - self._panel_at >= 1.0 / PANEL_HZ:
+        if self.gui is not None and now - self._panel_at >= self.panel_period:
             self._panel_at = now
             self._draw_panel(s)
 
@@ -250,7 +261,7 @@ class SessionView:
             heard += (f"  \nAmbiguous: it nearly asked for **{rival[0]}** (only {rival[1]:.2f} behind in the text "
                       "encoder); say more to pick one")
         w["prompt_info"].content = f"Current prompt: **{shown}**{heard}{uses}{error}"
-        if s.contacts.version != self._plot_version and now - self._plot_at >= 1.0 / PLOT_HZ:
+        if s.contacts.version != self._plot_version and now - self._plot_at >= self.plot_period:
             self._plot_version, self._plot_at = s.contacts.version, now
             w["plot"].figure = contact_figure(s.contacts.points, s.training_contacts())
         recording = s.recorder is not None

@@ -380,22 +380,31 @@ def test_an_ambiguous_prompt_names_the_skill_it_nearly_asked_for():
         sim.close()
 
 
-def test_a_crowded_server_draws_each_scene_at_half_rate_while_the_physics_keeps_its_own(tmp_path):
+def test_a_crowded_server_draws_each_scene_at_half_rate_while_the_physics_keeps_its_own(tmp_path, monkeypatch):
     from types import SimpleNamespace
 
-    from app.bench import session_with_view, throwaway_server
+    import app.view
+    from app.bench import throwaway_server
     from app.sessions import FULL_RATE_SESSIONS, SessionManager
+    from app.view import PANEL_HZ, SessionView
 
     server = throwaway_server()
-    s = session_with_view(server, str(EXPERT), "crowd", RecordingStore(tmp_path))
-    drawn = []
-    inner = s.view._draw_scene
-    s.view._draw_scene = lambda session: (drawn.append(session.steps), inner(session))
+    view = SessionView(server.scene, server.gui, prefix="/crowd", atomic=server.atomic)  # with its panel
+    s = Session("crowd", MotionLibrary.default(), checkpoint_names([str(EXPERT)]), RecordingStore(tmp_path),
+                config=SessionConfig(fall_reset_s=0.5), view=view)
+    clock = [1000.0]  # the view's clock, a control period a tick (the test ticks unpaced)
+    monkeypatch.setattr(app.view, "time", SimpleNamespace(perf_counter=lambda: clock[0]))
+    drawn, panels = [], []
+    scene, panel = s.view._draw_scene, s.view._draw_panel
+    s.view._draw_scene = lambda session: (drawn.append(session.steps), scene(session))
+    s.view._draw_panel = lambda session: (panels.append(session.steps), panel(session))
     for every in (1, 2):
-        s.view.scene_every, start, drawn[:] = every, s.steps, []
-        for _ in range(12):
+        s.view.scene_every, start, drawn[:], panels[:] = every, s.steps, [], []
+        for _ in range(60):
+            clock[0] += s.sim.dt
             s.tick()
-        assert s.steps == start + 12 and len(drawn) == 12 // every  # every step simulated, every n-th drawn
+        assert s.steps == start + 60 and len(drawn) == 60 // every  # every step simulated, every n-th drawn
+        assert abs(len(panels) - 60 * s.sim.dt * PANEL_HZ / every) <= 1  # the panel's rate stretched alike
     s.stop()
     server.stop()
     # The manager sets the rate from the number of sessions.
