@@ -85,6 +85,18 @@ def _idle_threads(root: int, skip: int) -> None:
                 pass
 
 
+def _cpu_times() -> list[int]:
+    """The machine's CPU times since boot (``/proc/stat``: user, nice, system, idle, iowait, irq,
+    softirq, steal), in clock ticks."""
+    return [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:9]]
+
+
+def _process_cpu_s(pid: int) -> float:
+    """A process's user + system CPU seconds so far (all its threads)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--tabs", type=int, default=8)
@@ -101,10 +113,11 @@ def main() -> None:
 
     port, api_port = _port(), _port()
     recordings = tempfile.mkdtemp(prefix="pdp-load-")
+    server_log = Path(recordings) / "server.log"
     server = subprocess.Popen([sys.executable, "-m", "app.main", "--port", str(port), "--api-port", str(api_port),
                                "--checkpoint", args.checkpoint, "--max-sessions", str(args.tabs),
                                "--recordings", recordings, *(["--unbatched"] if args.unbatched else [])],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, cwd=ROOT)
+                              stdout=server_log.open("wb"), stderr=subprocess.STDOUT, cwd=ROOT)
     if not args.clients_share:  # after the server started: Playwright's driver and the browsers inherit it
         os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
     api = httpx.Client(base_url=f"http://127.0.0.1:{api_port}", timeout=30.0)
@@ -135,7 +148,8 @@ def main() -> None:
             sessions = [s["session"] for s in api.get("/api/sessions").json()]
             if len(sessions) < args.tabs:
                 errors.append(f"only {len(sessions)} of {args.tabs} tabs got a session")
-            rss_start = _rss_mib(server.pid)
+            rss_start, cpu_start, server_start = _rss_mib(server.pid), _cpu_times(), _process_cpu_s(server.pid)
+            wall_start = time.time()
             next_action = {s: time.time() + rng.uniform(0, args.every) for s in sessions}
             end = time.time() + 60 * args.minutes
             next_sample = time.time() + 1.0
@@ -154,7 +168,13 @@ def main() -> None:
                     next_sample = now + 1.0
                     if not args.clients_share:
                         _idle_threads(os.getpid(), skip=server.pid)
-                    live = {x["session"]: x for x in api.get("/api/sessions").json()}
+                    try:
+                        live = {x["session"]: x for x in api.get("/api/sessions").json()}
+                    except httpx.TransportError as e:  # counted; the run goes on while the server lives
+                        errors.append(f"{time.strftime('%H:%M:%S')} GET /api/sessions: {type(e).__name__}: {e}")
+                        if server.poll() is not None:
+                            raise RuntimeError(f"the server exited ({server.returncode}); its log: {server_log}") from e
+                        continue
                     for s in sessions:
                         if s not in live:
                             errors.append(f"{s} vanished")
@@ -168,6 +188,8 @@ def main() -> None:
                             errors.append(f"tab {i} closed")
                 time.sleep(0.05)
             rss_end = _rss_mib(server.pid)
+            server_share = (_process_cpu_s(server.pid) - server_start) / (time.time() - wall_start)
+            machine_d = [b - a for a, b in zip(cpu_start, _cpu_times())]
             browser.close()
     finally:
         server.terminate()
@@ -183,6 +205,14 @@ def main() -> None:
     for s, v in rtf.items():
         ms = [float(np.median(stages.get(s, {}).get(n, [np.nan]))) for n in names]
         print(f"| {s} | {min(v):.3f} | {float(np.median(v)):.3f} | " + " | ".join(f"{x:.2f}" for x in ms) + " |")
+    if rtf:  # the sessions' median minute by minute (one sample a second): a slowdown that builds shows here
+        by_minute = np.array([v[: min(map(len, rtf.values()))] for v in rtf.values()])
+        minutes = [by_minute[:, k:k + 60] for k in range(0, by_minute.shape[1], 60)]
+        print("\nmedian real-time factor of all sessions, minute by minute: "
+              + " ".join(f"{float(np.median(m)):.3f}" for m in minutes if m.size))
+    busy = 1.0 - (machine_d[3] + machine_d[4]) / max(1, sum(machine_d))
+    print(f"CPU: the server used {server_share:.2f} of the {os.cpu_count()} cores, the machine "
+          f"{busy * os.cpu_count():.2f}; steal time {100.0 * machine_d[7] / max(1, sum(machine_d)):.1f} %")
     print(f"\nserver RSS: {rss_start:.0f} MiB at the start, {rss_end:.0f} MiB at the end "
           f"({100 * (rss_end / rss_start - 1):+.1f} %); errors: {len(errors)}")
     for e in errors[:20]:
