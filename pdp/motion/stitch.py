@@ -125,7 +125,7 @@ class MotionGraph:
         return np.sqrt(((fa[:, None] - fb[None]) ** 2).mean(-1))
 
     def entry_times(self, b: str) -> np.ndarray:
-        """Where clip ``b`` may be entered: a one-shot clip within ENTRY_WINDOW_S of its start."""
+        """Where clip ``b`` may be entered: a clip played once within ENTRY_WINDOW_S of its start."""
         t = self.times[b]
         return t[t <= ENTRY_WINDOW_S] if played_once(b, self.library.get(b)) else t
 
