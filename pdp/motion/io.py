@@ -93,9 +93,8 @@ def import_file(path: str | Path, *, mapping: dict[str, str] | None = None,
         if Path(path).suffix.lower() == ".bvh":
             found = import_bvh(path, mapping=mapping, floor=floor)
             return found.clip, found.describe()
-        if Path(path).suffix.lower() == ".npz" and "meta" not in np.load(path, allow_pickle=False).files:
-            return load_any(path, floor=floor), None  # AMASS
-        return load_any(path), None
+        # An npz is ours (heights kept) or AMASS, which load_any hands the floor to.
+        return load_any(path, **({"floor": floor} if Path(path).suffix.lower() == ".npz" else {})), None
     except (ClipError, OSError):
         raise
     except Exception as e:  # noqa: BLE001 -- one line, and what to do
