@@ -4,6 +4,7 @@ pacing without a backlog, a stoppable thread and a thread-safe snapshot for the 
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 import queue
 import threading
@@ -12,6 +13,15 @@ import time
 import numpy as np
 
 from pdp.character import CONTROL_DT
+
+log = logging.getLogger(__name__)
+
+MAX_FAILED_TICKS = 30
+"""A player whose ticks fail this many times in a row stops (a fault every tick meets); one
+failed tick is logged and the next goes on. viser's message buffer, written from a player
+thread, can raise from inside asyncio now and then (``RuntimeError: deque mutated during
+iteration``, an ``asyncio.Event`` set outside its loop); before this, that killed the session's
+thread and froze its tab."""
 
 CLOCK_EPOCH = time.perf_counter()
 """Every player ticks on multiples of its period from this one instant, so the sessions of a
@@ -83,6 +93,10 @@ class PacedPlayer:
         self._snapshot: dict = {}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self.failed_ticks = 0
+        """Ticks that raised, over the player's life (each logged; the player goes on)."""
+        self.fault: str | None = None
+        """Why the player stopped, when MAX_FAILED_TICKS ticks in a row failed (else None)."""
 
     def apply(self, command) -> None:
         """Apply one queued command (in the player thread)."""
@@ -113,17 +127,37 @@ class PacedPlayer:
             self._snapshot = state
 
     # ----------------------------------------------------------------------------- loop
+    def _failed(self, exc: Exception, in_a_row: int) -> bool:
+        """Log a failed tick; True when the player must stop (MAX_FAILED_TICKS in a row)."""
+        self.failed_ticks += 1
+        name = self._thread.name
+        if in_a_row >= MAX_FAILED_TICKS:
+            self.fault = f"{type(exc).__name__}: {exc}"
+            log.error("%s: %d ticks in a row failed, stopping (last: %s)", name, in_a_row, self.fault, exc_info=exc)
+            self._stop.set()
+            return True
+        if in_a_row == 1:
+            log.warning("%s: a tick failed, going on (%d so far)", name, self.failed_ticks, exc_info=exc)
+        return False
+
     def _run(self) -> None:
         next_tick = next_boundary(time.perf_counter(), self.period)
         self._stop.wait(max(0.0, next_tick - time.perf_counter()))
+        in_a_row = 0
         while not self._stop.is_set():
             with self._turns.held() if self._turns is not None else contextlib.nullcontext():
-                while True:
-                    try:
-                        self.apply(self.commands.get_nowait())
-                    except queue.Empty:
-                        break
-                self.tick()
+                try:
+                    while True:
+                        try:
+                            self.apply(self.commands.get_nowait())
+                        except queue.Empty:
+                            break
+                    self.tick()
+                    in_a_row = 0
+                except Exception as exc:  # noqa: BLE001 - a player outlives one bad tick
+                    in_a_row += 1
+                    if self._failed(exc, in_a_row):
+                        return
             next_tick += self.period
             delay = next_tick - time.perf_counter()
             if delay < -self.period:  # too slow for real time: carry on from the clock's next tick, no backlog

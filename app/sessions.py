@@ -171,13 +171,17 @@ class SessionManager:
             for sid in idle:
                 if self.close(sid, reason=f"no request for {self.session_idle:g} s (--session-idle)"):
                     self.expired += 1
+            with self._lock:
+                broken = [(sid, s.fault) for sid, s in self.sessions.items() if s is not None and s.fault]
+            for sid, fault in broken:  # its ticks kept failing (logged): free the slot, say why
+                self.close(sid, reason=f"its ticks kept failing ({fault}); the server's log has the traceback")
 
     def list(self) -> list[dict]:
         with self._lock:
             live = [s for s in self.sessions.values() if s is not None]
         return [{"session": s.id, "checkpoint": s.checkpoint, "clip": s.sim.clip, "browser": s.view is not None,
                  "real_time_factor": s.rtf, "behind_real_time": s.behind, "recording": s.recorder is not None,
-                 "idle_s": self.idle_seconds(s.id)} for s in live]
+                 "idle_s": self.idle_seconds(s.id), "failed_ticks": s.failed_ticks} for s in live]
 
     def load(self) -> dict:
         """How loaded the machine is: its cores and each session's real-time factor."""

@@ -11,12 +11,14 @@ and the end, and every error (HTTP status other than 2xx, a tab that lost its co
 session that vanished). Needs Chromium (``apt-get install chromium``) and Playwright.
 
 The tabs run on the server's own machine, where users' browsers would not: by default this
-script, and the browsers it starts, run under Linux's idle scheduling class (``SCHED_IDLE``),
-so the server is measured as it serves remote users: its sessions take the cores first, and
-what they leave renders the tabs. Chromium sets its own threads' classes and priorities (its GPU
-process, which renders the tabs' WebGL in software, at nice -8), so every thread under this
-script is put back in the idle class once a second. ``--clients-share`` puts the tabs on equal terms
-with the server (each renders WebGL in software on the same cores).
+script, and the browsers it starts, run in a cpu cgroup of the idle class (``cpu.idle``; where
+none can be made, under the idle scheduling class ``SCHED_IDLE``), so the server is measured as
+it serves remote users: its sessions take the cores first, and what they leave renders the tabs.
+Chromium sets its own threads' classes and priorities (its GPU process, which renders the tabs'
+WebGL in software, at nice -8), so every thread under this script is also put back in the idle
+class once a second. It prints how long the server's threads waited runnable for a core: the
+share of the cores the clients still took. ``--clients-share`` puts the tabs on equal terms with
+the server (each renders WebGL in software on the same cores).
 """
 
 from __future__ import annotations
@@ -85,6 +87,29 @@ def _idle_threads(root: int, skip: int) -> None:
                 pass
 
 
+IDLE_GROUP = "pdp-load-clients"
+
+
+def _join_idle_cgroup() -> str:
+    """Move this process (and so every process it starts later) into a cpu cgroup of the idle
+    class (``cpu.idle = 1``, Linux 5.15+; cgroup v1's cpu controller or cgroup v2), where it can
+    make one (needs root). Per-thread ``SCHED_IDLE`` alone did not keep Chromium off the cores: on
+    this kernel the server's threads still waited 2 s runnable for every second they ran, and 1 s
+    with the browsers' group idle. Returns how the clients were put aside."""
+    for base in (Path("/sys/fs/cgroup/cpu"), Path("/sys/fs/cgroup")):
+        group = base / IDLE_GROUP
+        try:
+            if not (base / "cpu.shares").exists() and "cpu" not in (base / "cgroup.subtree_control").read_text():
+                continue
+            group.mkdir(exist_ok=True)
+            (group / "cpu.idle").write_text("1")
+            (group / "cgroup.procs").write_text(str(os.getpid()))
+            return f"an idle cpu cgroup ({group})"
+        except OSError:
+            continue
+    return "SCHED_IDLE threads (no idle cpu cgroup could be made: not root, or no cpu.idle)"
+
+
 def _cpu_times() -> list[int]:
     """The machine's CPU times since boot (``/proc/stat``: user, nice, system, idle, iowait, irq,
     softirq, steal), in clock ticks."""
@@ -95,6 +120,19 @@ def _process_cpu_s(pid: int) -> float:
     """A process's user + system CPU seconds so far (all its threads)."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _schedstat(pid: int) -> dict[int, tuple[int, int]]:
+    """Each thread of ``pid``: (ns on a CPU, ns runnable but waiting for one), from
+    ``/proc/PID/task/TID/schedstat``."""
+    out = {}
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            run, wait = (int(x) for x in (task / "schedstat").read_text().split()[:2])
+        except (OSError, ValueError):
+            continue
+        out[int(task.name)] = (run, wait)
+    return out
 
 
 def main() -> None:
@@ -118,7 +156,9 @@ def main() -> None:
                                "--checkpoint", args.checkpoint, "--max-sessions", str(args.tabs),
                                "--recordings", recordings, *(["--unbatched"] if args.unbatched else [])],
                               stdout=server_log.open("wb"), stderr=subprocess.STDOUT, cwd=ROOT)
+    clients = "sharing the cores"
     if not args.clients_share:  # after the server started: Playwright's driver and the browsers inherit it
+        clients = _join_idle_cgroup()
         os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
     api = httpx.Client(base_url=f"http://127.0.0.1:{api_port}", timeout=30.0)
     errors: list[str] = []
@@ -149,6 +189,7 @@ def main() -> None:
             if len(sessions) < args.tabs:
                 errors.append(f"only {len(sessions)} of {args.tabs} tabs got a session")
             rss_start, cpu_start, server_start = _rss_mib(server.pid), _cpu_times(), _process_cpu_s(server.pid)
+            sched_start = _schedstat(server.pid)
             wall_start = time.time()
             next_action = {s: time.time() + rng.uniform(0, args.every) for s in sessions}
             end = time.time() + 60 * args.minutes
@@ -188,6 +229,10 @@ def main() -> None:
                             errors.append(f"tab {i} closed")
                 time.sleep(0.05)
             rss_end = _rss_mib(server.pid)
+            sched_end = _schedstat(server.pid)
+            both = sched_start.keys() & sched_end.keys()
+            ran = sum(sched_end[t][0] - sched_start[t][0] for t in both) / 1e9
+            waited = sum(sched_end[t][1] - sched_start[t][1] for t in both) / 1e9
             server_share = (_process_cpu_s(server.pid) - server_start) / (time.time() - wall_start)
             machine_d = [b - a for a, b in zip(cpu_start, _cpu_times())]
             browser.close()
@@ -196,7 +241,7 @@ def main() -> None:
         server.wait(timeout=30)
     print(f"{args.tabs} headless Chromium tabs on {Path(args.checkpoint).name} for {args.minutes:g} min "
           f"({'per-session' if args.unbatched else 'batched'} inference; tabs "
-          f"{'sharing the cores' if args.clients_share else 'on idle time (SCHED_IDLE)'}; "
+          f"{'sharing the cores' if args.clients_share else 'on idle time: ' + clients}; "
           f"{os.cpu_count()} cores, "
           f"load {os.getloadavg()[0]:.2f} at the end)")
     names = ["physics", "observation", "policy", "scene", "tick"]
@@ -213,6 +258,9 @@ def main() -> None:
     busy = 1.0 - (machine_d[3] + machine_d[4]) / max(1, sum(machine_d))
     print(f"CPU: the server used {server_share:.2f} of the {os.cpu_count()} cores, the machine "
           f"{busy * os.cpu_count():.2f}; steal time {100.0 * machine_d[7] / max(1, sum(machine_d)):.1f} %")
+    print(f"the server's threads ran {ran:.1f} s and waited {waited:.1f} s runnable for a core "
+          f"({waited / max(ran, 1e-9):.2f} s of waiting a second run): waiting is the cores taken by others, "
+          "not the server's own pacing")
     print(f"\nserver RSS: {rss_start:.0f} MiB at the start, {rss_end:.0f} MiB at the end "
           f"({100 * (rss_end / rss_start - 1):+.1f} %); errors: {len(errors)}")
     for e in errors[:20]:
