@@ -674,3 +674,24 @@ def test_a_critic_warmup_trains_the_critic_alone_at_the_top_rate_then_the_actor_
     assert not torch.equal(actor(), a0) and row["approx_kl"] > 0
     assert row["lr"] in (cfg.ppo.lr, cfg.ppo.lr * 1.5, max(cfg.ppo.lr_range[0], cfg.ppo.lr / 1.5))
     trainer.sim.close()
+
+
+def test_a_cyclic_motion_is_entered_at_its_frame_nearest_the_pose_entered_from():
+    from pdp.motion.stitch import state_features
+    from pdp.sim.tracking import matched_frame
+
+    walk, run = build_tables(("walk", "run"), 1.0 / 30.0, 1.0)
+    for k in (3, 17, 29):  # a walk state finds its own frame of the walk
+        assert matched_frame(walk, walk.qpos[k], walk.qvel[k]) == k
+    sim = TrackingSim([run], 6, config=TrackingConfig(), threads=1, seed=4)
+    sim.reset(np.ones(6, dtype=bool), clip=np.zeros(6, dtype=int), start=np.zeros(6, dtype=int))
+    rng = np.random.default_rng(0)
+    feats = state_features(run.qpos[: run.num_starts], run.qvel[: run.num_starts])
+    for i in range(6):
+        sim.enter(i, [walk], rng)
+        q, v = sim.envs[i].data.qpos.copy(), sim.envs[i].data.qvel.copy()
+        gap = ((feats - state_features(q[None], v[None])) ** 2).sum(1)
+        assert sim.start[i] == int(np.argmin(gap))  # the run's frame nearest the walk pose it starts in
+        ref = run.qpos[sim.start[i]]
+        assert np.allclose(q[:2], ref[:2])  # over the reference's pelvis there
+    assert len(set(sim.start.tolist())) > 1  # different walk poses, different frames of the run

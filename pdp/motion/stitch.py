@@ -76,11 +76,16 @@ def allowed(a: str, b: str) -> bool:
 
 # ----------------------------------------------------------------------------- features
 def pose_features(clip: MotionClip, t: np.ndarray) -> np.ndarray:
-    """(N, D) the pose and velocity at times ``t`` in each frame's own character frame: hinge
-    angles, pelvis height, pelvis tilt (the up axis in the heading frame), pelvis velocity in
-    the heading frame, turn rate and hinge velocities (scaled so that a 1 rad error, a 0.1 m
-    height error and a 1 m/s velocity error weigh about alike)."""
-    q, v = clip.sample_qpos(t), clip.sample_qvel(t)
+    """(N, D) the pose and velocity at times ``t`` in each frame's own character frame
+    (``state_features`` of the clip's qpos and qvel there)."""
+    return state_features(clip.sample_qpos(t), clip.sample_qvel(t))
+
+
+def state_features(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(N, D) features of states (qpos ``q``, qvel ``v``: a clip's or a simulated character's) in
+    each one's own character frame: hinge angles, pelvis height, pelvis tilt (the up axis in the
+    heading frame), pelvis velocity in the heading frame, turn rate and hinge velocities (scaled
+    so that a 1 rad error, a 0.1 m height error and a 1 m/s velocity error weigh about alike)."""
     heading = yaw(q[:, 3:7])
     c, s = np.cos(heading), np.sin(heading)
     rot = quat_to_mat(q[:, 3:7])

@@ -27,6 +27,7 @@ import mujoco
 import numpy as np
 
 from pdp.motion.rotations import quat_mul, quat_to_mat, yaw
+from pdp.motion.stitch import state_features
 from pdp.sim import terms
 from pdp.sim.env import EnvConfig, HumanoidEnv
 from pdp.sim.reference import ReferenceTable
@@ -105,11 +106,27 @@ def start_from_pose(env: HumanoidEnv, qpos: np.ndarray, qvel: np.ndarray) -> Non
     mujoco.mj_forward(env.model, d)
 
 
-def enter_from(env: HumanoidEnv, sources: list[ReferenceTable], rng: np.random.Generator) -> None:
-    """``start_from_pose`` with a random frame of a random one of ``sources``."""
+def enter_from(env: HumanoidEnv, sources: list[ReferenceTable], rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``start_from_pose`` with a random frame of a random one of ``sources``; returns that
+    frame's qpos and qvel."""
     source = sources[int(rng.integers(len(sources)))]
     f = int(rng.integers(len(source.qpos) - 1))
     start_from_pose(env, source.qpos[f], source.qvel[f])
+    return source.qpos[f], source.qvel[f]
+
+
+def matched_frame(table: ReferenceTable, qpos: np.ndarray, qvel: np.ndarray, cache: dict | None = None) -> int:
+    """The start frame of ``table`` whose pose and velocity are nearest the state ``qpos``,
+    ``qvel`` (``pdp.motion.stitch.state_features``, in each one's own heading frame): where a
+    cyclic motion entered from that state fits, as a stitched transition picks it. ``cache``
+    keeps each table's features (keyed by its name)."""
+    feats = None if cache is None else cache.get(table.name)
+    if feats is None:
+        feats = state_features(table.qpos[: table.num_starts], table.qvel[: table.num_starts])
+        if cache is not None:
+            cache[table.name] = feats
+    here = state_features(qpos[None], qvel[None])
+    return int(np.argmin(((feats - here) ** 2).sum(1)))
 
 
 # ----------------------------------------------------------------------------- start samplers
@@ -196,6 +213,7 @@ class TrackingSim:
         weights = np.array([t.num_starts for t in tables], dtype=float)
         self.clip_weights = weights / weights.sum()
         """Each clip's share of the random starts: in proportion to its start frames."""
+        self._entry_features: dict[str, np.ndarray] = {}  # matched_frame's cache
         self._pool = ThreadPoolExecutor(threads) if threads > 1 else None
         self._chunks = np.array_split(np.arange(num_envs), max(1, threads))
         self.reset(np.ones(num_envs, dtype=bool))
@@ -236,8 +254,19 @@ class TrackingSim:
         self.prev_com[i] = self.envs[i].com()
 
     def enter(self, i: int, sources: list[ReferenceTable], rng: np.random.Generator) -> None:
-        """Env ``i`` (just reset) enters its motion from a random pose of ``sources``."""
-        enter_from(self.envs[i], sources, rng)
+        """Env ``i`` (just reset) enters its motion from a random pose of ``sources``. A cyclic
+        motion is entered at its frame nearest that pose (``matched_frame``), as a stitched
+        transition enters it; a one-shot one where the reset put it (its beginning)."""
+        table = self.tables[self.clip[i]]
+        if table.loop:
+            source = sources[int(rng.integers(len(sources)))]
+            f = int(rng.integers(len(source.qpos) - 1))
+            frame = matched_frame(table, source.qpos[f], source.qvel[f], self._entry_features)
+            self.start[i] = frame
+            self.envs[i].reset_to(table.qpos[frame], table.qvel[frame])  # the reference's place and heading
+            start_from_pose(self.envs[i], source.qpos[f], source.qvel[f])
+        else:
+            enter_from(self.envs[i], sources, rng)
         self.entering[i] = True
         self.prev_com[i] = self.envs[i].com()
 
