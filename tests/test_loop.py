@@ -43,3 +43,22 @@ def test_a_player_whose_every_tick_fails_stops_with_its_reason():
     assert not p._thread.is_alive()
     assert p.ticks == MAX_FAILED_TICKS == p.failed_ticks
     assert p.fault == "RuntimeError: deque mutated during iteration"
+
+
+def test_the_manager_frees_the_slot_of_a_session_whose_ticks_kept_failing(tmp_path):
+    from types import SimpleNamespace
+
+    from app.sessions import SessionManager
+    from app.store import RecordingStore
+    from pdp.motion.library import MotionLibrary
+
+    manager = SessionManager(MotionLibrary.default(), {}, RecordingStore(tmp_path))
+    stopped = []
+    broken = SimpleNamespace(fault="RuntimeError: boom", view=None, stop=lambda: stopped.append("broken"))
+    fine = SimpleNamespace(fault=None, view=None, stop=lambda: stopped.append("fine"))
+    manager.sessions = {"api-1": broken, "api-2": fine}
+    _wait(lambda: "api-1" not in manager.sessions)
+    assert list(manager.sessions) == ["api-2"] and stopped == ["broken"]
+    assert "kept failing (RuntimeError: boom)" in manager._endings["api-1"]
+    manager.sessions = {}
+    manager.close_all()
