@@ -695,3 +695,16 @@ def test_a_cyclic_motion_is_entered_at_its_frame_nearest_the_pose_entered_from()
         ref = run.qpos[sim.start[i]]
         assert np.allclose(q[:2], ref[:2])  # over the reference's pelvis there
     assert len(set(sim.start.tolist())) > 1  # different walk poses, different frames of the run
+
+
+def test_a_one_shot_clip_is_entered_from_only_at_its_end():
+    from pdp.sim.tracking import EXIT_WINDOW_S, source_frame
+
+    kick, walk = build_tables(("kick", "walk"), 1.0 / 30.0, 1.0)
+    rng = np.random.default_rng(0)
+    frames = np.array([source_frame(kick, rng) for _ in range(300)])
+    end = round(kick.duration / kick.dt)
+    assert frames.min() >= end - round(EXIT_WINDOW_S / kick.dt) and frames.max() <= end < len(kick.qpos)
+    assert len(set(frames.tolist())) > 10  # the whole window, not one pose
+    walk_frames = np.array([source_frame(walk, rng) for _ in range(300)])
+    assert walk_frames.min() < 10 and walk_frames.max() > len(walk.qpos) - 20  # a cyclic clip: anywhere

@@ -106,11 +106,26 @@ def start_from_pose(env: HumanoidEnv, qpos: np.ndarray, qvel: np.ndarray) -> Non
     mujoco.mj_forward(env.model, d)
 
 
+EXIT_WINDOW_S = 0.5
+"""A one-shot clip (``loop`` False) is entered from within its last 0.5 s, as a stitched
+sequence leaves it (``pdp.motion.stitch.ENTRY_WINDOW_S``): a motion follows a kick's end, not
+its middle."""
+
+
+def source_frame(source: ReferenceTable, rng: np.random.Generator) -> int:
+    """A random frame of ``source`` to enter another motion from: any frame of a cyclic clip,
+    one of the last EXIT_WINDOW_S of a one-shot clip."""
+    if source.loop:
+        return int(rng.integers(len(source.qpos) - 1))
+    end = max(1, int(round(source.duration / source.dt)))
+    return int(rng.integers(max(0, end - int(round(EXIT_WINDOW_S / source.dt))), end + 1))
+
+
 def enter_from(env: HumanoidEnv, sources: list[ReferenceTable], rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """``start_from_pose`` with a random frame of a random one of ``sources``; returns that
-    frame's qpos and qvel."""
+    """``start_from_pose`` with a frame of a random one of ``sources`` (``source_frame``);
+    returns that frame's qpos and qvel."""
     source = sources[int(rng.integers(len(sources)))]
-    f = int(rng.integers(len(source.qpos) - 1))
+    f = source_frame(source, rng)
     start_from_pose(env, source.qpos[f], source.qvel[f])
     return source.qpos[f], source.qvel[f]
 
@@ -254,13 +269,13 @@ class TrackingSim:
         self.prev_com[i] = self.envs[i].com()
 
     def enter(self, i: int, sources: list[ReferenceTable], rng: np.random.Generator) -> None:
-        """Env ``i`` (just reset) enters its motion from a random pose of ``sources``. A cyclic
+        """Env ``i`` (just reset) enters its motion from a pose of ``sources`` (``source_frame``). A cyclic
         motion is entered at its frame nearest that pose (``matched_frame``), as a stitched
         transition enters it; a one-shot one where the reset put it (its beginning)."""
         table = self.tables[self.clip[i]]
         if table.loop:
             source = sources[int(rng.integers(len(sources)))]
-            f = int(rng.integers(len(source.qpos) - 1))
+            f = source_frame(source, rng)
             frame = matched_frame(table, source.qpos[f], source.qvel[f], self._entry_features)
             self.start[i] = frame
             self.envs[i].reset_to(table.qpos[frame], table.qvel[frame])  # the reference's place and heading
