@@ -216,6 +216,7 @@ class Session(PacedPlayer):
             try:
                 self.add_clip(c.clip)
                 outcome = list(self.sim.clips)
+                self._publish()  # the reply's reader sees the session on the new clip, not the last tick's state
             except ValueError as e:
                 outcome = e
             if c.reply is not None and not c.reply.done():
