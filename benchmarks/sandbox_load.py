@@ -10,13 +10,13 @@ the once-a-second samples of ``/api/sessions``), the server's resident memory at
 and the end, and every error (HTTP status other than 2xx, a tab that lost its connection, a
 session that vanished). Needs Chromium (``apt-get install chromium``) and Playwright.
 
-The tabs run on the server's own machine, where users' browsers would not: by default this
-script, and the browsers it starts, run in a cpu cgroup of the idle class (``cpu.idle``; where
-none can be made, under the idle scheduling class ``SCHED_IDLE``), so the server is measured as
-it serves remote users: its sessions take the cores first, and what they leave renders the tabs.
-Chromium sets its own threads' classes and priorities (its GPU process, which renders the tabs'
-WebGL in software, at nice -8), so every thread under this script is also put back in the idle
-class once a second. It prints how long the server's threads waited runnable for a core: the
+The tabs run on the server's own machine, where users' browsers would not: by default, once
+every tab has connected, the browsers this script started are moved into a cpu cgroup of the
+idle class (``cpu.idle``; where none can be made, only under the idle scheduling class
+``SCHED_IDLE``), so the server is measured as it serves remote users: its sessions take the
+cores first, and what they leave renders the tabs. Chromium starts processes and sets its own
+threads' classes and priorities (its GPU process, which renders the tabs' WebGL in software, at
+nice -8), so every process under this script is put back there once a second. It prints how long the server's threads waited runnable for a core: the
 share of the cores the clients still took. ``--clients-share`` puts the tabs on equal terms with
 the server (each renders WebGL in software on the same cores).
 """
@@ -74,28 +74,14 @@ def _descendants(root: int) -> list[int]:
     return out
 
 
-def _idle_threads(root: int, skip: int) -> None:
-    """Every thread of every process under ``root`` (``skip``'s excepted: the server) in SCHED_IDLE."""
-    for pid in _descendants(root):
-        if pid == skip:
-            continue
-        for task in Path(f"/proc/{pid}/task").glob("*"):
-            try:
-                if os.sched_getscheduler(int(task.name)) != os.SCHED_IDLE:
-                    os.sched_setscheduler(int(task.name), os.SCHED_IDLE, os.sched_param(0))
-            except OSError:  # gone, or not ours
-                pass
-
-
 IDLE_GROUP = "pdp-load-clients"
 
 
-def _join_idle_cgroup() -> str:
-    """Move this process (and so every process it starts later) into a cpu cgroup of the idle
-    class (``cpu.idle = 1``, Linux 5.15+; cgroup v1's cpu controller or cgroup v2), where it can
-    make one (needs root). Per-thread ``SCHED_IDLE`` alone did not keep Chromium off the cores: on
-    this kernel the server's threads still waited 2 s runnable for every second they ran, and 1 s
-    with the browsers' group idle. Returns how the clients were put aside."""
+def _idle_cgroup() -> Path | None:
+    """A cpu cgroup of the idle class (``cpu.idle = 1``, Linux 5.15+; cgroup v1's cpu controller
+    or cgroup v2) for the clients, where one can be made (needs root); else None. Per-thread
+    ``SCHED_IDLE`` alone did not keep Chromium off the cores: on this kernel the server's threads
+    still waited 2 s runnable for every second they ran."""
     for base in (Path("/sys/fs/cgroup/cpu"), Path("/sys/fs/cgroup")):
         group = base / IDLE_GROUP
         try:
@@ -103,11 +89,29 @@ def _join_idle_cgroup() -> str:
                 continue
             group.mkdir(exist_ok=True)
             (group / "cpu.idle").write_text("1")
-            (group / "cgroup.procs").write_text(str(os.getpid()))
-            return f"an idle cpu cgroup ({group})"
+            return group
         except OSError:
             continue
-    return "SCHED_IDLE threads (no idle cpu cgroup could be made: not root, or no cpu.idle)"
+    return None
+
+
+def _set_aside(root: int, skip: int, group: Path | None) -> None:
+    """Every process under ``root`` (``skip``'s excepted: the server) into the idle cgroup
+    ``group`` (when there is one), and each of its threads in SCHED_IDLE."""
+    for pid in _descendants(root):
+        if pid == skip:
+            continue
+        if group is not None:
+            try:
+                (group / "cgroup.procs").write_text(str(pid))
+            except OSError:  # gone
+                pass
+        for task in Path(f"/proc/{pid}/task").glob("*"):
+            try:
+                if os.sched_getscheduler(int(task.name)) != os.SCHED_IDLE:
+                    os.sched_setscheduler(int(task.name), os.SCHED_IDLE, os.sched_param(0))
+            except OSError:  # gone, or not ours
+                pass
 
 
 def _cpu_times() -> list[int]:
@@ -156,10 +160,10 @@ def main() -> None:
                                "--checkpoint", args.checkpoint, "--max-sessions", str(args.tabs),
                                "--recordings", recordings, *(["--unbatched"] if args.unbatched else [])],
                               stdout=server_log.open("wb"), stderr=subprocess.STDOUT, cwd=ROOT)
-    clients = "sharing the cores"
-    if not args.clients_share:  # after the server started: Playwright's driver and the browsers inherit it
-        clients = _join_idle_cgroup()
-        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    group = None if args.clients_share else _idle_cgroup()
+    clients = ("sharing the cores" if args.clients_share else
+               f"an idle cpu cgroup ({group})" if group is not None else
+               "SCHED_IDLE threads (no idle cpu cgroup could be made: not root, or no cpu.idle)")
     api = httpx.Client(base_url=f"http://127.0.0.1:{api_port}", timeout=30.0)
     errors: list[str] = []
     rtf: dict[str, list[float]] = {}
@@ -188,6 +192,10 @@ def main() -> None:
             sessions = [s["session"] for s in api.get("/api/sessions").json()]
             if len(sessions) < args.tabs:
                 errors.append(f"only {len(sessions)} of {args.tabs} tabs got a session")
+            # The tabs connected on equal terms (on idle time, a loading tab could starve for
+            # minutes behind the sessions already running); from now on they get what is left.
+            if not args.clients_share:
+                _set_aside(os.getpid(), server.pid, group)
             rss_start, cpu_start, server_start = _rss_mib(server.pid), _cpu_times(), _process_cpu_s(server.pid)
             sched_start = _schedstat(server.pid)
             wall_start = time.time()
@@ -208,7 +216,7 @@ def main() -> None:
                 if now >= next_sample:
                     next_sample = now + 1.0
                     if not args.clients_share:
-                        _idle_threads(os.getpid(), skip=server.pid)
+                        _set_aside(os.getpid(), server.pid, group)
                     try:
                         live = {x["session"]: x for x in api.get("/api/sessions").json()}
                     except httpx.TransportError as e:  # counted; the run goes on while the server lives
