@@ -121,27 +121,22 @@ def source_frame(source: ReferenceTable, rng: np.random.Generator) -> int:
     return int(rng.integers(max(0, end - int(round(EXIT_WINDOW_S / source.dt))), end + 1))
 
 
-def enter_from(env: HumanoidEnv, sources: list[ReferenceTable], rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """``start_from_pose`` with a frame of a random one of ``sources`` (``source_frame``);
-    returns that frame's qpos and qvel."""
+def entry_pose(sources: list[ReferenceTable], rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """The qpos and qvel of a frame (``source_frame``) of a random one of ``sources``."""
     source = sources[int(rng.integers(len(sources)))]
     f = source_frame(source, rng)
-    start_from_pose(env, source.qpos[f], source.qvel[f])
     return source.qpos[f], source.qvel[f]
 
 
-def matched_frame(table: ReferenceTable, qpos: np.ndarray, qvel: np.ndarray, cache: dict | None = None) -> int:
+def matched_frame(table: ReferenceTable, qpos: np.ndarray, qvel: np.ndarray, features: np.ndarray | None = None) -> int:
     """The start frame of ``table`` whose pose and velocity are nearest the state ``qpos``,
     ``qvel`` (``pdp.motion.stitch.state_features``, in each one's own heading frame): where a
-    cyclic motion entered from that state fits, as a stitched transition picks it. ``cache``
-    keeps each table's features (keyed by its name)."""
-    feats = None if cache is None else cache.get(table.name)
-    if feats is None:
-        feats = state_features(table.qpos[: table.num_starts], table.qvel[: table.num_starts])
-        if cache is not None:
-            cache[table.name] = feats
+    cyclic motion entered from that state fits, as a stitched transition picks it.
+    ``features``: the table's start frames' features, when the caller keeps them."""
+    if features is None:
+        features = state_features(table.qpos[: table.num_starts], table.qvel[: table.num_starts])
     here = state_features(qpos[None], qvel[None])
-    return int(np.argmin(((feats - here) ** 2).sum(1)))
+    return int(np.argmin(((features - here) ** 2).sum(1)))
 
 
 # ----------------------------------------------------------------------------- start samplers
@@ -228,7 +223,7 @@ class TrackingSim:
         weights = np.array([t.num_starts for t in tables], dtype=float)
         self.clip_weights = weights / weights.sum()
         """Each clip's share of the random starts: in proportion to its start frames."""
-        self._entry_features: dict[str, np.ndarray] = {}  # matched_frame's cache
+        self._entry_features: dict[int, np.ndarray] = {}  # per cyclic clip: its start frames' state_features
         self._pool = ThreadPoolExecutor(threads) if threads > 1 else None
         self._chunks = np.array_split(np.arange(num_envs), max(1, threads))
         self.reset(np.ones(num_envs, dtype=bool))
@@ -272,16 +267,16 @@ class TrackingSim:
         """Env ``i`` (just reset) enters its motion from a pose of ``sources`` (``source_frame``). A cyclic
         motion is entered at its frame nearest that pose (``matched_frame``), as a stitched
         transition enters it; a one-shot one where the reset put it (its beginning)."""
-        table = self.tables[self.clip[i]]
+        c = int(self.clip[i])
+        table = self.tables[c]
+        q, v = entry_pose(sources, rng)
         if table.loop:
-            source = sources[int(rng.integers(len(sources)))]
-            f = source_frame(source, rng)
-            frame = matched_frame(table, source.qpos[f], source.qvel[f], self._entry_features)
+            if c not in self._entry_features:
+                self._entry_features[c] = state_features(table.qpos[: table.num_starts], table.qvel[: table.num_starts])
+            frame = matched_frame(table, q, v, self._entry_features[c])
             self.start[i] = frame
             self.envs[i].reset_to(table.qpos[frame], table.qvel[frame])  # the reference's place and heading
-            start_from_pose(self.envs[i], source.qpos[f], source.qvel[f])
-        else:
-            enter_from(self.envs[i], sources, rng)
+        start_from_pose(self.envs[i], q, v)
         self.entering[i] = True
         self.prev_com[i] = self.envs[i].com()
 
