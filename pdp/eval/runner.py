@@ -160,6 +160,7 @@ def run_episodes(controller, *, clips: list[str], episodes: int, seconds: float 
         sources = build_tables(tuple(entry_from), CONTROL_DT, 1.0)
         for i in range(episodes):
             sim.enter(i, sources, rng)
+        starts = sim.start.copy()  # a cyclic clip is entered at its frame nearest the pose (TrackingSim.enter)
     sim.no_random_pushes()
     controller.reset(episodes, seed)
     limit = sim.episode_limit
