@@ -167,7 +167,7 @@ def _expert_config(args: argparse.Namespace, clips: tuple[str, ...]):
         demos=tuple(args.demos),
         sequences=args.sequences, sequence_seconds=args.sequence_seconds, sequence_seed=args.sequence_seed,
         critic_warmup=args.critic_warmup,
-        tracking=TrackingConfig(push=PushConfig(enabled=args.push), phase=args.phase,
+        tracking=TrackingConfig(push=PushConfig(enabled=args.push, fraction=tuple(args.push_fraction)), phase=args.phase,
                                 entry_anchor_s=args.entry_anchor if args.entry_from else 0.0,
                                 terminate_distance=args.terminate_distance, terminate_on=args.terminate_on,
                                 heading=args.heading),
@@ -509,6 +509,10 @@ def build_parser() -> argparse.ArgumentParser:
     add_field(s, "--gamma", PPOConfig, "gamma",
               help="discount per control step (0.99 weighs a fall or a drift seconds ahead)")
     add_field(s, "--push", PushConfig, "enabled", help="random pelvis pushes (the perturbation expert)")
+    s.add_argument("--push-fraction", nargs=2, type=float, metavar=("LOW", "HIGH"),
+                   default=field_default(PushConfig, "fraction"),
+                   help="with --push: the pushes' magnitude range, fractions of body weight (default: %(default)s; "
+                        "the evaluation's in-distribution pushes are 0.075 and 0.15)")
     s.add_argument("--entry-from", nargs="+", default=[], metavar="CLIP",
                    help="start --entry-fraction of the episodes in poses of these clips (a one-shot clip's reference "
                         "then starts at its beginning): the expert learns to enter its motion from theirs")

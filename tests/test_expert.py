@@ -708,3 +708,25 @@ def test_a_one_shot_clip_is_entered_from_only_at_its_end():
     assert len(set(frames.tolist())) > 10  # the whole window, not one pose
     walk_frames = np.array([source_frame(walk, rng) for _ in range(300)])
     assert walk_frames.min() < 10 and walk_frames.max() > len(walk.qpos) - 20  # a cyclic clip: anywhere
+
+
+def test_random_pushes_take_the_configured_magnitudes_and_the_flag_sets_them():
+    from pdp.cli import _expert_config, build_parser
+    from pdp.sim.env import GRAVITY, TOTAL_MASS
+
+    tables = build_tables(("walk",), 1.0 / 30.0, 10.0)
+    for low, high in ((0.05, 0.06), (0.19, 0.2)):
+        push = PushConfig(enabled=True, fraction=(low, high), interval=(0.1, 0.2))
+        sim = TrackingSim(tables, 4, config=TrackingConfig(push=push, terminate_distance=9.0), threads=1, seed=3)
+        sim.reset(np.ones(4, dtype=bool))
+        seen = []
+        for _ in range(40):
+            sim.step(_playback(sim))
+            seen += [np.linalg.norm(e.push_force[:2]) for e in sim.envs if e.pushing]
+        fractions = np.array(seen) / (TOTAL_MASS * GRAVITY)
+        assert len(fractions) > 10 and fractions.min() >= low - 1e-9 and fractions.max() <= high + 1e-9
+    args = build_parser().parse_args(["train-expert", "--clips", "walk", "--out", "x", "--push",
+                                      "--push-fraction", "0.1", "0.2"])
+    assert _expert_config(args, ("walk",)).tracking.push == PushConfig(enabled=True, fraction=(0.1, 0.2))
+    with pytest.raises(ValueError, match="push fraction"):
+        PushConfig(fraction=(0.2, 0.1))

@@ -109,6 +109,20 @@ def test_failures_count_at_the_transition_they_follow_or_in_the_clip():
     assert later < kick.end and failure_place(seq, later) == "kick"
 
 
+def test_a_transition_counts_as_reached_only_by_the_episodes_still_tracking_at_its_bridge():
+    from pdp.eval.stitched import times_reached, transitions_reached
+
+    seq = stitch(LIB, [("walk", 2.0), ("kick", 0.0), ("walk", 3.0)])
+    first, second = [s for s in seq.segments if s.bridge]
+    assert transitions_reached(seq, None) == ["walk -> kick", "kick -> walk"]  # tracked to the end
+    assert transitions_reached(seq, first.start - 1) == []  # lost in the first walk: got to neither
+    assert transitions_reached(seq, first.start + 3) == ["walk -> kick"]
+    assert transitions_reached(seq, second.start) == ["walk -> kick", "kick -> walk"]
+    old = {"transitions": {"walk -> kick": 5}}  # a JSON written before the reached counts
+    assert times_reached(old, "walk -> kick") == 5
+    assert times_reached({**old, "transitions_reached": {"walk -> kick": 2}}, "walk -> kick") == 2
+
+
 def test_eval_expert_stitched_counts_each_transition_and_writes_its_json(tmp_path, capsys):
     import json
 
@@ -122,6 +136,8 @@ def test_eval_expert_stitched_counts_each_transition_and_writes_its_json(tmp_pat
     assert set(r["transitions"]) <= {"walk -> walk:mirrored", "walk:mirrored -> walk"} and r["transitions"]
     failed = sum(r["failures_per_transition"].values()) + sum(r["failures_per_clip"].values())
     assert failed == round(3 * (1 - r["success_rate"])) and "3 stitched sequences of 6 s" in capsys.readouterr().out
+    for t, n in r["transitions_reached"].items():  # got there at most as often as it came up, and failed no more
+        assert r["failures_per_transition"].get(t, 0) <= n <= r["transitions"][t]
 
 
 def test_a_bridge_from_a_run_into_a_standing_kick_slows_down_no_faster_than_a_person_does():

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from pdp.checkpoint import lineage_of, read_checkpoint
 from pdp.eval.experts import failure_summary
+from pdp.eval.stitched import times_reached
 from pdp.expert.checkpoint import EXPERT_FORMAT
 from pdp.expert.config import migrate
 from pdp.policy.checkpoint import FORMAT as POLICY_FORMAT
@@ -62,9 +63,11 @@ def transitions_text(runs: dict) -> str:
             worst = sorted(r["failures_per_transition"].items(), key=lambda kv: (-kv[1], kv[0]))[:8]
             inside = sum(r["failures_per_clip"].values())
             parts.append(f"{k} ({r['mean_clips_per_sequence']:.1f} clips a sequence): "
-                         + ("; ".join(f"{t} {n} of {r['transitions'][t]}" for t, n in worst) or "none")
+                         + ("; ".join(f"{t} {n} of {times_reached(r, t)}" for t, n in worst) or "none")
                          + (f"; inside clips {inside}" if inside else ""))
-    return f"\nWhere the stitched sequences failed (transition: failures of times met): {' | '.join(parts)}\n" if parts else ""
+    counted = ("the episodes that got there" if all("transitions_reached" in r for r in runs.values()
+                                                    if "failures_per_transition" in r) else "times met")
+    return f"\nWhere the stitched sequences failed (transition: failures of {counted}): {' | '.join(parts)}\n" if parts else ""
 
 
 def evaluation(name: str, shown: str, result: dict) -> dict:

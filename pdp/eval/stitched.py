@@ -46,6 +46,12 @@ def transitions(seq: MotionClip) -> list[str]:
     return [_transition(s) for s in seq.segments if s.bridge]
 
 
+def transitions_reached(seq: MotionClip, fail_frame: int | None) -> list[str]:
+    """The transitions an episode along ``seq`` got to, in order: those whose bridge began
+    before it lost the reference at sequence frame ``fail_frame`` (None: it never did)."""
+    return [_transition(s) for s in seq.segments if s.bridge and (fail_frame is None or s.start <= fail_frame)]
+
+
 def evaluate_stitched(path: str | Path, *, sequences: int = 100, seconds: float = 20.0, seed: int = 0,
                       clips: list[str] | None = None, action_noise: float = 0.0, progress: bool = False) -> dict:
     """``sequences`` random sequences of ``seconds`` over ``clips`` (default: the controller's),
@@ -66,16 +72,21 @@ def evaluate_stitched(path: str | Path, *, sequences: int = 100, seconds: float 
     for seq in seqs:
         for t in transitions(seq):
             counts[t] = counts.get(t, 0) + 1
+    reached: dict[str, int] = {}
     at_transition: dict[str, int] = {}
     in_clip: dict[str, int] = {}
     for seq, t in zip(seqs, traj):
         r = metrics.tracking_metrics(t.body_pos, t.ref_body_pos)
+        frame = r.fail_frame + 1 if r.failed else None  # trajectory frame k is the state after k + 1 steps
+        for tr in transitions_reached(seq, frame):
+            reached[tr] = reached.get(tr, 0) + 1
         if r.failed:
-            place = failure_place(seq, r.fail_frame + 1)  # trajectory frame k is the state after k + 1 steps
+            place = failure_place(seq, frame)
             (at_transition if "->" in place else in_clip)[place] = (at_transition if "->" in place
                                                                     else in_clip).get(place, 0) + 1
     out.update({"clips": clips, "stitched": sequences, "seconds": seconds, "seed": seed, "action_noise": action_noise,
                 "transitions": dict(sorted(counts.items())),
+                "transitions_reached": dict(sorted(reached.items())),
                 "failures_per_transition": dict(sorted(at_transition.items())),
                 "failures_per_clip": dict(sorted(in_clip.items())),
                 "mean_clips_per_sequence": sum(len([s for s in q.segments if not s.bridge]) for q in seqs) / len(seqs),
@@ -83,11 +94,17 @@ def evaluate_stitched(path: str | Path, *, sequences: int = 100, seconds: float 
     return out
 
 
+def times_reached(r: dict, transition: str) -> int:
+    """How many episodes of a stitched evaluation got to ``transition`` (a JSON written before
+    that was counted: how many sequences held it)."""
+    return r.get("transitions_reached", r["transitions"]).get(transition, 0)
+
+
 def format_stitched(r: dict) -> str:
     worst = sorted(r["failures_per_transition"].items(), key=lambda kv: -kv[1])[:5]
-    where = "; ".join(f"{t}: {n} of {r['transitions'][t]}" for t, n in worst)
+    where = "; ".join(f"{t}: {n} of {times_reached(r, t)}" for t, n in worst)
     inside = "; ".join(f"in {c}: {n}" for c, n in r["failures_per_clip"].items())
     return (f"{r['stitched']} stitched sequences of {r['seconds']:g} s over {', '.join(r['clips'])} "
             f"({r['mean_clips_per_sequence']:.1f} clips each): success {100 * r['success_rate']:.1f} %, survival "
             f"{100 * r['survival_rate']:.1f} %, MPJPE {r['mpjpe_mm']:.1f} mm (action noise {r['action_noise']})"
-            + (f"; failures at transitions: {where}" if where else "") + (f"; {inside}" if inside else ""))
+            + (f"; failures at transitions (of the episodes that got there): {where}" if where else "") + (f"; {inside}" if inside else ""))

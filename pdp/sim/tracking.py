@@ -52,6 +52,12 @@ class PushConfig:
     interval: tuple[float, float] = (1.5, 3.5)
     """Seconds between pushes."""
 
+    def __post_init__(self) -> None:
+        for name in ("fraction", "duration", "interval"):
+            low, high = getattr(self, name)
+            if not 0 <= low <= high:
+                raise ValueError(f"push {name} must be a range 0 <= low <= high, got {(low, high)}")
+
 
 @dataclasses.dataclass(frozen=True)
 class TrackingConfig:
