@@ -169,6 +169,7 @@ def _expert_config(args: argparse.Namespace, clips: tuple[str, ...]):
         critic_warmup=args.critic_warmup,
         tracking=TrackingConfig(push=PushConfig(enabled=args.push, fraction=tuple(args.push_fraction)), phase=args.phase,
                                 entry_anchor_s=args.entry_anchor if args.entry_from else 0.0,
+                                bridge_anchor_s=args.bridge_anchor,
                                 terminate_distance=args.terminate_distance, terminate_on=args.terminate_on,
                                 heading=args.heading),
         rewards=RewardWeights(**dict(args.reward)),
@@ -286,7 +287,8 @@ def cmd_eval_expert(args: argparse.Namespace) -> int:
         from pdp.eval.stitched import evaluate_stitched, format_stitched
 
         result = evaluate_stitched(args.checkpoint, sequences=args.stitched, seconds=args.seconds, seed=args.seed,
-                                   clips=args.clips, action_noise=args.action_noise)
+                                   clips=args.clips, action_noise=args.action_noise,
+                                   bridge_anchor_s=args.bridge_anchor)
         print(format_stitched(result))
         if args.json:
             Path(args.json).write_text(json.dumps(result, indent=2))
@@ -520,6 +522,10 @@ def build_parser() -> argparse.ArgumentParser:
     add_field(s, "--entry-anchor", TrackingConfig, "entry_anchor_s", metavar="S",
               help="for S seconds after an entry the reference's pelvis follows the character's in x, y "
                    "(a faster motion entered from a slower one)")
+    s.add_argument("--bridge-anchor", type=float, metavar="S",
+                   help="with --sequences: through each bridge and S seconds after it the reference's pelvis follows "
+                        "the character's in x, y, so a transition is asked for the next motion's poses and speed, not "
+                        "for the blend's path of the pelvis (default: off)")
     add_field(s, "--terminate-distance", TrackingConfig, "terminate_distance",
               help="metres from the reference that end an episode")
     add_field(s, "--terminate-on", TrackingConfig, "terminate_on", choices=("max", "mean"),
@@ -606,6 +612,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--stitched", type=int, default=0, metavar="N",
                    help="track N random stitched sequences of --clips (default the expert's) instead, one episode "
                         "along each; the JSON counts the failures per transition (pdp stitch makes them alike)")
+    s.add_argument("--bridge-anchor", type=float, metavar="S",
+                   help="with --stitched: the reference's pelvis follows the character's through each bridge and S "
+                        "seconds after it (default: as the expert was trained, train-expert --bridge-anchor)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--json", metavar="OUT", help="also write the result as JSON")
     s.set_defaults(func=cmd_eval_expert)

@@ -217,3 +217,37 @@ def test_a_clip_file_takes_variants_and_is_entered_at_its_start_in_a_sequence(tm
                 t = np.arange(0.0, clip.duration, 1.0 / 30.0)
                 entries.append(t[np.argmin(np.abs(clip.sample_qpos(t)[:, 7:] - first).sum(axis=1))])
     assert entries and max(entries) <= ENTRY_WINDOW_S + 1e-6
+
+
+def test_bridge_anchoring_keeps_the_reference_pelvis_under_the_character_through_a_bridge_and_after():
+    from pdp.character import CONTROL_DT
+    from pdp.sim.reference import ReferenceTable
+    from pdp.sim.tracking import TrackingConfig, TrackingSim, anchored_frames
+
+    seq = stitch(LIB, [("walk", 2.0), ("kick", 0.0), ("walk", 3.0)])
+    table = ReferenceTable.build(seq, CONTROL_DT, horizon_s=10.0)
+    first = next(s for s in seq.segments if s.bridge)
+    in_bridges = np.zeros(len(table.qpos), dtype=bool)
+    for s in seq.segments:
+        in_bridges[s.start:s.end] = s.bridge
+    assert np.array_equal(table.bridge, in_bridges) and table.bridge.any()  # every bridge frame, nothing else
+    assert not ReferenceTable.build(LIB.get("walk"), CONTROL_DT, horizon_s=2.0).bridge.any()
+    after = anchored_frames(table, 0.2)
+    assert not anchored_frames(table, None).any() and np.array_equal(anchored_frames(table, 0.0), table.bridge)
+    assert after[first.end:first.end + 6].all() and not after[first.end + 6] and not after[first.start - 1]
+    gaps = {}
+    for anchor in (None, 0.2):
+        sim = TrackingSim([table], 1, config=TrackingConfig(bridge_anchor_s=anchor, terminate_distance=9.0),
+                          threads=1, seed=0)
+        sim.reset(np.ones(1, dtype=bool), clip=np.zeros(1, dtype=int), start=np.array([first.start - 10]))
+        gap = []
+        for _ in range(first.end - first.start + 30):
+            ref = sim.reference("qpos", 1)[:, 7:]
+            sim.step(ref)  # PD targets on the joints alone: the pelvis drifts off the reference's path
+            gap.append(np.linalg.norm(sim.envs[0].data.qpos[:2] - sim.reference("qpos")[0, :2]))
+        gaps[anchor] = np.array(gap)
+    anchored = slice(9, 9 + first.end - first.start + 6)  # step k ends on frame start + k + 1: the bridge and 0.2 s
+    assert gaps[0.2][anchored].max() < 1e-9 and gaps[None][anchored].max() > 0.02
+    assert gaps[0.2][-1] > 1e-4  # then the reference goes its own way from where it got to
+    with pytest.raises(ValueError, match="bridge_anchor_s"):
+        TrackingConfig(bridge_anchor_s=-0.1)

@@ -7,6 +7,7 @@ one episode along each from its start, and where the failures happen: in which t
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 from pdp.character import CONTROL_DT
@@ -53,13 +54,17 @@ def transitions_reached(seq: MotionClip, fail_frame: int | None) -> list[str]:
 
 
 def evaluate_stitched(path: str | Path, *, sequences: int = 100, seconds: float = 20.0, seed: int = 0,
-                      clips: list[str] | None = None, action_noise: float = 0.0, progress: bool = False) -> dict:
+                      clips: list[str] | None = None, action_noise: float = 0.0, progress: bool = False,
+                      bridge_anchor_s: float | None = None) -> dict:
     """``sequences`` random sequences of ``seconds`` over ``clips`` (default: the controller's),
     sequence i drawn with seed ``seed * 100_000 + i``; one episode along each. The JSON has the
     tracking metrics (``success_rate``, ``survival_rate``, ``episodes``, ...), how often each
     transition came up and how many episodes failed at it (``failures_per_transition``), and
-    the failures inside clips (``failures_per_clip``)."""
+    the failures inside clips (``failures_per_clip``). ``bridge_anchor_s``: anchor the bridges
+    so (``TrackingConfig.bridge_anchor_s``) whatever the expert was trained with."""
     controller = load_controller(path)
+    if bridge_anchor_s is not None:
+        controller.tracking = dataclasses.replace(controller.tracking, bridge_anchor_s=bridge_anchor_s)
     if controller.uses_prompt:
         raise CheckpointError(f"{path}: a text policy follows prompts, not references")
     clips = list(clips or controller.clips)
@@ -89,6 +94,7 @@ def evaluate_stitched(path: str | Path, *, sequences: int = 100, seconds: float 
                 "transitions_reached": dict(sorted(reached.items())),
                 "failures_per_transition": dict(sorted(at_transition.items())),
                 "failures_per_clip": dict(sorted(in_clip.items())),
+                "bridge_anchor_s": controller.tracking.bridge_anchor_s,
                 "mean_clips_per_sequence": sum(len([s for s in q.segments if not s.bridge]) for q in seqs) / len(seqs),
                 "checkpoint": str(path)})
     return out

@@ -95,7 +95,8 @@ class ExpertConfig:
         return cls(**d)
 
 
-_TRACKING_FIELDS = ("horizon_s", "terminate_distance", "terminate_on", "heading", "push", "phase", "entry_anchor_s")
+_TRACKING_FIELDS = ("horizon_s", "terminate_distance", "terminate_on", "heading", "push", "phase", "entry_anchor_s",
+                    "bridge_anchor_s")
 _CURRICULUM_FIELDS = ("entry_clips", "entry_fraction", "focus_fraction", "focus_lead_s", "focus_on", "blend_starts")
 
 

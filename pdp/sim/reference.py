@@ -40,6 +40,7 @@ class ReferenceTable:
         num_starts: episodes start at frames [0, num_starts).
         max_steps: (num_starts,) steps an episode from each start may run.
         duration: the clip's length (s); a cyclic clip's reference wraps at it.
+        bridge: (F,) whether each frame lies in a stitched sequence's bridge (all False for a clip).
     """
 
     name: str
@@ -55,6 +56,11 @@ class ReferenceTable:
     num_starts: int
     max_steps: np.ndarray
     duration: float
+    bridge: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.bridge is None:
+            self.bridge = np.zeros(len(self.qpos), dtype=bool)
 
     @classmethod
     def build(cls, clip: MotionClip, dt: float, *, horizon_s: float = 10.0, lookahead: int = 4) -> ReferenceTable:
@@ -83,10 +89,15 @@ class ReferenceTable:
             com.append(fk.data.subtree_com[fk.ids.root].copy())
         com = np.array(com)
         phase = (t % clip.duration) / clip.duration if clip.loop else np.minimum(t / clip.duration, 1.0)
+        bridge = np.zeros(frames, dtype=bool)
+        for seg in clip.segments:
+            if seg.bridge:
+                k = np.clip(np.round(t * clip.fps).astype(int), 0, clip.num_frames - 1)
+                bridge |= (k >= seg.start) & (k < seg.end)
         return cls(name=clip.name, dt=dt, loop=clip.loop, qpos=qpos, qvel=qvel, body_pos=np.array(body_pos),
                    body_quat=np.array(body_quat),
                    com=com, com_vel=np.gradient(com, dt, axis=0), phase=phase, num_starts=num_starts,
-                   max_steps=max_steps.astype(int), duration=float(clip.duration))
+                   max_steps=max_steps.astype(int), duration=float(clip.duration), bridge=bridge)
 
 
 CLIP_FILES = (".npz", ".bvh", ".txt", ".json")

@@ -59,6 +59,20 @@ class PushConfig:
                 raise ValueError(f"push {name} must be a range 0 <= low <= high, got {(low, high)}")
 
 
+def anchored_frames(table: ReferenceTable, after_s: float | None) -> np.ndarray:
+    """(F,) the frames of ``table`` whose reference pelvis follows the character's
+    (``TrackingConfig.bridge_anchor_s``): its bridges' frames and ``after_s`` seconds after each
+    bridge; none when ``after_s`` is None."""
+    bridge = table.bridge
+    if after_s is None or not bridge.any():
+        return np.zeros(len(bridge), dtype=bool)
+    out = bridge.copy()
+    extra = int(round(after_s / table.dt))
+    for end in np.flatnonzero(bridge[:-1] & ~bridge[1:]) + 1:  # the first frame after each bridge
+        out[end:end + extra] = True
+    return out
+
+
 @dataclasses.dataclass(frozen=True)
 class TrackingConfig:
     """How the characters follow their references: episode length, termination, the character
@@ -80,6 +94,12 @@ class TrackingConfig:
     phase: bool = True
     """Show the reference clip's phase in the observation; off (zeros), the observation is the
     reference ahead alone, as a tracker of any clip or stitched sequence needs."""
+    bridge_anchor_s: float | None = None
+    """Off (None), or: through every bridge of a stitched sequence and this long after it, the
+    reference's pelvis is moved (in x and y) under the character's at every step, as after an
+    entry; then it stays where it got to. A transition is then asked for the next motion's poses
+    and speed, not for the kinematic blend's path of the pelvis: a bridge from a walk into a
+    standing kick brakes in 0.43 s, which no tracker followed."""
     entry_anchor_s: float = 0.0
     """For this long after an episode enters its motion from another clip's pose (``enter``),
     the reference's pelvis is moved (in x and y) under the character's at every step; then it
@@ -93,6 +113,8 @@ class TrackingConfig:
             raise ValueError(f"heading must be one of {sorted(terms.HEADINGS)}, got {self.heading!r}")
         if self.entry_anchor_s < 0:
             raise ValueError(f"entry_anchor_s must be >= 0, got {self.entry_anchor_s}")
+        if self.bridge_anchor_s is not None and self.bridge_anchor_s < 0:
+            raise ValueError(f"bridge_anchor_s must be None (off) or >= 0, got {self.bridge_anchor_s}")
         if not self.horizon_s > 0:
             raise ValueError(f"horizon_s must be positive, got {self.horizon_s}")
 
@@ -226,6 +248,8 @@ class TrackingSim:
         self._offset = np.cumsum([0] + [len(t.qpos) for t in tables[:-1]])
         self._cat = {f: np.concatenate([getattr(t, f) for t in tables])
                      for f in ("qpos", "qvel", "body_pos", "body_quat", "com_vel", "phase")}
+        self._anchored = np.concatenate([anchored_frames(t, config.bridge_anchor_s) for t in tables])
+        self._anchors = config.entry_anchor_s > 0 or config.bridge_anchor_s is not None
         weights = np.array([t.num_starts for t in tables], dtype=float)
         self.clip_weights = weights / weights.sum()
         """Each clip's share of the random starts: in proportion to its start frames."""
@@ -325,9 +349,9 @@ class TrackingSim:
     def reference(self, field: str, offset: int = 0) -> np.ndarray:
         """(N, ...) a fresh array: the reference ``field`` (a ``ReferenceTable`` array: qpos,
         qvel, body_pos, body_quat, com_vel, phase) of every env ``offset`` steps from now,
-        moved by the entry anchor."""
+        moved by the entry or bridge anchor."""
         value = self._cat[field][self._offset[self.clip] + self.start + self.step_count + offset]
-        if field in ("qpos", "body_pos") and self.config.entry_anchor_s > 0:
+        if field in ("qpos", "body_pos") and self._anchors:
             if field == "qpos":
                 value[:, :2] += self.anchor
             else:
@@ -387,6 +411,8 @@ class TrackingSim:
         self.push_flag = np.where(pushing, 1.0, self.push_flag * terms.PUSH_DECAY)
         qpos, qvel, body = self._sim()
         anchoring = self.entering & (self.step_count <= round(self.config.entry_anchor_s / self.dt))
+        if self.config.bridge_anchor_s is not None:
+            anchoring |= self._anchored[self._offset[self.clip] + self.start + self.step_count]
         if anchoring.any():
             self.anchor[anchoring] += (qpos[:, :2] - self.reference("qpos")[:, :2])[anchoring]
         com = np.stack([e.data.subtree_com[e.ids.root] for e in self.envs])
