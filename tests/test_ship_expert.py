@@ -85,7 +85,7 @@ def test_a_universal_card_holds_every_clip_and_the_stitched_sequences_with_their
     seq = shipped["stitched 3 x 4 s, noise 0.1"]
     assert seq["stitched"] == 3 and seq["seed"] == 7 and seq["episodes"] == 3
     assert f"--stitched 3 --seconds 4 --action-noise 0.1 --seed 7`" in card
-    assert "Where the stitched sequences failed (transition: failures of times met): stitched 3 x 4 s" in card
+    assert "Where the stitched sequences failed (transition: failures of the episodes that got there): stitched 3 x 4 s" in card
     # The card regenerates from the file alone, byte for byte.
     before = card
     assert main(["card", str(dest / "universal.pt")]) == 0
