@@ -26,9 +26,11 @@ from pathlib import Path
 
 from pdp.checkpoint import lineage_of, load_checkpoint, save_atomic
 from pdp.eval.cards import EVERY_START, EXPERT_PROTOCOL, evaluation, write_card
+from pdp.eval.contacts import attach_contacts
 from pdp.eval.experts import evaluate_expert
 from pdp.eval.stitched import evaluate_stitched
 from pdp.expert.checkpoint import EXPERT_FORMAT
+from pdp.expert.config import ExpertConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -115,6 +117,8 @@ def main() -> None:
     lineage["evaluation"] = {"date": datetime.date.today().isoformat(), "protocol": EXPERT_PROTOCOL, "runs": evaluations}
     target = out / f"{args.name}.pt"
     save_atomic({**ck, "lineage": lineage}, target)
+    if ExpertConfig.from_dict(ck["config"]).tracking.push.enabled:
+        attach_contacts(target)  # a push expert carries its landings (the sandbox's contact plot, FPC's truth)
     if ship:
         wip = args.dest.parent / "wip"
         if wip.resolve() != args.dest.resolve() and (wip / f"{args.name}.pt").exists():

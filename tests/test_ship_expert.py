@@ -90,3 +90,17 @@ def test_a_universal_card_holds_every_clip_and_the_stitched_sequences_with_their
     before = card
     assert main(["card", str(dest / "universal.pt")]) == 0
     assert (dest / "universal.md").read_text() == before
+
+
+def test_a_shipped_push_expert_carries_its_landings(tmp_path):
+    import torch
+
+    run, dest = tmp_path / "run", tmp_path / "experts"
+    assert main(["train-expert", "--clips", "walk", "--push", "--out", str(run), "--samples", "32", "--envs", "4",
+                 "--steps", "8", "--threads", "1", "--checkpoint-every", "1e9", "--quiet"]) == 0
+    cmd = [sys.executable, str(ROOT / "scripts" / "ship_expert.py"), str(run), "push", "--episodes", "2",
+           "--min-success", "0", "--dest", str(dest)]
+    r = subprocess.run(cmd, check=False, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    contacts = torch.load(dest / "push.pt", weights_only=True)["contacts"]
+    assert len(contacts["conditions"]) == 8 and contacts["source"] == str(dest / "push.pt")
