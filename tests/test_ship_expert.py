@@ -104,3 +104,12 @@ def test_a_shipped_push_expert_carries_its_landings(tmp_path):
     assert r.returncode == 0, r.stderr
     contacts = torch.load(dest / "push.pt", weights_only=True)["contacts"]
     assert len(contacts["conditions"]) == 8 and contacts["source"] == str(dest / "push.pt")
+
+
+def test_the_card_names_the_pelvis_anchors():
+    from pdp.eval.cards import anchor_text
+
+    assert anchor_text({"entry_anchor_s": 0.0, "bridge_anchor_s": None}) == ""
+    assert anchor_text({"entry_anchor_s": 1.0}) == "; the reference's pelvis follows the character's for 1 s after an entry"
+    assert anchor_text({"bridge_anchor_s": 0.5}) == (
+        "; the reference's pelvis follows the character's through each bridge and 0.5 s after it")

@@ -84,6 +84,16 @@ def reward_text(cfg: dict) -> str:
     return f"; rewards changed from the defaults: {', '.join(changed)}" if changed else ""
 
 
+def anchor_text(tracking: dict) -> str:
+    """The card's words for the pelvis anchors of entries and bridges ('' without either)."""
+    parts = []
+    if tracking.get("entry_anchor_s", 0.0) > 0:
+        parts.append(f"for {tracking['entry_anchor_s']:g} s after an entry")
+    if tracking.get("bridge_anchor_s") is not None:
+        parts.append(f"through each bridge and {tracking['bridge_anchor_s']:g} s after it")
+    return f"; the reference's pelvis follows the character's {' and '.join(parts)}" if parts else ""
+
+
 def focus_text(curriculum: dict) -> str:
     """The curriculum's failure focus and blended starts ('' for none)."""
     f = curriculum.get("focus_fraction", 0.0)
@@ -136,7 +146,7 @@ def expert_card(ck: dict, name: str, shown: str) -> str:
 
 - Clips: {', '.join(ck['clips'])}; pushes in training: {tr['push'].get('enabled', False)}; episodes entering from other clips' poses: {', '.join(cur.get('entry_clips', [])) or 'none'} ({100 * cur.get('entry_fraction', 0):.0f} %)
 - Training: {stats['samples']:,} samples, {stats['wall_s'] / 60:.1f} min of wall time{lineage['machine']}
-{notes}- Network: actor and critic MLPs {tuple(cfg['hidden'])}, observation {ck['obs_size']} values, action = reference + {cfg['action_scale']} x output (rad); exploration noise floor {cfg['min_std']}; PPO discount {cfg['ppo']['gamma']}, training episodes ended on the bodies' {tr.get('terminate_on', 'max')} distance to the reference over {tr.get('terminate_distance', 0.5)} m; {tr.get('heading', 'forward')} heading frame{focus_text(cur)}{reward_text(cfg)}{demo_text(cfg)}{parent_text(lineage)}
+{notes}- Network: actor and critic MLPs {tuple(cfg['hidden'])}, observation {ck['obs_size']} values, action = reference + {cfg['action_scale']} x output (rad); exploration noise floor {cfg['min_std']}; PPO discount {cfg['ppo']['gamma']}, training episodes ended on the bodies' {tr.get('terminate_on', 'max')} distance to the reference over {tr.get('terminate_distance', 0.5)} m; {tr.get('heading', 'forward')} heading frame{anchor_text(tr)}{focus_text(cur)}{reward_text(cfg)}{demo_text(cfg)}{parent_text(lineage)}
 - Evaluated {ev['date']} with `pdp eval-expert {shown} --episodes {episodes}` ({ev.get('protocol') or EXPERT_PROTOCOL}){every_start_text(runs)}
 
 | condition | success | survival (no fall) | MPJPE (mm) | global MPJPE (mm) | mean tracked (s) |
