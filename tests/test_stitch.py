@@ -251,22 +251,3 @@ def test_bridge_anchoring_keeps_the_reference_pelvis_under_the_character_through
     assert gaps[0.2][-1] > 1e-4  # then the reference goes its own way from where it got to
     with pytest.raises(ValueError, match="bridge_anchor_s"):
         TrackingConfig(bridge_anchor_s=-0.1)
-
-
-def test_a_cyclic_clip_plays_time_warped_so_a_walk_speeds_up_into_a_run_without_stopping_first():
-    from pdp.motion.stitch import WARP_FLOOR, speed_ratio, time_warp
-
-    s = np.linspace(0.0, 1.0, 1001)
-    played = time_warp(s, 0.3, 1.0)
-    rate = np.gradient(played, s)
-    assert abs(rate[0] - 0.3) < 1e-2 and abs(rate[-1] - 1.0) < 1e-2 and (np.diff(rate) >= -1e-9).all()
-    assert time_warp(np.ones(1), 0.4, 0.4)[0] == pytest.approx(0.4) and time_warp(np.zeros(1), 0.3, 1.0)[0] == 0
-    assert speed_ratio(1.3, 3.0) == pytest.approx(1.3 / 3.0) and speed_ratio(3.0, 1.3) == 1.0
-    assert speed_ratio(0.0, 1.3) == WARP_FLOOR  # a walk entered from standing starts at its slowest
-    seq = stitch(LIB, [("walk", 2.0), ("run", 3.0)])
-    b = next(s for s in seq.segments if s.bridge)
-    speed = np.linalg.norm(np.diff(seq.qpos[:, :2], axis=0), axis=1) * seq.fps
-    walk_speed, run_speed = speed[b.start - 5:b.start].mean(), speed[b.end:b.end + 5].mean()
-    # The walk's pelvis does not brake before the run (a blend of a walk at full cadence and a run
-    # played backwards from its entry dropped it to 0.1 m/s), and the run is reached at its speed.
-    assert speed[b.start:b.end].min() > 0.7 * walk_speed and run_speed > 2.0 * walk_speed

@@ -10,10 +10,9 @@ frame, and plays that:
 
 - a bridge cross-fades the two clips over 0.3-1.0 s (longer for costlier pairs, and for a change
   of speed or turn rate that a person makes no faster): the first clip plays on past its exit,
-  the next one plays up to its entry, turned and moved so that the two pelves meet halfway, and
-  the pose goes from one to the other with a smoothstep weight (``crossfade``); a cyclic clip
-  faster than the other plays time-warped, slowing down to it or speeding up from it; the next
-  clip then starts where the bridge ends;
+  the next one plays the bridge's length up to its entry, turned and moved so that the two
+  pelves meet halfway, and the pose goes from one to the other with a smoothstep weight
+  (``crossfade``); the next clip then starts where the bridge ends;
 - one-shot clips (kick, punch) are entered near their start and left near their end, into and
   from the cyclic standing motions (walk, run, dances, ...); a getup only starts a sequence;
   crawl only stitches with itself.
@@ -146,10 +145,9 @@ class MotionGraph:
 
 
 # ----------------------------------------------------------------------------- sequences
-BRIDGE_ACCELERATION = 1.5
-"""m/s^2: the pelvis's horizontal speed changes at most this fast in a bridge: a person starts
-a walk from standing, or stops one, over about a step (1.3 m/s in 0.9 s). At 3 m/s^2 a standing
-kick got 0.47 s to get into a full-speed walk."""
+BRIDGE_ACCELERATION = 3.0
+"""m/s^2: the pelvis's horizontal speed changes at most this fast in a bridge (a person stops
+from a 3 m/s run in about a second)."""
 
 BRIDGE_TURN_ACCELERATION = 6.0
 """rad/s^2: the pelvis's turn rate changes at most this fast in a bridge."""
@@ -212,14 +210,11 @@ def crossfade(a: MotionClip, t_a: float, placement_a: tuple | None, b: MotionCli
 
     Both clips play through the bridge, as a motion graph's transitions do: ``a`` on past its
     exit (placed as its frames were, ``placement_a``; a one-shot clip holds its last pose), ``b``
-    over the stretch before its entry (a one-shot clip holds its first pose), turned and moved so
-    that the two pelves meet halfway; the pose goes from ``a``'s to ``b``'s with a smoothstep
-    weight (joints and pelvis linearly, the pelvis orientation by slerp). Each clip's feet step as
-    they do in its own motion, so the bridge walks where a blend of two frozen poses would slide
-    its feet over the floor, which no tracker can follow. A cyclic clip plays time-warped
-    (``time_warp``): one faster than the other clip slows down to that clip's speed (``a``) or
-    speeds up from it (``b``), so a walk started from a standing kick takes its first steps
-    slowly instead of at full cadence from the bridge's first frame."""
+    over the ``seconds`` before its entry (a one-shot clip holds its first pose), turned and
+    moved so that the two pelves meet halfway; the pose goes from ``a``'s to ``b``'s with a
+    smoothstep weight (joints and pelvis linearly, the pelvis orientation by slerp). Each clip's
+    feet step as they do in its own motion, so the bridge walks where a blend of two frozen poses
+    would slide its feet over the floor, which no tracker can follow."""
     k = max(2, int(round(seconds * FPS)))
     T = k / FPS
     s = np.arange(1, k + 1) / k
@@ -229,20 +224,13 @@ def crossfade(a: MotionClip, t_a: float, placement_a: tuple | None, b: MotionCli
     def clamp(clip: MotionClip, t: np.ndarray) -> np.ndarray:
         return t if clip.loop else np.clip(t, 0.0, clip.duration)
 
-    speed_a = float(np.linalg.norm(a.sample_qvel(clamp(a, np.array([t_a])))[0, :2]))
-    speed_b = float(np.linalg.norm(b.sample_qvel(clamp(b, np.array([t_b])))[0, :2]))
-    rate_a = speed_ratio(speed_b, speed_a) if a.loop else 1.0  # a's rate at the bridge's end
-    rate_b = speed_ratio(speed_a, speed_b) if b.loop else 1.0  # b's rate at the bridge's start
-    played_a = T * time_warp(s, 1.0, rate_a)  # a's clip time past t_a at each frame
-    played_b = T * (time_warp(np.ones(1), rate_b, 1.0) - time_warp(s, rate_b, 1.0))  # b's before t_b
-    mid = np.array([0.5])
-    qa = a.sample_qpos(clamp(a, t_a + played_a))
-    a_mid = a.sample_qpos(clamp(a, t_a + T * time_warp(mid, 1.0, rate_a)))
+    qa = a.sample_qpos(clamp(a, t_a + s * T))
+    a_mid = a.sample_qpos(clamp(a, np.array([t_a + 0.5 * T])))
     if placement_a is not None:
         qa, a_mid = _moved(qa, *placement_a), _moved(a_mid, *placement_a)
-    b_mid = b.sample_qpos(clamp(b, t_b - T * (time_warp(np.ones(1), rate_b, 1.0) - time_warp(mid, rate_b, 1.0))))
+    b_mid = b.sample_qpos(clamp(b, np.array([t_b - 0.5 * T])))
     placement_b = (float(yaw(b_mid[0, 3:7])), b_mid[0, :2].copy(), float(yaw(a_mid[0, 3:7])), a_mid[0, :2].copy())
-    qb = _moved(b.sample_qpos(clamp(b, t_b - played_b)), *placement_b)
+    qb = _moved(b.sample_qpos(clamp(b, t_b - (1.0 - s) * T)), *placement_b)
     w = (3.0 * s**2 - 2.0 * s**3)[:, None]
     quat = quat_slerp(qa[:, 3:7], qb[:, 3:7], w[:, 0])
     out = np.concatenate([(1 - w) * qa[:, :3] + w * qb[:, :3], quat, (1 - w) * qa[:, 7:] + w * qb[:, 7:]], axis=1)
@@ -251,24 +239,6 @@ def crossfade(a: MotionClip, t_a: float, placement_a: tuple | None, b: MotionCli
         exit_pose = _moved(exit_pose, *placement_a)
     out = plant_feet(np.concatenate([exit_pose, out]))[1:]
     return out, (float(yaw(out[-1, 3:7])), out[-1, :2].copy()), float(t_b)
-
-
-WARP_FLOOR = 0.25
-"""The slowest a cyclic clip plays in a bridge (of its own rate): a walk entered from standing
-starts at a quarter of its cadence."""
-
-
-def speed_ratio(other: float, own: float) -> float:
-    """The rate (of its own) at which a clip moving at ``own`` m/s matches ``other`` m/s: 1 for
-    the slower one, ``other / own`` (not under WARP_FLOOR) for the faster."""
-    return float(np.clip(other / own, WARP_FLOOR, 1.0)) if own > 1e-6 else 1.0
-
-
-def time_warp(s: np.ndarray, start: float, end: float) -> np.ndarray:
-    """The clip time played (in bridge lengths) by fraction ``s`` of a bridge over which the
-    clip's rate goes from ``start`` to ``end`` with a smoothstep: the integral of
-    ``start + (end - start) (3u^2 - 2u^3)`` from 0 to ``s``."""
-    return start * s + (end - start) * (s**3 - 0.5 * s**4)
 
 
 FOOT_CONTACT_M = 0.05
