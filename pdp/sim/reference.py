@@ -90,9 +90,9 @@ class ReferenceTable:
         com = np.array(com)
         phase = (t % clip.duration) / clip.duration if clip.loop else np.minimum(t / clip.duration, 1.0)
         bridge = np.zeros(frames, dtype=bool)
+        k = np.clip(np.round(t * clip.fps).astype(int), 0, clip.num_frames - 1)  # the clip frame of each step
         for seg in clip.segments:
             if seg.bridge:
-                k = np.clip(np.round(t * clip.fps).astype(int), 0, clip.num_frames - 1)
                 bridge |= (k >= seg.start) & (k < seg.end)
         return cls(name=clip.name, dt=dt, loop=clip.loop, qpos=qpos, qvel=qvel, body_pos=np.array(body_pos),
                    body_quat=np.array(body_quat),
