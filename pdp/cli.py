@@ -260,15 +260,19 @@ def cmd_distill(args: argparse.Namespace) -> int:
                             action_noise=args.action_noise, teacher_iters=args.teacher_iters, buffer=args.buffer,
                             epochs=args.epochs, lr=args.lr, threads=args.threads, seed=args.seed,
                             checkpoint_every_s=args.checkpoint_every)
+        if args.student and not args.demos_out:
+            raise ValueError("--student goes with --demos-out (the DAgger set of that student)")
         distiller = Distiller(cfg, args.out, resume=args.resume)
-    except ValueError as e:
+        if args.student:
+            distiller.take_student(args.student)
+    except (ValueError, CheckpointError) as e:
         print(f"pdp distill: error: {e}", file=sys.stderr)
         return 2
     if args.demos_out:
         from pdp.expert.demos import save_demos
 
         obs, labels = distiller.dagger_set(args.demo_rows)
-        save_demos(args.demos_out, obs, labels, {"student": str(Path(args.out) / "expert.pt"),
+        save_demos(args.demos_out, obs, labels, {"student": args.student or str(Path(args.out) / "expert.pt"),
                                                  "samples": distiller.samples, "teachers": list(cfg.teachers),
                                                  "action_noise": cfg.action_noise, "seed": cfg.seed})
         distiller.sim.close()
@@ -593,6 +597,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "the teachers' actions there) as demonstrations, the distillation term of a PPO fine-tune "
                         "(pdp train-expert --demos FILE)")
     s.add_argument("--demo-rows", type=int, default=50_000, help="rows --demos-out writes")
+    s.add_argument("--student", metavar="EXPERT",
+                   help="with --demos-out: the DAgger set of this expert (e.g. a student fine-tuned since, "
+                        "checkpoints/wip/universal.pt) instead of the run's own student")
     s.set_defaults(func=cmd_distill)
 
     s = sub.add_parser("eval-expert", help="success rate and tracking errors of an expert")

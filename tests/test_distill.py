@@ -98,3 +98,33 @@ def test_pdp_distill_writes_the_dagger_set_of_a_run_for_train_expert(tmp_path, c
     assert "40 states the student visits" in capsys.readouterr().out
     ck = torch.load(tmp_path / "dagger.pt", weights_only=True)
     assert ck["obs"].shape[0] == 40 and ck["meta"]["samples"] == 32
+
+
+def test_the_dagger_set_of_a_student_trained_on_since_comes_from_its_own_weights(tmp_path, capsys):
+    from pdp.cli import main
+
+    teachers = [str(EXPERTS / "walk.pt"), str(EXPERTS / "kick.pt")]
+    small = ["--envs", "4", "--steps", "8", "--threads", "1"]
+    student = tmp_path / "ppo"  # a student as PPO leaves it: no phase, twist heading, its own weights
+    assert main(["train-expert", "--clips", "walk", "kick", "--out", str(student), "--samples", "32", "--hidden",
+                 "32", "32", "--no-phase", "--heading", "twist", "--checkpoint-every", "1e9", "--quiet", *small]) == 0
+    d = Distiller(DistillConfig(**{**SMALL, "hidden": (32, 32)}), tmp_path / "run")
+    d.take_student(student / "expert.pt")
+    model, _ = load_expert(student / "expert.pt")
+    obs = torch.from_numpy(d.sim.observe())
+    with torch.no_grad():
+        assert torch.equal(d.model.act(obs), model.act(obs))
+    d.sim.close()
+    out = tmp_path / "dagger.pt"
+    assert main(["distill", "--teachers", *teachers, "--out", str(tmp_path / "run2"), "--hidden", "32", "32", *small,
+                 "--student", str(student / "expert.pt"), "--demos-out", str(out), "--demo-rows", "16"]) == 0
+    assert torch.load(out, weights_only=True)["meta"]["student"] == str(student / "expert.pt")
+    capsys.readouterr()
+    phased = tmp_path / "phased"  # a specialist observes its clip's phase: not this run's observation
+    assert main(["train-expert", "--clips", "walk", "--out", str(phased), "--samples", "32", "--hidden", "32", "32",
+                 "--checkpoint-every", "1e9", "--quiet", *small]) == 0
+    assert main(["distill", "--teachers", *teachers, "--out", str(tmp_path / "run3"), "--hidden", "32", "32", *small,
+                 "--student", str(phased / "expert.pt"), "--demos-out", str(out)]) == 2
+    assert "heading, phase True" in capsys.readouterr().err
+    assert main(["distill", "--teachers", *teachers, "--out", str(tmp_path / "run4"), *small,
+                 "--student", str(student / "expert.pt")]) == 2

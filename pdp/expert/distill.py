@@ -30,7 +30,7 @@ import torch
 
 from pdp.character import CONTROL_DT, NUM_JOINTS
 from pdp.checkpoint import CheckpointError, load_checkpoint, parent_of, save_atomic, with_sitting
-from pdp.expert.checkpoint import build_model, expert_payload
+from pdp.expert.checkpoint import EXPERT_FORMAT, build_model, expert_file, expert_payload
 from pdp.expert.config import ExpertConfig
 from pdp.expert.controller import ExpertController
 from pdp.expert.train import run_sitting, to_numpy, to_torch
@@ -173,6 +173,19 @@ class Distiller:
         self.label_buf = np.concatenate([self.label_buf, label_new])[-self.cfg.buffer:]
         return {"episodes_ended": ended, "failure_share": failed / max(1, ended), "teacher_share": float(
             teacher_acts.mean())}
+
+    def take_student(self, path: str | Path) -> None:
+        """Act with the weights of the expert at ``path`` (``dagger_set`` of a student trained
+        on since, e.g. by PPO); it must observe as this run does (layers, heading frame, phase)."""
+        ck = load_checkpoint(expert_file(path), expect=EXPERT_FORMAT)
+        theirs = ExpertConfig.from_dict(ck["config"])
+        mine = self.cfg.tracking
+        if theirs.hidden != self.cfg.hidden or ck["obs_size"] != self.sim.obs_size or (
+                theirs.tracking.heading, theirs.tracking.phase) != (mine.heading, mine.phase):
+            raise ValueError(f"{path}: a student of layers {theirs.hidden}, {ck['obs_size']} observations, "
+                             f"{theirs.tracking.heading} heading, phase {theirs.tracking.phase}; this run's is "
+                             f"{self.cfg.hidden}, {self.sim.obs_size}, {mine.heading}, phase {mine.phase}")
+        self.model.load_state_dict(ck["model"])
 
     def dagger_set(self, rows: int) -> tuple[np.ndarray, np.ndarray]:
         """(rows, D) observations and (rows, 28) labels of states the student visits acting alone
