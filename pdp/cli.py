@@ -430,7 +430,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 def cmd_bench_policy(args: argparse.Namespace) -> int:
     from pdp.policy.bench import bench_policy, format_table
 
-    result = bench_policy(args.checkpoint, repeat=args.repeat)
+    result = bench_policy(args.checkpoint, repeat=args.repeat, train_steps=args.train_steps)
     print(format_table(result))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))
@@ -729,7 +729,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.set_defaults(func=cmd_bench_env)
     b = bench.add_parser("policy", help="ms per action (1 core) at 1-100 denoising steps, training samples/s")
     b.add_argument("checkpoint")
-    b.add_argument("--repeat", type=int, default=20)
+    b.add_argument("--repeat", type=int, default=20, help="predictions timed per row")
+    b.add_argument("--train-steps", type=int, default=40, help="training steps timed per precision and thread count")
     b.add_argument("--json", metavar="OUT")
     b.set_defaults(func=cmd_bench_policy)
     b = bench.add_parser("sandbox", help="real-time factor and ms per stage of one sandbox session (1 core); "

@@ -304,11 +304,12 @@ def test_bench_policy_cli(tiny_dataset, tmp_path, capsys):
 
     out = tmp_path / "p.pt"
     BCTrainer(_cfg(tiny_dataset, out)).run(progress=False)
-    assert main(["bench", "policy", str(out), "--repeat", "2", "--json", str(tmp_path / "b.json")]) == 0
+    assert main(["bench", "policy", str(out), "--repeat", "2", "--train-steps", "3", "--json", str(tmp_path / "b.json")]) == 0
     r = json.loads((tmp_path / "b.json").read_text())
     rows = {(row["sampler"], row["steps"]): row for row in r["rows"]}
     assert rows[("ddim", 2)]["ms_per_action"] > 0 and rows[("ddpm", 10)]["ms_per_action"] > 0
     assert rows[("ddpm", 100)]["ms_per_action"] is None  # beyond the 10 training steps
+    assert rows[("ddim-onnx", 3)]["ms_per_prediction"] > 0 and ("ddim-onnx", 100) not in rows  # the served path
     assert {(t["precision"], t["threads"]) for t in r["training"]} >= {("fp32", 1), ("bf16", 1)}
     assert r["train_samples_per_s"] == max(t["samples_per_s"] for t in r["training"]) > 0
     assert "ms/action" in capsys.readouterr().out

@@ -1,4 +1,6 @@
-"""`pdp bench policy CKPT`: milliseconds per action on one core and training samples per second."""
+"""`pdp bench policy CKPT`: milliseconds per action on one core (the torch samplers, and DDIM as
+the sandbox serves it, one ONNX Runtime call a prediction: ``ddim-onnx``) and training samples
+per second."""
 
 from __future__ import annotations
 
@@ -9,9 +11,13 @@ import time
 import torch
 
 from pdp.policy.checkpoint import load_policy
+from pdp.policy.runtime import accelerated
 from pdp.policy.train import PRECISIONS, autocast, make_optimizer
 
 STEPS = (1, 2, 3, 5, 10, 100)  # 3: the DDIM steps the sandbox acts with
+SERVED_STEPS = (1, 3)
+"""DDIM steps timed as the sandbox serves them (each a graph traced first: 4 s for 3 steps of
+``push.pt``, 15 s for 10)."""
 
 
 def _time(fn, repeat: int) -> float:
@@ -40,6 +46,12 @@ def bench_policy(path: str, *, repeat: int = 20, train_steps: int = 40, batch: i
             kw = {"steps": steps, "sampler": sampler} if model.kind == "diffusion" else {}
             sec = _time(lambda: model.predict(obs, text, **kw), repeat)
             rows.append({"sampler": sampler, "steps": steps, "ms_per_prediction": 1000 * sec,
+                         "ms_per_action": 1000 * sec / cfg.action_horizon})
+    served = accelerated(model)
+    if served is not model:  # what the sandbox runs: each DDIM prediction one ONNX Runtime call
+        for steps in (s for s in SERVED_STEPS if s <= model.diffusion.train_steps):
+            sec = _time(lambda: served.predict(obs, text, steps=steps, sampler="ddim"), repeat)
+            rows.append({"sampler": "ddim-onnx", "steps": steps, "ms_per_prediction": 1000 * sec,
                          "ms_per_action": 1000 * sec / cfg.action_horizon})
     # One thread and all (up to 2): what a second intra-op thread buys at this network's size.
     threads = sorted({1, min(2, os.cpu_count() or 1)})
@@ -81,10 +93,13 @@ def _train_rate(model, cfg, precision: str, batch: int, steps: int) -> float:
 def format_table(r: dict) -> str:
     lines = [f"{r['checkpoint']}: {r['policy']} ({r['parameters'] / 1e6:.2f} M parameters, emb {r['net']['emb']}, "
              f"{r['net']['encoder_layers']}+{r['net']['decoder_layers']} layers, To={r['net']['obs_horizon']}, "
-             f"Ta={r['net']['action_horizon']})", f"{'sampler':<8} {'steps':>5} {'ms/action (1 core)':>20}"]
+             f"Ta={r['net']['action_horizon']})",
+             f"{'sampler':<10} {'steps':>5} {'ms/action (1 core)':>20} {'ms/prediction':>14}"]
     for row in r["rows"]:
-        ms = "n/a (" + row["note"] + ")" if row["ms_per_action"] is None else f"{row['ms_per_action']:.2f}"
-        lines.append(f"{row['sampler']:<8} {row['steps']:>5} {ms:>20}")
+        if row["ms_per_action"] is None:
+            lines.append(f"{row['sampler']:<10} {row['steps']:>5} {'n/a (' + row['note'] + ')':>20}")
+            continue
+        lines.append(f"{row['sampler']:<10} {row['steps']:>5} {row['ms_per_action']:>20.2f} {row['ms_per_prediction']:>14.2f}")
     drop = r["net"].get("attn_dropout", 0.1)
     lines.append(f"training, batch {r['train_batch']}, dropout {drop:g} ({r['machine']}):")
     for t in r["training"]:
