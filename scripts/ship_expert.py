@@ -72,6 +72,9 @@ def main() -> None:
                         "(`pdp eval-expert --stitched`)")
     p.add_argument("--stitched-seconds", type=float, default=20.0)
     p.add_argument("--stitched-seed", type=int, default=7, help="the sequence set (not the one a run trained on)")
+    p.add_argument("--clips", nargs="+", metavar="CLIP",
+                   help="evaluate on these clips instead of the run's (a run that trained on some of a "
+                        "universal expert's clips, its distillation term keeping the others)")
     p.add_argument("--note", default="", help="a line for the card (e.g. what the run was warm-started from)")
     p.add_argument("--min-success", type=float, default=0.5,
                    help="ship only when the clean success rate reaches this; else the card stays in the run folder")
@@ -82,25 +85,28 @@ def main() -> None:
     expert = args.run / "expert.pt"
     ck = load_checkpoint(expert, expect=EXPERT_FORMAT)
     shown = _shown(args.dest / f"{args.name}.pt")
-    plan = [("clean", dict(episodes=args.episodes, seed=0)),
-            (noise_key(args.noise), dict(episodes=args.episodes, action_noise=args.noise, seed=1))]
+    clips = args.clips or ck["clips"]
+    plan = [("clean", dict(episodes=args.episodes, seed=0, clips=clips)),
+            (noise_key(args.noise), dict(episodes=args.episodes, action_noise=args.noise, seed=1, clips=clips))]
     if args.push:
-        plan.append((f"push {args.push:.0%}", dict(episodes=args.episodes, push_fraction=args.push, seed=2)))
+        plan.append((f"push {args.push:.0%}", dict(episodes=args.episodes, push_fraction=args.push, seed=2, clips=clips)))
     if args.entry_from:
         plan.append((f"{noise_key(args.noise)}, entering from {', '.join(args.entry_from)}",
-                     dict(episodes=args.episodes, action_noise=args.noise, entry_from=args.entry_from, seed=3)))
+                     dict(episodes=args.episodes, action_noise=args.noise, entry_from=args.entry_from, seed=3,
+                          clips=clips)))
     if args.every_start:
-        plan.append((EVERY_START, dict(every_start=True)))
-    runs = {name: evaluate_expert(expert, **kw) for name, kw in plan}
+        plan.append((EVERY_START, dict(every_start=True, clips=clips)))
+    asked = {"clips_asked": clips} if args.clips else {}  # the card's commands then name them
+    runs = {name: evaluate_expert(expert, **kw) | asked for name, kw in plan}
     if args.per_clip:
-        for clip in ck["clips"]:
+        for clip in clips:
             for key, kw in ((f"{clip}: clean", dict(seed=0)), (f"{clip}: {noise_key(args.noise)}",
                                                                dict(action_noise=args.noise, seed=1))):
                 runs[key] = evaluate_expert(expert, episodes=args.episodes, clips=[clip], **kw) | {"clips_asked": [clip]}
     if args.stitched:
         runs[f"stitched {args.stitched} x {args.stitched_seconds:g} s, {noise_key(args.noise)}"] = evaluate_stitched(
             expert, sequences=args.stitched, seconds=args.stitched_seconds, seed=args.stitched_seed,
-            action_noise=args.noise)
+            action_noise=args.noise, clips=clips) | asked
     shipped = args.dest / f"{args.name}.json"
     before = score(json.loads(shipped.read_text()), args.noise) if shipped.exists() else None
     better = before is None or args.replace or score(runs, args.noise) > before

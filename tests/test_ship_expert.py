@@ -92,6 +92,24 @@ def test_a_universal_card_holds_every_clip_and_the_stitched_sequences_with_their
     assert (dest / "universal.md").read_text() == before
 
 
+def test_a_card_can_evaluate_clips_the_run_did_not_train_on(tmp_path):
+    """A run that fine-tunes a universal expert on some of its clips (its distillation term keeping
+    the others) ships with the evaluation of all of them, and its commands name them."""
+    run, dest = tmp_path / "run", tmp_path / "wip"
+    assert main(["train-expert", "--clips", "walk", "--out", str(run), "--samples", "32", "--envs", "4",
+                 "--steps", "8", "--threads", "1", "--checkpoint-every", "1e9", "--no-phase", "--quiet"]) == 0
+    cmd = [sys.executable, str(ROOT / "scripts" / "ship_expert.py"), str(run), "universal", "--episodes", "2",
+           "--min-success", "0", "--dest", str(dest), "--clips", "walk", "punch", "--stitched", "2",
+           "--stitched-seconds", "4"]
+    r = subprocess.run(cmd, check=False, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    card, shipped = (dest / "universal.md").read_text(), json.loads((dest / "universal.json").read_text())
+    assert shipped["clean"]["clips"] == ["walk", "punch"] and "--episodes 2 --clips walk punch --seed 0`" in card
+    seq = shipped["stitched 2 x 4 s, noise 0.1"]
+    assert set(seq["clips"]) == {"walk", "punch"} and "--action-noise 0.1 --clips walk punch --seed 7`" in card
+    assert "- Clips: walk;" in card  # what it trained on
+
+
 def test_a_shipped_push_expert_carries_its_landings(tmp_path):
     import torch
 

@@ -40,6 +40,8 @@ def expert_command(shown: str, result: dict) -> str:
         line = f"pdp eval-expert {shown} --stitched {result['stitched']} --seconds {result['seconds']:g}"
         if result.get("action_noise"):
             line += f" --action-noise {result['action_noise']:g}"
+        if result.get("clips_asked"):
+            line += f" --clips {' '.join(result['clips_asked'])}"
         return f"{line} --seed {seed}"
     if result.get("every_start"):
         return f"pdp eval-expert {shown} --every-start --seed {seed}"
