@@ -1,7 +1,5 @@
 import json
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -55,7 +53,7 @@ def test_export_mp4_renders_every_frame_of_the_clip(tmp_path, capsys):
     assert "mp4" in capsys.readouterr().err
 
 
-def test_bad_input_is_one_line_and_exit_2(tmp_path):
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
     bad = tmp_path / "broken.bvh"
     bad.write_text("HIERARCHY\nROOT Hips\n")
     for args in (["import", str(bad), "--out", str(tmp_path / "x.npz")],
@@ -67,10 +65,13 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path):
                   "--demos", str(tmp_path / "no.pt")],
                  ["train-expert", "--clips", "walk", "--out", str(tmp_path / "run"), "--demos", str(bad),
                   "--demo-weight", "-1"]):
-        r = subprocess.run([sys.executable, "-m", "pdp.cli", *args], capture_output=True, text=True)
-        assert r.returncode == 2, r.stderr
-        assert len(r.stderr.strip().splitlines()) == 1 and "error:" in r.stderr
-        assert "Traceback" not in r.stderr
+        try:  # in this process (an exception that escaped would fail the test as a traceback would)
+            code = main(args)
+        except SystemExit as stop:  # argparse's own refusals
+            code = stop.code
+        err = capsys.readouterr().err
+        assert code == 2, err
+        assert len(err.strip().splitlines()) == 1 and "error:" in err, err
     assert not (tmp_path / "x.npz").exists()
 
 
