@@ -85,7 +85,7 @@ def main() -> None:
     expert = args.run / "expert.pt"
     ck = load_checkpoint(expert, expect=EXPERT_FORMAT)
     shown = _shown(args.dest / f"{args.name}.pt")
-    clips = args.clips or ck["clips"]
+    clips = args.clips  # None: the run's own
     plan = [("clean", dict(episodes=args.episodes, seed=0, clips=clips)),
             (noise_key(args.noise), dict(episodes=args.episodes, action_noise=args.noise, seed=1, clips=clips))]
     if args.push:
@@ -99,7 +99,7 @@ def main() -> None:
     asked = {"clips_asked": clips} if args.clips else {}  # the card's commands then name them
     runs = {name: evaluate_expert(expert, **kw) | asked for name, kw in plan}
     if args.per_clip:
-        for clip in clips:
+        for clip in clips or ck["clips"]:
             for key, kw in ((f"{clip}: clean", dict(seed=0)), (f"{clip}: {noise_key(args.noise)}",
                                                                dict(action_noise=args.noise, seed=1))):
                 runs[key] = evaluate_expert(expert, episodes=args.episodes, clips=[clip], **kw) | {"clips_asked": [clip]}
