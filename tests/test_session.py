@@ -297,7 +297,7 @@ def test_a_universal_tracker_offers_a_stitched_sequence_and_its_ghost_follows_it
     from pdp.motion.io import save_npz
     from pdp.motion.stitch import stitch
 
-    library = MotionLibrary.default()
+    library = MotionLibrary.default().copy()  # the cached default stays the 15 clips for later tests
     seq = stitch(library, [("walk", 1.0), ("run", 1.0)], name="walk_run")
     save_npz(seq, tmp_path / "walk_run.npz")
     names = add_clip_files(library, [str(tmp_path / "walk_run.npz")])
