@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pdp.checkpoint import CheckpointError, read_checkpoint
 from pdp.eval import report_tables as tables
 from pdp.eval.report_bench import network_bench, training_seconds
 from pdp.eval.report_cache import ArtifactCache, file_digest, label_of
@@ -129,7 +130,10 @@ class Report:
         settings = {"policy": ckpt.name, "episodes": ev.episodes, "seconds": seconds, "seed": self.cfg.seed,
                     "pushes": pushes, "clips": clips, "fpc_truth": truth and truth.name,
                     "sampling_steps": ev.sampling_steps, "sampler": ev.sampler, "execute": 1}
-        label = _label(label_of(ckpt), *[pushes] if pushes else [], *[c.replace(":", "_") for c in clips or []])
+        name = label_of(ckpt)
+        if not ckpt.is_relative_to(self.cache.root):  # a finished checkpoint ([tables] push_policy)
+            settings["policy_file"], name = self._digest(str(ckpt)), f"file-{ckpt.stem}"
+        label = _label(name, *[pushes] if pushes else [], *[c.replace(":", "_") for c in clips or []])
         r = self.cache.fetch_json("evals", label, settings, lambda: evaluate(
             ckpt, episodes=ev.episodes, seconds=seconds, seed=self.cfg.seed, pushes=pushes, clips=clips,
             fpc_truth=self.truth() if fpc else None, steps=ev.sampling_steps, sampler=ev.sampler, execute=1))
@@ -197,6 +201,35 @@ class Report:
             rows.append((s, track, push))
         return tables.strategies_table(rows)
 
+    def push_pdp(self) -> Path:
+        """The PDP push policy of the baselines and the figure: [tables] push_policy as it is
+        (checked to be trained on the report's push dataset, which the baselines then learn
+        from), else the one the report trains."""
+        given = self.cfg.tables.push_policy
+        if not given:
+            return self.policy("push")
+        path = Path(given)
+        try:
+            ckpt = read_checkpoint(path)
+        except (OSError, CheckpointError) as e:
+            raise ReportError(f"[tables] push_policy: {e}") from None
+        if ckpt.get("format") != "pdp-policy" or ckpt.get("task") != "push":
+            raise ReportError(f"[tables] push_policy: {path} is not a push policy (a `pdp train --task push` "
+                              f"checkpoint); found {ckpt.get('format')!r}, task {ckpt.get('task')!r}")
+        meta = ckpt.get("dataset_meta") or {}
+        ours = {"experts": self.experts("push"), "config": dataclasses.asdict(self.cfg.collect_config("push", "noisy-clean"))}
+        theirs = {"experts": list(meta.get("experts") or []), "config": dict(meta.get("config") or {})}
+        differ = ([f"experts {theirs['experts']} (the report's {ours['experts']})"]
+                  if theirs["experts"] != ours["experts"] else [])
+        differ += [f"{k} {theirs['config'].get(k)!r} (the report's {v!r})" for k, v in ours["config"].items()
+                   if theirs["config"].get(k) != v]
+        if differ:
+            raise ReportError(f"[tables] push_policy: {path} was trained on other data than the report's push "
+                              f"dataset: {'; '.join(differ)}. Set [experts] push, [collect] and the seed as "
+                              "its card's collect command, or leave push_policy out to train one")
+        self.dataset("push", "noisy-clean")  # the data it learnt from, listed with the others
+        return path
+
     def _pushes(self, first: str, second: str, ckpt: Path) -> tuple[str, str, dict, dict]:
         return first, second, self.evaluation(ckpt, pushes="id", fpc=True), self.evaluation(ckpt, pushes="ood")
 
@@ -204,7 +237,8 @@ class Report:
         rows = [self._pushes("C-VAE", f"{b:g}", self.policy("push", "cvae", beta=b))
                 for b in self.cfg.tables.baseline_betas]
         rows.append(self._pushes("MLP", "–", self.policy("push", "mlp")))
-        rows.append(self._pushes("PDP", "–", self.policy("push")))
+        pdp = self.push_pdp()
+        rows.append(self._pushes(f"PDP ({pdp})" if self.cfg.tables.push_policy else "PDP", "–", pdp))
         return tables.baselines_table(rows)
 
     def ablation(self) -> str:
@@ -255,7 +289,7 @@ class Report:
         ground truth."""
         from pdp.eval.report_figure import foot_contacts_figure
 
-        policies = [("PDP", self.policy("push"))]
+        policies = [("PDP", self.push_pdp())]
         betas = self.cfg.tables.baseline_betas
         if self.cfg.tables.baselines and betas:
             policies.append((f"C-VAE beta {betas[0]:g}", self.policy("push", "cvae", beta=betas[0])))

@@ -287,7 +287,10 @@ class TablesSection(_Section):
     the ablation (a row per noise level at horizon 1, one per horizon at the [collect] noise),
     tracking on library and mirrored clips, and network sizes ([emb, encoder layers, decoder
     layers] each). ``figure``: the foot-contact figure, with a C-VAE panel (the first beta)
-    unless ``baselines`` is false."""
+    unless ``baselines`` is false. ``push_policy``: a finished push checkpoint (e.g.
+    ``checkpoints/push.pt``) that is the PDP row of the baselines and the figure as it is,
+    instead of a policy the report trains; the report's push dataset must be the one it was
+    trained on (the same experts and collect settings), so the baselines learn from its data."""
 
     SECTION: ClassVar[str] = "tables"
     strategies: tuple[str, ...] = STRATEGIES
@@ -298,6 +301,7 @@ class TablesSection(_Section):
     tracking_clips: tuple[str, ...] = ()
     network_sizes: tuple[tuple[int, int, int], ...] = ()
     figure: bool = True
+    push_policy: str = ""
 
     def check(self) -> None:
         for s in self.strategies:
