@@ -327,14 +327,14 @@ def test_a_finished_push_policy_is_taken_only_with_the_data_it_learnt_from(tmp_p
     report = Report(dataclasses.replace(cfg, work=str(tmp_path / "work")), tmp_path / "out")
     collected = []
     monkeypatch.setattr(report, "dataset", lambda *a, **k: collected.append(a))  # no 2,400 episodes here
-    assert str(report.push_pdp()) == "checkpoints/push.pt" and collected == [("push", "noisy-clean")]
+    assert str(report.push_checkpoint()) == "checkpoints/push.pt" and collected == [("push", "noisy-clean")]
     # Another collection (fewer episodes, another seed, another expert) is not the data it learnt from.
     for change, words in [({"collect": dataclasses.replace(cfg.collect, episodes=40)}, ("episodes 2400", "40")),
                           ({"seed": 0}, ("seed 11", "(the report's 0)")),
                           ({"experts": {"push": ["checkpoints/experts/walk.pt"]}}, ("experts",))]:
         other = Report(dataclasses.replace(cfg, work=str(tmp_path / "work"), **change), tmp_path / "out")
         with pytest.raises(ReportError) as e:
-            other.push_pdp()
+            other.push_checkpoint()
         assert str(e.value).startswith("[tables] push_policy: checkpoints/push.pt was trained on other data") \
             and all(w in str(e.value) for w in words), str(e.value)
     # Not a push policy: the text checkpoint, or not a checkpoint at all.
@@ -342,5 +342,5 @@ def test_a_finished_push_policy_is_taken_only_with_the_data_it_learnt_from(tmp_p
                         (str(tmp_path / "missing.pt"), ("missing.pt",))]:
         tables = dataclasses.replace(cfg.tables, push_policy=path)
         with pytest.raises(ReportError) as e:
-            Report(dataclasses.replace(cfg, tables=tables, work=str(tmp_path / "work")), tmp_path / "out").push_pdp()
+            Report(dataclasses.replace(cfg, tables=tables, work=str(tmp_path / "work")), tmp_path / "out").push_checkpoint()
         assert all(w in str(e.value) for w in words), str(e.value)

@@ -201,13 +201,13 @@ class Report:
             rows.append((s, track, push))
         return tables.strategies_table(rows)
 
-    def push_pdp(self) -> Path:
-        """The PDP push policy of the baselines and the figure: [tables] push_policy as it is
-        (checked to be trained on the report's push dataset, which the baselines then learn
-        from), else the one the report trains."""
+    def push_checkpoint(self) -> Path | None:
+        """[tables] push_policy, a finished push policy evaluated as it is beside the ones the
+        report trains; checked to be trained on the report's push dataset, which the baselines
+        then learn from. None where the config names none."""
         given = self.cfg.tables.push_policy
         if not given:
-            return self.policy("push")
+            return None
         path = Path(given)
         try:
             ckpt = read_checkpoint(path)
@@ -237,8 +237,10 @@ class Report:
         rows = [self._pushes("C-VAE", f"{b:g}", self.policy("push", "cvae", beta=b))
                 for b in self.cfg.tables.baseline_betas]
         rows.append(self._pushes("MLP", "–", self.policy("push", "mlp")))
-        pdp = self.push_pdp()
-        rows.append(self._pushes(f"PDP ({pdp})" if self.cfg.tables.push_policy else "PDP", "–", pdp))
+        rows.append(self._pushes("PDP", "–", self.policy("push")))
+        shipped = self.push_checkpoint()
+        if shipped is not None:
+            rows.append(self._pushes(f"PDP, {shipped}", "–", shipped))
         return tables.baselines_table(rows)
 
     def ablation(self) -> str:
@@ -289,7 +291,10 @@ class Report:
         ground truth."""
         from pdp.eval.report_figure import foot_contacts_figure
 
-        policies = [("PDP", self.push_pdp())]
+        policies = [("PDP", self.policy("push"))]
+        shipped = self.push_checkpoint()
+        if shipped is not None:
+            policies.append((f"PDP, {shipped.name}", shipped))
         betas = self.cfg.tables.baseline_betas
         if self.cfg.tables.baselines and betas:
             policies.append((f"C-VAE beta {betas[0]:g}", self.policy("push", "cvae", beta=betas[0])))

@@ -288,9 +288,9 @@ class TablesSection(_Section):
     tracking on library and mirrored clips, and network sizes ([emb, encoder layers, decoder
     layers] each). ``figure``: the foot-contact figure, with a C-VAE panel (the first beta)
     unless ``baselines`` is false. ``push_policy``: a finished push checkpoint (e.g.
-    ``checkpoints/push.pt``) that is the PDP row of the baselines and the figure as it is,
-    instead of a policy the report trains; the report's push dataset must be the one it was
-    trained on (the same experts and collect settings), so the baselines learn from its data."""
+    ``checkpoints/push.pt``), a row of the baselines and a panel of the figure as it is, beside
+    the PDP the report trains; the report's push dataset must be the one it was trained on
+    (the same experts and collect settings), so the baselines learn from its data."""
 
     SECTION: ClassVar[str] = "tables"
     strategies: tuple[str, ...] = STRATEGIES
