@@ -476,3 +476,16 @@ def test_the_chained_text_evaluation_runs_a_tiny_policy_through_reachable_prompt
     # walk and run alternate (a cyclic prompt does not follow itself): run, walk, run or walk, run, walk.
     assert set(r["transitions"]) <= {"start -> run", "run -> walk", "walk -> run"}
     assert "chains of 3 prompts" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("has_bf16", [False, True])
+def test_train_warns_that_bf16_is_emulated_on_a_cpu_without_it(tiny_dataset, tmp_path, monkeypatch, capsys, has_bf16):
+    from pdp import cli
+    from pdp.policy import train
+
+    monkeypatch.setattr(train, "cpu_has_bf16", lambda: has_bf16)
+    assert cli.main(["train", "--dataset", str(tiny_dataset), "--out", str(tmp_path / "p.pt"), "--task", "push",
+                     "--steps", "2", "--batch", "8", "--emb", "32", "--encoder-layers", "1", "--decoder-layers", "1",
+                     "--precision", "bf16", "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert ("no bfloat16 instructions" in err) is not has_bf16, err

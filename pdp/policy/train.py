@@ -35,6 +35,12 @@ def autocast(precision: str):
     return torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16")
 
 
+def cpu_has_bf16() -> bool:
+    """Whether this CPU computes in bfloat16 (AVX512-BF16 or AMX); without it autocast emulates
+    bf16, 4-6x slower than float32 (an AVX2-only EPYC: 1.65 vs 0.40 s a diffusion step of 256)."""
+    return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
+
+
 def make_optimizer(model: torch.nn.Module, lr: float, weight_decay: float) -> torch.optim.AdamW:
     """AdamW, betas (0.9, 0.95); the fused kernel takes 1.4 instead of
     7.6 ms a step for the shipped 1.2 M-parameter text policy on 2 cores."""
