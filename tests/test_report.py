@@ -344,3 +344,29 @@ def test_a_finished_push_policy_is_taken_only_with_the_data_it_learnt_from(tmp_p
         with pytest.raises(ReportError) as e:
             Report(dataclasses.replace(cfg, tables=tables, work=str(tmp_path / "work")), tmp_path / "out").push_checkpoint()
         assert all(w in str(e.value) for w in words), str(e.value)
+
+
+def test_the_shipped_push_policy_is_a_row_and_a_panel_beside_the_reports_own(tmp_path, monkeypatch):
+    import dataclasses
+    from pathlib import Path
+
+    from pdp.eval import report_figure
+    from pdp.eval.report import Report, ReportConfig
+
+    monkeypatch.chdir(ROOT)
+    cfg = ReportConfig.load(ROOT / "configs" / "report_push.toml")
+    report = Report(dataclasses.replace(cfg, work=str(tmp_path / "work")), tmp_path / "out")
+    monkeypatch.setattr(report, "dataset", lambda *a, **k: None)
+    monkeypatch.setattr(report, "policy", lambda task, kind="diffusion", **kw: Path(f"runs/{task}-{kind}-{kw.get('beta')}.pt"))
+    fpc_of = {"push-cvae-0.001": 60.0, "push-mlp-None": 110.0, "push-diffusion-None": 50.0, "push": 40.0}
+    monkeypatch.setattr(report, "evaluation", lambda ckpt, pushes=None, fpc=False, **kw: {
+        "survival_rate": 1.0, "fpc_mm": fpc_of[ckpt.stem], "left_touchdowns": {"0/0.15": [[0.1, 0.2]]}})
+    table = report.baselines()
+    rows = [r for r in table.splitlines() if r.startswith("| ") and "Method" not in r]
+    assert [r.split(" | ")[0] for r in rows] == ["| C-VAE", "| MLP", "| PDP", "| PDP, checkpoints/push.pt"]
+    assert rows[-1].rstrip(" |").endswith("40.0") and rows[2].rstrip(" |").endswith("50.0")
+    panels = []
+    monkeypatch.setattr(report, "truth", lambda: {})
+    monkeypatch.setattr(report_figure, "foot_contacts_figure", lambda truth, p, path: panels.extend(p) or "fig")
+    report.figure(tmp_path / "f.png")
+    assert [label for label, _ in panels] == ["PDP", "PDP, push.pt", "C-VAE beta 0.001"]
