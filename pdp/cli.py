@@ -327,7 +327,7 @@ def cmd_collect(args: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from pdp.policy.train import BCTrainer, TrainConfig, cpu_has_bf16
+    from pdp.policy.train import BCTrainer, TrainConfig
 
     cfg = TrainConfig(dataset=args.dataset, out=args.out, policy=args.policy, task=args.task,
                       obs_horizon=args.obs_horizon, action_horizon=args.action_horizon, emb=args.emb,
@@ -335,9 +335,6 @@ def cmd_train(args: argparse.Namespace) -> int:
                       steps=args.steps, lr=args.lr, text_encoder=args.text_encoder, seed=args.seed,
                       diffusion_steps=args.diffusion_steps, checkpoint_every_s=args.checkpoint_every, beta=args.beta,
                       threads=args.threads, precision=args.precision, dropout=args.dropout)
-    if cfg.precision == "bf16" and not cpu_has_bf16():
-        print("pdp train: warning: this CPU has no bfloat16 instructions (avx512_bf16 or amx_bf16), so "
-              "--precision bf16 is emulated and trains several times slower than fp32 here", file=sys.stderr)
     trainer = BCTrainer(cfg, resume=args.resume)
     r = trainer.run(progress=not args.quiet, max_seconds=args.max_minutes * 60 if args.max_minutes else None)
     if trainer.rank == 0:

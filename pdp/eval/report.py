@@ -50,6 +50,7 @@ class Report:
         self.policies: set[Path] = set()
         self.noise = cfg.noise
         self._digests: dict[str, str] = {}
+        self._push_checked = False
 
     # ----------------------------------------------------------------------------- artifacts
     def experts(self, task: str) -> list[str]:
@@ -208,6 +209,8 @@ class Report:
         given = self.cfg.tables.push_policy
         if not given:
             return None
+        if self._push_checked:
+            return Path(given)
         path = Path(given)
         try:
             ckpt = read_checkpoint(path)
@@ -228,6 +231,7 @@ class Report:
                               f"dataset: {'; '.join(differ)}. Set [experts] push, [collect] and the seed as "
                               "its card's collect command, or leave push_policy out to train one")
         self.dataset("push", "noisy-clean")  # the data it learnt from, listed with the others
+        self._push_checked = True  # the baselines and the figure both ask: read and check it once
         return path
 
     def _pushes(self, first: str, second: str, ckpt: Path) -> tuple[str, str, dict, dict]:

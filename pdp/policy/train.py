@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -132,6 +133,9 @@ class BCTrainer:
         self.rank, self.world = _dist()
         # One intra-op pool per core in all: oversubscribed torch threads spin and crawl.
         torch.set_num_threads(cfg.threads or max(1, (os.cpu_count() or 1) // self.world))
+        if cfg.precision == "bf16" and not cpu_has_bf16() and self.rank == 0:
+            print(f"{cfg.out}: warning: this CPU has no bfloat16 instructions (avx512_bf16 or amx_bf16), so "
+                  "precision bf16 is emulated and trains several times slower than fp32 here", file=sys.stderr)
         ds = Dataset(cfg.dataset)
         if ds.num_steps == 0:
             raise ValueError(f"{cfg.dataset}: the dataset holds no episode")
