@@ -81,6 +81,7 @@ def test_prompt_scrub_click_push_record_and_download(sandbox, chromium_path):
                                  what="the scrubbed time")
         ghost_shift = np.abs(np.array(after["reference_body_pos"]) - np.array(before["reference_body_pos"])).max()
         assert ghost_shift > 0.05
+        slider.blur()  # a focused slider shows its value label, which can cover the checkbox above it
         _widget(page, "Pause").click()
         sandbox.wait_for(lambda: not state()["paused"], what="play")
 
