@@ -313,7 +313,7 @@ def cmd_collect(args: argparse.Namespace) -> int:
                         episode_seconds=args.episode_seconds, recovery_fraction=args.recovery_fraction,
                         transition_fraction=args.transition_fraction, sequences=args.sequences,
                         sequence_seconds=args.sequence_seconds, sequence_seed=args.sequence_seed,
-                        num_envs=args.envs, seed=args.seed)
+                        clips=tuple(args.clips or ()), num_envs=args.envs, seed=args.seed)
     if args.ray is not None:
         from pdp.data.shards import collect_ray
 
@@ -639,6 +639,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_field(s, "--sequences", CollectConfig, "sequences", metavar="N")
     add_field(s, "--sequence-seconds", CollectConfig, "sequence_seconds", metavar="S")
     add_field(s, "--sequence-seed", CollectConfig, "sequence_seed", metavar="K")
+    s.add_argument("--clips", nargs="+", metavar="CLIP",
+                   help="only these of the experts' clips (an expert of several, the universal tracker: its episodes "
+                        "and --sequences run along just these); default: all")
     add_field(s, "--envs", CollectConfig, "num_envs")
     add_field(s, "--seed", CollectConfig, "seed")
     s.add_argument("--out", required=True, help="dataset folder (zarr); appends if it exists")

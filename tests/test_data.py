@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -289,6 +291,30 @@ def test_collection_along_stitched_sequences_labels_each_row_with_the_clip_its_r
     assert checked > 10 and bridged > 0 and len(set(d["clip"].tolist())) >= 2  # rows in bridges checked too
     with pytest.raises(ValueError, match="sequences"):
         CollectConfig(sequences=-1)
+
+
+def test_a_collection_of_some_of_an_experts_clips_runs_along_just_those(tmp_path):
+    """``clips`` narrows an expert of several clips (the universal tracker): the dataset lists
+    just those, every row is labelled with one of them, and its sequences stitch just those."""
+    from conftest import ROOT
+    from pdp.data.collect import CollectConfig, collect
+
+    expert = ROOT / "checkpoints" / "wip" / "universal.pt"
+    cfg = CollectConfig(episodes=4, episode_seconds=2.0, recovery_fraction=0.0, num_envs=2, sequences=2,
+                        sequence_seconds=8.0, sequence_seed=5, clips=("kick", "walk"))
+    collect([expert], tmp_path / "s.zarr", cfg, progress=False)
+    ds = Dataset(tmp_path / "s.zarr")
+    assert sorted(ds.meta["clips"]) == ["kick", "walk"]
+    assert set(ds.meta["captions"]) == {"kick", "walk"} and ds.meta["config"]["clips"] == ["kick", "walk"]
+    assert set(ds.load(["clip"])["clip"].tolist()) <= {0, 1} and ds.num_steps > 0
+    with pytest.raises(ValueError, match="tracks none of the clips asked for .*roll"):
+        collect([expert], tmp_path / "t.zarr", dataclasses.replace(cfg, clips=("roll",)), progress=False)
+    walk = ROOT / "checkpoints" / "experts" / "walk.pt"
+    with pytest.raises(ValueError, match="no expert of .* tracks kick"):
+        collect([walk], tmp_path / "u.zarr", dataclasses.replace(cfg, sequences=0, clips=("walk", "kick")),
+                progress=False)
+    with pytest.raises(ValueError, match="tracks only walk here"):
+        collect([expert], tmp_path / "v.zarr", dataclasses.replace(cfg, clips=("walk",)), progress=False)
 
 
 def test_a_bridges_frames_stand_for_the_clip_it_leads_into():

@@ -302,8 +302,9 @@ def test_the_config_sections_are_typed_frozen_and_cover_the_configs_they_feed():
         cfg.eval.episodes = 3
     assert ReportConfig(collect={"noise": 0}).collect.noise == 0.0  # a TOML integer for a float setting
     # Every CollectConfig / TrainConfig field a report does not set per artifact is a [collect] / [train] key.
+    # (clips narrows an expert of several clips; a report collects each task's experts whole.)
     assert {f.name for f in dataclasses.fields(CollectSection)} == \
-        {f.name for f in dataclasses.fields(CollectConfig)} - {"strategy", "seed"}
+        {f.name for f in dataclasses.fields(CollectConfig)} - {"strategy", "seed", "clips"}
     assert {f.name for f in dataclasses.fields(TrainSection)} == \
         {f.name for f in dataclasses.fields(TrainConfig)} - {"dataset", "out", "policy", "task", "seed"}
 

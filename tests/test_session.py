@@ -197,7 +197,9 @@ def test_a_one_shot_prompt_lasts_its_clip_then_walking_takes_over(tmp_path):
     BCTrainer(TrainConfig(dataset=str(tmp_path / "d.zarr"), out=str(out), task="text", steps=2, batch=8, emb=32,
                           encoder_layers=1, decoder_layers=1, threads=1)).run(progress=False)
     lib = MotionLibrary.default()
-    s = Session("t", lib, checkpoint_names([str(out)]), RecordingStore(tmp_path))
+    # A two-step policy falls in the punch, and a fall reset (after fall_reset_s of wall time, which
+    # a loaded machine reaches within the punch's ticks) starts the prompt's countdown again: none here.
+    s = Session("t", lib, checkpoint_names([str(out)]), RecordingStore(tmp_path), config=SessionConfig(fall_reset_s=0))
     try:
         s.commands.put(cmd.Prompt("a person punches"))
         _run(s, 1)

@@ -60,6 +60,9 @@ class CollectConfig:
     sequence_seconds: float = 20.0
     sequence_seed: int = 2
     """Sequence i is drawn with seed ``sequence_seed * 100_000 + i`` (``pdp.motion.stitch``)."""
+    clips: tuple[str, ...] = ()
+    """Only these of the experts' clips (empty: all): an expert of several clips (the universal
+    tracker) runs along just these, and its sequences stitch just these."""
     failure_margin_s: float = 1.0
     """Rows this long before a failure are dropped (the expert's actions there are bad)."""
     num_envs: int = 32
@@ -76,6 +79,7 @@ class CollectConfig:
             raise ValueError(f"transition_fraction must be in [0, 1 - recovery_fraction], got {self.transition_fraction}")
         if self.episodes < 1 or self.num_envs < 1:
             raise ValueError("episodes and num_envs must be >= 1")
+        object.__setattr__(self, "clips", tuple(self.clips))
         if self.sequences < 0 or (self.sequences and not self.sequence_seconds > 0):
             raise ValueError(f"sequences must be >= 0 and sequence_seconds positive, got {self.sequences}, "
                              f"{self.sequence_seconds}")
@@ -112,6 +116,15 @@ class _Recorder:
         return {k: np.stack([r[k] for r in rows]) for k in rows[0]}
 
 
+def expert_clips(expert: ExpertController, cfg: CollectConfig, path: str | Path) -> list[str]:
+    """The clips of ``expert`` this collection runs along: all of them, or those in ``cfg.clips``."""
+    own = [c for c in expert.clips if not cfg.clips or c in cfg.clips]
+    if not own:
+        raise ValueError(f"{path} tracks none of the clips asked for ({', '.join(cfg.clips)}); it tracks "
+                         f"{', '.join(expert.clips)}")
+    return own
+
+
 @torch.no_grad()
 def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: CollectConfig, *, episodes: int,
                         expert_index: int, clip_ids: dict[str, int], seed: int, progress=None,
@@ -121,13 +134,14 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
     expert = ExpertController(expert_path)
     torch.set_num_threads(1)
     tracking = dataclasses.replace(expert.tracking, terminate_distance=np.inf, horizon_s=cfg.episode_seconds)
-    tables = build_tables(expert.clips, CONTROL_DT, cfg.episode_seconds)
+    own = expert_clips(expert, cfg, expert_path)
+    tables = build_tables(own, CONTROL_DT, cfg.episode_seconds)
     frame_clip = None  # per table: the clip id each reference frame stands for (stitched sequences)
     if cfg.sequences:
-        if len(expert.clips) < 2:
-            raise ValueError(f"{expert_path}: tracks only {expert.clips[0]}; --sequences stitches an expert's clips, "
-                             "give an expert of several (the universal tracker)")
-        seqs = random_sequences(MotionLibrary.default(), list(expert.clips), cfg.sequences,
+        if len(own) < 2:
+            raise ValueError(f"{expert_path}: tracks only {own[0]} here; --sequences stitches an expert's clips, "
+                             "give an expert of several (the universal tracker) and at least two of its clips")
+        seqs = random_sequences(MotionLibrary.default(), own, cfg.sequences,
                                 seconds=cfg.sequence_seconds, seed=cfg.sequence_seed)
         tables = [ReferenceTable.build(q, CONTROL_DT, horizon_s=cfg.episode_seconds) for q in seqs]
         frame_clip = [np.array([clip_ids[c] for c in segment_clips(q, len(t.qpos))], dtype=np.int16)
@@ -210,7 +224,11 @@ def collect(experts: list[str | Path], out: str | Path, cfg: CollectConfig, *, p
     lib = MotionLibrary.default()
     clips: list[str] = []
     for path in experts:
-        clips += [c for c in ExpertController(path).clips if c not in clips]
+        clips += [c for c in expert_clips(ExpertController(path), cfg, path) if c not in clips]
+    missing = [c for c in cfg.clips if c not in clips]
+    if missing:
+        raise ValueError(f"no expert of {', '.join(map(str, experts))} tracks {', '.join(missing)}; "
+                         f"they track {', '.join(clips)}")
     meta = {"strategy": cfg.strategy, "noise": cfg.noise, "control_dt": CONTROL_DT, "clips": clips,
             "captions": {c: lib.captions(c) for c in clips if c in lib},
             "experts": [str(p) for p in experts], "config": dataclasses.asdict(cfg),

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from pdp.checkpoint import CheckpointError, read_checkpoint
+from pdp.data.collect import CollectConfig
 from pdp.eval import report_tables as tables
 from pdp.eval.report_bench import network_bench, training_seconds
 from pdp.eval.report_cache import ArtifactCache, file_digest, label_of
@@ -71,8 +72,9 @@ class Report:
 
         experts = self.experts(task)
         c = self.cfg.collect_config(task, strategy, noise)
+        # clips came after the caches of earlier reports; the report never narrows it, so it stays out of the key
         settings = {"experts": experts, "expert_files": {p: self._digest(p) for p in experts},
-                    **dataclasses.asdict(c)}
+                    **{k: v for k, v in dataclasses.asdict(c).items() if k != "clips" or v}}
 
         def make(path: Path) -> None:
             if path.exists():
@@ -220,8 +222,12 @@ class Report:
             raise ReportError(f"[tables] push_policy: {path} is not a push policy (a `pdp train --task push` "
                               f"checkpoint); found {ckpt.get('format')!r}, task {ckpt.get('task')!r}")
         meta = ckpt.get("dataset_meta") or {}
-        ours = {"experts": self.experts("push"), "config": dataclasses.asdict(self.cfg.collect_config("push", "noisy-clean"))}
-        theirs = {"experts": list(meta.get("experts") or []), "config": dict(meta.get("config") or {})}
+        ours = {"experts": self.experts("push"),
+                "config": json.loads(json.dumps(dataclasses.asdict(self.cfg.collect_config("push", "noisy-clean"))))}
+        # a setting its recorded config lacks came after that collection, which ran with its default
+        defaults = json.loads(json.dumps(dataclasses.asdict(CollectConfig())))
+        theirs = {"experts": list(meta.get("experts") or []),
+                  "config": {**defaults, **dict(meta.get("config") or {})}}
         differ = ([f"experts {theirs['experts']} (the report's {ours['experts']})"]
                   if theirs["experts"] != ours["experts"] else [])
         differ += [f"{k} {theirs['config'].get(k)!r} (the report's {v!r})" for k, v in ours["config"].items()
