@@ -451,6 +451,7 @@ def test_the_chained_text_evaluation_runs_a_tiny_policy_through_reachable_prompt
     lib = MotionLibrary.default()
     prompts = {"a person walks": "walk", "a person runs": "run", "a person kicks": "kick", "a person crawls": "crawl"}
     rng = np.random.default_rng(0)
+    seen = []
     for _ in range(20):
         c = draw_chain(list(prompts), prompts, lib, rng, chain=5, prompt_s=(1.0, 2.0))
         assert [s.start for s in c[1:]] == [s.end for s in c[:-1]]
@@ -458,10 +459,13 @@ def test_the_chained_text_evaluation_runs_a_tiny_policy_through_reachable_prompt
         assert "a person crawls" not in [s.prompt for s in c]  # no standing motion leads into a crawl
         here = "walk"
         for s in c:
-            assert allowed(here, prompts[s.prompt])
+            assert allowed(here, prompts[s.prompt]) or prompts[s.prompt] == here
+            seen.append((here, prompts[s.prompt]))
             here = "walk" if s.walk_from is not None else prompts[s.prompt]
         kicks = [s for s in c if s.prompt == "a person kicks"]
         assert all(s.walk_from - s.start == 46 and s.judged_to == s.walk_from for s in kicks)
+    # A walk prompt comes after walking too (the start, or the walk after a kick): not only after a run.
+    assert ("walk", "walk") in seen and ("run", "walk") in seen and ("walk", "kick") in seen
     out = tmp_path / "t.pt"
     BCTrainer(dataclass_replace(_cfg(tiny_dataset, out), task="text", action_horizon=4)).run(progress=False)
     (tmp_path / "p.txt").write_text("walk\ta person walks\nrun\ta person runs\n")

@@ -9,8 +9,9 @@ over its action for a one-shot one; it succeeds when the character has not falle
 the judge names one of the clips it asks for. A fall ends the episode: it counts at the
 transition into the prompt it happened under (``"walk -> kick"``; the first prompt's ``"start ->
 ..."``); the prompts after it count as failures in the overall rate (not in their own).
-A prompt follows only where the motion graph allows the transition (``pdp.motion.stitch.allowed``):
-crawl and the getups, which no standing motion leads into, are evaluated one prompt at a time.
+A prompt follows only where the motion graph allows the transition (``pdp.motion.stitch.allowed``)
+or asks for the motion under way again (a walk prompt after walking): crawl and the getups,
+which no standing motion leads into, are evaluated one prompt at a time.
 
 ``pdp eval --task text --chain 5 --episodes 30 --seed S --json OUT``: ``no_fall_rate``, the
 success per prompt inside chains, and the falls per transition.
@@ -50,20 +51,27 @@ class Stretch:
     """The step where a one-shot prompt's action is done and the walking caption takes over."""
 
 
+def follows(here: str, clip: str) -> bool:
+    """Whether a prompt of ``clip`` may follow motion ``here``: where the motion graph allows the
+    transition, or the same motion asked again in other words (walking on after a kick, which
+    the walking caption already holds, or a walk's paraphrase): what a user types as well."""
+    return clip == here or allowed(here, clip)
+
+
 def draw_chain(prompts: list[str], clips: dict[str, str], library: MotionLibrary, rng: np.random.Generator,
                *, chain: int, prompt_s: tuple[float, float], start: str = "walk") -> list[Stretch]:
     """``chain`` prompts at random, each held for a time in ``prompt_s`` (a one-shot prompt at
     least for its clip). Each is unlike the one before and reachable from the motion before it
-    (``pdp.motion.stitch.allowed``; after a one-shot prompt the character walks, ``start``): a
-    crawl or a getup, which the library enters from no standing motion, is not chained."""
+    (``follows``; after a one-shot prompt the character walks, ``start``): a crawl or a getup,
+    which the library enters from no standing motion, is not chained."""
     out, t, last, here = [], 0, None, start
     for _ in range(chain):
-        options = [p for p in prompts if p != last and any(allowed(here, c) for c in alternatives(clips[p]))]
+        options = [p for p in prompts if p != last and any(follows(here, c) for c in alternatives(clips[p]))]
         if not options:
             raise ValueError(f"no prompt of the set can follow {here!r}: give prompts of standing motions "
                              "(walk, run, kick, ...)")
         p = options[int(rng.integers(len(options)))]
-        here = next(c for c in alternatives(clips[p]) if allowed(here, c))
+        here = next(c for c in alternatives(clips[p]) if follows(here, c))
         steps = int(round(rng.uniform(*prompt_s) / CONTROL_DT))
         action = prompt_steps(library.get(alternatives(clips[p])[0]), CONTROL_DT)
         if action is None:
