@@ -307,12 +307,18 @@ def test_a_collection_of_some_of_an_experts_clips_runs_along_just_those(tmp_path
     assert sorted(ds.meta["clips"]) == ["kick", "walk"]
     assert set(ds.meta["captions"]) == {"kick", "walk"} and ds.meta["config"]["clips"] == ["kick", "walk"]
     assert set(ds.load(["clip"])["clip"].tolist()) <= {0, 1} and ds.num_steps > 0
-    with pytest.raises(ValueError, match="tracks none of the clips asked for .*roll"):
-        collect([expert], tmp_path / "t.zarr", dataclasses.replace(cfg, clips=("roll",)), progress=False)
-    walk = ROOT / "checkpoints" / "experts" / "walk.pt"
+    with pytest.raises(ValueError, match="moonwalk: not a clip of the motion library"):
+        collect([expert], tmp_path / "t.zarr", dataclasses.replace(cfg, clips=("walk", "moonwalk")), progress=False)
+    walk = ROOT / "checkpoints" / "experts" / "walk.pt"  # a specialist: only its own clip
+    with pytest.raises(ValueError, match="walk.pt tracks none of the clips asked for .*kick"):
+        collect([walk], tmp_path / "u.zarr", dataclasses.replace(cfg, sequences=0, clips=("kick",)), progress=False)
     with pytest.raises(ValueError, match="no expert of .* tracks kick"):
         collect([walk], tmp_path / "u.zarr", dataclasses.replace(cfg, sequences=0, clips=("walk", "kick")),
                 progress=False)
+    # The universal tracker tracks any clip: one it was last trained without is collected too.
+    run = dataclasses.replace(cfg, episodes=2, sequences=0, clips=("run",))
+    collect([expert], tmp_path / "r.zarr", run, progress=False)
+    assert Dataset(tmp_path / "r.zarr").meta["clips"] == ["run"]
     with pytest.raises(ValueError, match="tracks only walk here"):
         collect([expert], tmp_path / "v.zarr", dataclasses.replace(cfg, clips=("walk",)), progress=False)
 

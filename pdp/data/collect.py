@@ -117,7 +117,13 @@ class _Recorder:
 
 
 def expert_clips(expert: ExpertController, cfg: CollectConfig, path: str | Path) -> list[str]:
-    """The clips of ``expert`` this collection runs along: all of them, or those in ``cfg.clips``."""
+    """The clips of ``expert`` this collection runs along: all of them, or those in ``cfg.clips``
+    (for an expert that tracks any clip, the universal tracker, any library clip there)."""
+    if cfg.clips and expert.tracks_any:
+        unknown = [c for c in cfg.clips if c not in MotionLibrary.default()]
+        if unknown:
+            raise ValueError(f"{', '.join(unknown)}: not a clip of the motion library (`pdp clips` lists them)")
+        return list(cfg.clips)
     own = [c for c in expert.clips if not cfg.clips or c in cfg.clips]
     if not own:
         raise ValueError(f"{path} tracks none of the clips asked for ({', '.join(cfg.clips)}); it tracks "
