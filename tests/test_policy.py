@@ -360,7 +360,7 @@ def test_text_policy_rolls_out_per_prompt_and_embeds_each_prompt_once(tiny_datas
 
 
 def test_prompt_alternatives_and_the_caption_margin(tiny_dataset, tmp_path):
-    from pdp.eval.prompts import alternatives, evaluate_text, read_prompts
+    from pdp.eval.prompts import alternatives, entry_clip, evaluate_text, read_prompts
     from pdp.policy.controller import load_controller
 
     (tmp_path / "p.txt").write_text("dance_a|dance_b\ta person dances\nwalk\ta person walks\n")
@@ -377,9 +377,13 @@ def test_prompt_alternatives_and_the_caption_margin(tiny_dataset, tmp_path):
     assert actor.caption_margin("someone runs fast") == pytest.approx(cos["a person runs"] - cos["a person walks"],
                                                                       abs=1e-5)
     assert actor.caption_margin("a person runs") > actor.caption_margin("a person moves")
-    r = evaluate_text(out, {"a person walks": "run|walk", "a person runs": "dance_a"}, episodes=2, seconds=2.0,
-                      steps=2)
+    r = evaluate_text(out, {"a person walks": "run|walk", "a person runs": "dance_a", "a person crawls": "crawl"},
+                      episodes=2, seconds=2.0, steps=2)
     walk, run = r["prompts"]["a person walks"], r["prompts"]["a person runs"]
+    # No standing motion leads into a crawl: its episodes start crawling, the others walking.
+    assert (walk["start"], run["start"], r["prompts"]["a person crawls"]["start"]) == ("walk", "walk", "crawl")
+    assert entry_clip("crawl", "walk") == "crawl" and entry_clip("dance_a|dance_b", "walk") == "walk"
+    assert entry_clip("kick", "walk") == "walk" and entry_clip("walk", "walk") == "walk"
     # Success is "no fall and judged one of the alternatives".
     for v, ok in ((walk, {"run", "walk"}), (run, {"dance_a"})):
         assert v["success_rate"] <= sum(n for j, n in v["judged"].items() if j in ok) / 2

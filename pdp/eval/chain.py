@@ -28,9 +28,8 @@ import numpy as np
 from pdp.character import CONTROL_DT, CONTROL_HZ
 from pdp.eval.judge import Judge, motion_features
 from pdp.eval.metrics import fall_time
-from pdp.eval.prompts import PROTOCOL, alternatives, prompt_steps, start_clip, text_setup
+from pdp.eval.prompts import PROTOCOL, alternatives, follows, prompt_steps, start_clip, text_setup
 from pdp.motion.library import MotionLibrary
-from pdp.motion.stitch import allowed
 from pdp.sim.reference import ReferenceTable
 from pdp.sim.tracking import TrackingSim
 
@@ -49,13 +48,6 @@ class Stretch:
     judged_to: int
     walk_from: int | None
     """The step where a one-shot prompt's action is done and the walking caption takes over."""
-
-
-def follows(here: str, clip: str) -> bool:
-    """Whether a prompt of ``clip`` may follow motion ``here``: where the motion graph allows the
-    transition, or the same motion asked again in other words (walking on after a kick, which
-    the walking caption already holds, or a walk's paraphrase): what a user types as well."""
-    return clip == here or allowed(here, clip)
 
 
 def draw_chain(prompts: list[str], clips: dict[str, str], library: MotionLibrary, rng: np.random.Generator,

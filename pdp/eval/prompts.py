@@ -4,7 +4,9 @@ A prompt succeeds in an episode when the character does not fall (pelvis below 0
 judge (``pdp.eval.judge``: nearest library clip, with mirrors, under a time-warp-tolerant
 subsequence DTW on character-frame joint positions) names the clip the prompt asks for. Every
 episode starts at a random time of one cyclic clip of the policy's (walk, when it has it), so
-where the character starts does not give the answer away. A one-shot clip's prompt (a kick)
+where the character starts does not give the answer away; a prompt for a motion that no
+standing motion leads into (crawl, which the motion graph stitches only with itself,
+``pdp.motion.stitch.allowed``) starts at a random time of its own clip and must keep it up. A one-shot clip's prompt (a kick)
 lasts the clip's length and is judged over it; then the walking caption takes over, as in the
 sandbox, and the character must stay up for one more second. A prompt conditions the policy
 through the nearest of its training captions unless ``snap_prompts`` is off.
@@ -26,13 +28,15 @@ from pdp.eval.judge import Judge, motion_features
 from pdp.eval.metrics import fall_time
 from pdp.motion.clip import MotionClip
 from pdp.motion.library import MotionLibrary
+from pdp.motion.stitch import allowed
 from pdp.policy.controller import load_controller
 from pdp.sim.reference import ReferenceTable
 from pdp.sim.tracking import TrackingSim
 
 
-PROTOCOL = 3
-"""Version of this evaluation, in its results; 3: a fall is the tracking evaluation's (the pelvis
+PROTOCOL = 4
+"""Version of this evaluation, in its results; 4: a prompt the start clip cannot lead into (crawl)
+starts from its own clip (3 started it from walking, where no data shows the way down); 3: a fall is the tracking evaluation's (the pelvis
 below 0.5 m for 0.5 s, ``pdp.eval.metrics.fall_time``; 2 counted any frame below 0.5 m); 2: a
 one-shot prompt lasts its clip, then the walking caption (1: the prompt held for the clip and a
 second more)."""
@@ -105,6 +109,20 @@ def start_clip(clips: list[str], library: MotionLibrary) -> str:
     return "walk" if "walk" in clips else next((c for c in clips if library.get(c).loop), clips[0])
 
 
+def follows(here: str, clip: str) -> bool:
+    """Whether a prompt of ``clip`` may follow motion ``here``: where the motion graph allows the
+    transition, or the same motion asked again in other words (walking on after a kick, which
+    the walking caption already holds, or a walk's paraphrase): what a user types as well."""
+    return clip == here or allowed(here, clip)
+
+
+def entry_clip(spec: str, start: str) -> str:
+    """The clip a prompt's episodes start from: ``start`` where it leads into one of the clips
+    the prompt accepts (``follows``), else the first of those (crawl starts crawling)."""
+    clips = alternatives(spec) or [spec]
+    return start if any(follows(start, c) for c in clips) else clips[0]
+
+
 def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, episodes: int = 10,
                   seconds: float = 6.0, seed: int = 0, progress: bool = False, snap_prompts: bool = True,
                   **predict_kwargs) -> dict:
@@ -116,7 +134,9 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
     ONE_SHOT_MARGIN_S, during which it must not fall either (all within ``seconds``)."""
     actor, prompts, library = text_setup(path, prompts, snap_prompts=snap_prompts, **predict_kwargs)
     judge = Judge.from_library(library)
-    table = ReferenceTable.build(library.get(start_clip(actor.clips, library)), CONTROL_DT, horizon_s=seconds + 1)
+    first = start_clip(actor.clips, library)
+    tables = {c: ReferenceTable.build(library.get(c), CONTROL_DT, horizon_s=seconds + 1)
+              for c in sorted({entry_clip(spec, first) for spec in prompts.values()})}
 
     def steps_for(clip: str) -> tuple[int, int]:
         """(steps under the prompt, steps in all) of an episode for ``clip``."""
@@ -133,6 +153,8 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
     per_prompt, confusion = {}, {}
     rng = np.random.default_rng(seed)
     for k, (prompt, clip) in enumerate(prompts.items()):
+        entry = entry_clip(clip, first)
+        table = tables[entry]
         cfg = dataclasses.replace(actor.tracking, terminate_distance=np.inf, horizon_s=seconds + 1)  # no reference to keep
         sim = TrackingSim([table], episodes, config=cfg, threads=min(2, os.cpu_count() or 1), seed=seed + k,
                           observe_after_step=False)
@@ -146,7 +168,7 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
         for t in range(total_steps):
             if t == action_steps:  # a one-shot action is done: walk on
                 actor.set_prompt("")
-            ref_pelvis.append(sim.step(actor.act(sim.state_rows())).ref_body_pos[:, 0, 2])  # the start clip's
+            ref_pelvis.append(sim.step(actor.act(sim.state_rows())).ref_body_pos[:, 0, 2])  # the entry clip's
             bar.update(1)
             body.append(np.stack([e.data.xpos[e.ids.bodies] for e in sim.envs]))
             quat.append(np.stack([e.data.qpos[3:7] for e in sim.envs]))
@@ -160,7 +182,7 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
         per_prompt[prompt] = {"clip": clip, "success_rate": float(np.mean(ok)), "fall_rate": float(np.mean(fell)),
                               "judged": {j: judged.count(j) for j in sorted(set(judged))},
                               "seconds": total_steps / CONTROL_HZ, "prompt_seconds": action_steps / CONTROL_HZ,
-                              "taken_as": taken_as, "margin": actor.caption_margin(prompt)}
+                              "taken_as": taken_as, "margin": actor.caption_margin(prompt), "start": entry}
         row = confusion.setdefault(clip, {})
         for j in judged:
             row[j] = row.get(j, 0) + 1
