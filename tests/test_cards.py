@@ -38,3 +38,26 @@ def test_a_file_without_an_evaluation_gets_one_clear_error(tmp_path, capsys):
     torch.save(ck, tmp_path / "bare.pt")
     assert main(["card", str(tmp_path / "bare.pt")]) == 2
     assert "carries no evaluation" in capsys.readouterr().err
+
+
+def test_a_policy_card_names_each_evaluation_with_the_command_that_gives_it():
+    from pdp.eval.cards import chain_section, policy_evaluation
+
+    kick = {"clip": "kick", "stretches": 2, "successes": 1, "falls": 1, "judged": {"kick": 1}}
+    crawl = {"clip": "crawl", "stretches": 0, "successes": 0, "falls": 0, "judged": {}}
+    chain = {"no_fall_rate": 0.5, "success_rate": 0.4, "chain": 5, "episodes": 30, "seed": 21,
+             "prompt_seconds": [4.0, 8.0], "prompts": {"a person kicks": kick, "a person crawls": crawl},
+             "transitions": {"walk -> kick": 2, "start -> walk": 2}, "falls_per_transition": {"walk -> kick": 1}}
+    e = policy_evaluation("checkpoints/text.pt", chain)
+    assert e["name"] == "chain" and e["command"] == (
+        "pdp eval --checkpoint checkpoints/text.pt --task text --chain 5 --episodes 30 --seed 21 "
+        "--prompt-seconds 4 8 --prompts configs/prompts_text.txt")
+    md = chain_section(e["command"], chain)
+    assert "no fall in 50.0 % of the chains" in md and "| a person kicks | kick | 1 of 2 | 1 | kick 1 |" in md
+    assert "crawls" not in md and "walk -> kick 1 of 2" in md  # a prompt no chain reached has no row
+    track = {"references": ["walk:x0.8", "spin:x1.25"], "episodes": 20, "seconds": 10, "seed": 5}
+    e = policy_evaluation("checkpoints/track.pt", track)
+    assert e["name"] == "walk:x0.8 spin:x1.25"
+    assert e["command"] == ("pdp eval --checkpoint checkpoints/track.pt --task track --episodes 20 --seconds 10 "
+                            "--seed 5 --clips walk:x0.8 spin:x1.25")
+    assert policy_evaluation("checkpoints/push.pt", {"pushes": "id", "episodes": 96, "seed": 1})["name"] == "id"

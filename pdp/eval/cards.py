@@ -167,25 +167,54 @@ def parent_text(lineage: dict) -> str:
 # ----------------------------------------------------------------------------- policies
 def policy_command(shown: str, result: dict) -> str:
     """The ``pdp eval`` line that gives ``result`` (a ``pdp eval --json``) for the policy ``shown``."""
+    if "no_fall_rate" in result:
+        lo, hi = result["prompt_seconds"]
+        return (f"pdp eval --checkpoint {shown} --task text --chain {result['chain']} --episodes {result['episodes']} "
+                f"--seed {result.get('seed', 0)} --prompt-seconds {lo:g} {hi:g} --prompts configs/prompts_text.txt")
     if "prompts" in result:
         return (f"pdp eval --checkpoint {shown} --task text --episodes {result['episodes_per_prompt']} "
                 f"--seed {result.get('seed', 0)} --seconds {result['seconds']:g} --prompts configs/prompts_text.txt")
-    task = "push" if result.get("pushes") else "track"
-    pushes = f" --pushes {result['pushes']}" if result.get("pushes") else ""
-    return (f"pdp eval --checkpoint {shown} --task {task}{pushes} --episodes {result['episodes']} "
-            f"--seconds {result.get('seconds', 10):g} --seed {result.get('seed', 0)}")
+    if result.get("pushes"):
+        return (f"pdp eval --checkpoint {shown} --task push --pushes {result['pushes']} --episodes "
+                f"{result['episodes']} --seconds {result.get('seconds', 10):g} --seed {result.get('seed', 0)}")
+    clips = f" --clips {' '.join(result['references'])}" if result.get("references") else ""
+    return (f"pdp eval --checkpoint {shown} --task track --episodes {result['episodes']} "
+            f"--seconds {result.get('seconds', 10):g} --seed {result.get('seed', 0)}{clips}")
 
 
 def policy_evaluation(shown: str, result: dict) -> dict:
-    """One evaluation a policy ships with (``evaluation`` for ``pdp eval`` results)."""
-    name = "text" if "prompts" in result else (result.get("pushes") or "none")
+    """One evaluation a policy ships with (``evaluation`` for ``pdp eval`` results); a tracking
+    evaluation of named references (``pdp eval --clips``) is named for them."""
+    if "no_fall_rate" in result:
+        name = "chain"
+    elif "prompts" in result:
+        name = "text"
+    else:
+        name = result.get("pushes") or " ".join(result.get("references") or []) or "none"
     return {"name": name, "command": policy_command(shown, result), "seed": result.get("seed", 0), "result": result}
 
 
-def motion_rows(results: list[dict]) -> str:
-    return "\n".join(f"| {r['pushes'] or 'none'} | {r['episodes']} | {100 * r['success_rate']:.1f} % | "
+def motion_rows(evaluations: list[dict]) -> str:
+    return "\n".join(f"| {e['name']} | {r['episodes']} | {100 * r['success_rate']:.1f} % | "
                      f"{100 * r['survival_rate']:.1f} % | {r['g_mpjpe_mm']:.1f} | {r['mpjpe_mm']:.1f} | "
-                     f"{r['vel_mm']:.2f} | {r['acc_mm']:.2f} |" for r in results)
+                     f"{r['vel_mm']:.2f} | {r['acc_mm']:.2f} |" for e in evaluations for r in [e["result"]])
+
+
+def chain_section(command: str, r: dict) -> str:
+    rows = []
+    for prompt, v in r["prompts"].items():
+        if not v["stretches"]:
+            continue
+        judged = ", ".join(f"{c} {n}" for c, n in sorted(v["judged"].items(), key=lambda kv: -kv[1]))
+        rows.append(f"| {prompt} | {v['clip']} | {v['successes']} of {v['stretches']} | {v['falls']} | {judged} |")
+    falls = "; ".join(f"{t} {n} of {r['transitions'][t]}"
+                      for t, n in sorted(r["falls_per_transition"].items(), key=lambda kv: -kv[1])) or "none"
+    lo, hi = r["prompt_seconds"]
+    return (f"- Chains, `{command}` ({r['episodes']} episodes of {r['chain']} random prompts held {lo:g}-{hi:g} s each, "
+            "each reachable from the motion before it; a fall ends the episode): **no fall in "
+            f"{100 * r['no_fall_rate']:.1f} % of the chains**, prompts followed {100 * r['success_rate']:.1f} %\n\n"
+            "| prompt | clip | followed | falls under it | judged as |\n|---|---|---|---|---|\n" + "\n".join(rows)
+            + f"\n\nFalls per transition (of the episodes that got there): {falls}\n")
 
 
 def text_section(command: str, r: dict) -> str:
@@ -196,8 +225,10 @@ def text_section(command: str, r: dict) -> str:
         rows.append(f"| {prompt} | {'=' if taken == prompt else taken} | {v['clip']} | "
                     f"{v.get('seconds', r['seconds']):.1f} | {100 * v['success_rate']:.0f} % | "
                     f"{100 * v['fall_rate']:.0f} % | {judged} |")
+    own = sorted({v["start"] for v in r["prompts"].values() if v.get("start") not in (None, "walk")})
+    starts = f" (of its own clip for {', '.join(own)}, which no standing motion leads into)" if own else ""
     return (f"- Evaluated with `{command}` ({r['episodes_per_prompt']} episodes per prompt from random times of the "
-            f"walk clip, {r['seconds']:g} s, or a one-shot clip's length under the prompt and 1 s of walking after "
+            f"walk clip{starts}, {r['seconds']:g} s, or a one-shot clip's length under the prompt and 1 s of walking after "
             "it; success: no fall (pelvis below 0.5 m for 0.5 s) and the judge names the prompted clip; each prompt "
             f"conditions the policy through its nearest training caption): {100 * r['success_rate']:.1f} % over all "
             "prompts\n\n| prompt | taken as | clip | seconds | success | falls | judged as |\n"
@@ -217,19 +248,21 @@ def policy_card(ck: dict, name: str, shown: str) -> str:
             f"- Trained {train['step']} steps of batch {cfg['batch']} on `{Path(cfg['dataset']).name}` (strategy "
             f"{meta['strategy']}, noise {meta['noise']}, clips {', '.join(meta['clips'])}, experts {experts})\n")
     runs = lineage["evaluation"]["runs"]
-    motion = [e for e in runs if e["name"] != "text"]
+    motion = [e for e in runs if e["name"] not in ("text", "chain")]
     body = ""
     if motion:
         commands = "; ".join(f"{e['name']}: `{e['command']}`" for e in motion)
         body += ("- Evaluated with DDIM in 3 steps (10 s episodes from random clip times, or the push task's; "
                  "success: mean body distance to the reference under 0.5 m throughout; survival: no fall, or none "
                  "within 6 s of the push; errors over successful episodes)\n\n"
-                 "| pushes | episodes | success | survival | E_g-mpjpe (mm) | E_mpjpe (mm) | E_vel (mm/frame) | "
-                 "E_acc (mm/frame^2) |\n|---|---|---|---|---|---|---|---|\n"
-                 f"{motion_rows([e['result'] for e in motion])}\n\nCommands and seeds: {commands}\n")
+                 "| pushes or references | episodes | success | survival | E_g-mpjpe (mm) | E_mpjpe (mm) | "
+                 "E_vel (mm/frame) | E_acc (mm/frame^2) |\n|---|---|---|---|---|---|---|---|\n"
+                 f"{motion_rows(motion)}\n\nCommands and seeds: {commands}\n")
     for e in runs:
         if e["name"] == "text":
             body += "\n" + text_section(e["command"], e["result"])
+        elif e["name"] == "chain":
+            body += "\n" + chain_section(e["command"], e["result"])
     notes = "".join(f"\n{n}\n" for n in lineage["notes"])
     return head + body + notes
 

@@ -263,11 +263,12 @@ def evaluate(path: str | Path, *, episodes: int = 100, seconds: float = 10.0, se
     controller = load_controller(path, **predict_kwargs)
     if controller.uses_prompt:
         raise CheckpointError(f"{path}: a text policy; evaluate it with --task text (and --prompts FILE)")
+    references = list(clips or [])  # as asked for (``pdp eval --clips``): names, variants, files
     clips = list(clips or controller.clips)
     traj = run_episodes(controller, clips=clips, episodes=episodes, seconds=seconds, seed=seed,
                         action_noise=action_noise, push_fraction=push_fraction, pushes=pushes, progress=progress,
                         entry_from=entry_from, every_start=every_start)
-    out = {**score(traj), "clips": clips, "every_start": every_start, "action_noise": action_noise, "seconds": seconds,
+    out = {**score(traj), "clips": clips, "references": references, "every_start": every_start, "action_noise": action_noise, "seconds": seconds,
            "push_fraction": push_fraction,
            "pushes": pushes, "entry_from": list(entry_from or []), "seed": seed, "checkpoint": str(path)}
     if fpc_truth is not None and pushes == "id":
