@@ -313,7 +313,8 @@ def cmd_collect(args: argparse.Namespace) -> int:
                         episode_seconds=args.episode_seconds, recovery_fraction=args.recovery_fraction,
                         transition_fraction=args.transition_fraction, sequences=args.sequences,
                         sequence_seconds=args.sequence_seconds, sequence_seed=args.sequence_seed,
-                        clips=tuple(args.clips or ()), num_envs=args.envs, seed=args.seed)
+                        clips=tuple(args.clips or ()), drop_failed=args.drop_failed, num_envs=args.envs,
+                        seed=args.seed)
     if args.ray is not None:
         from pdp.data.shards import collect_ray
 
@@ -642,6 +643,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--clips", nargs="+", metavar="CLIP",
                    help="only these of the experts' clips (an expert of several, the universal tracker: its episodes "
                         "and --sequences run along just these); default: all")
+    s.add_argument("--drop-failed", action="store_true",
+                   help="drop an episode in which the expert lost the reference whole (default: only the "
+                        "second before the failure): data of only the motions and transitions it got through")
     add_field(s, "--envs", CollectConfig, "num_envs")
     add_field(s, "--seed", CollectConfig, "seed")
     s.add_argument("--out", required=True, help="dataset folder (zarr); appends if it exists")

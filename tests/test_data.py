@@ -333,3 +333,19 @@ def test_a_bridges_frames_stand_for_the_clip_it_leads_into():
         want = s.clip.split("->")[1] if s.bridge else s.clip
         assert set(labels[s.start:s.end]) == {want}
     assert labels[-3:] == [labels[seq.num_frames - 1]] * 3
+
+
+def test_drop_failed_keeps_no_row_of_an_episode_the_expert_lost(tmp_path):
+    """Under an action noise the walk expert cannot stand (3.0), every episode loses the reference:
+    by default each keeps its rows up to a second before the failure, with ``drop_failed`` none."""
+    from conftest import ROOT
+    from pdp.data.collect import CollectConfig, collect
+
+    expert = ROOT / "checkpoints" / "experts" / "walk.pt"
+    cfg = CollectConfig(noise=3.0, episodes=3, episode_seconds=3.0, recovery_fraction=0.0, num_envs=3, seed=1)
+    kept = collect([expert], tmp_path / "a.zarr", cfg, progress=False)
+    ds = Dataset(tmp_path / "a.zarr")
+    lengths = ds.episode_ends - ds.episode_starts
+    assert kept["episodes"] == 3 and 0 < lengths.max() < 90 - 30  # cut a second (30 steps) before the failure
+    dropped = collect([expert], tmp_path / "b.zarr", dataclasses.replace(cfg, drop_failed=True), progress=False)
+    assert dropped["episodes"] == 0 and Dataset(tmp_path / "b.zarr").num_steps == 0

@@ -65,6 +65,10 @@ class CollectConfig:
     tracker) runs along just these, and its sequences stitch just these."""
     failure_margin_s: float = 1.0
     """Rows this long before a failure are dropped (the expert's actions there are bad)."""
+    drop_failed: bool = False
+    """Drop an episode in which the expert lost the reference whole: the data holds only the
+    motions and transitions it got through (an expert that fails often, the universal tracker
+    on random stitched windows, leaves data that is mostly the lead-up to failures)."""
     num_envs: int = 32
     seed: int = 0
 
@@ -207,7 +211,7 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
         failed = running & (mean_d > 0.5)
         ended = running & (failed | (steps >= limit))
         for i in np.flatnonzero(ended):
-            keep = len(recorder.rows[i]) - (margin if failed[i] else 0)
+            keep = len(recorder.rows[i]) - (margin if failed[i] else 0) if not (failed[i] and cfg.drop_failed) else 0
             data = recorder.take(i, keep)
             if data is not None:
                 clip = int(data["clip"][0]) if frame_clip is not None else clip_ids[tables[sim.clip[i]].name]

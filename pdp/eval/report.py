@@ -72,9 +72,10 @@ class Report:
 
         experts = self.experts(task)
         c = self.cfg.collect_config(task, strategy, noise)
-        # clips came after the caches of earlier reports; the report never narrows it, so it stays out of the key
+        # clips and drop_failed came after the caches of earlier reports; the report leaves them at their
+        # defaults, so they stay out of the key
         settings = {"experts": experts, "expert_files": {p: self._digest(p) for p in experts},
-                    **{k: v for k, v in dataclasses.asdict(c).items() if k != "clips" or v}}
+                    **{k: v for k, v in dataclasses.asdict(c).items() if k not in ("clips", "drop_failed") or v}}
 
         def make(path: Path) -> None:
             if path.exists():
