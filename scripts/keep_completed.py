@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from pdp.character import CONTROL_DT
-from pdp.data.dataset import Dataset, DatasetWriter, Episode
+from pdp.data.dataset import Dataset, DatasetWriter
 
 
 def completed(ds: Dataset) -> np.ndarray:
@@ -40,10 +40,7 @@ def main() -> None:
     meta = {k: v for k, v in ds.meta.items() if k not in ("format", "version")}
     meta["config"] = {**meta["config"], "drop_failed": True, "episodes": int(len(keep))}
     meta["filtered_from"] = f"{args.src.name}: the {len(keep)} of {ds.num_episodes} episodes that ran their full length"
-    writer = DatasetWriter(args.dst, meta)
-    for i in keep:
-        writer.add(Episode(ds.episode(int(i)), clip=int(ds.episode_clip[i]), kind=int(ds.episode_kind[i]),
-                           expert=int(ds.episode_expert[i])))
+    ds.copy_to(DatasetWriter(args.dst, meta), keep)
     print(f"{args.dst}: {len(keep)} of {ds.num_episodes} episodes, {int(sum(ds.episode_ends[keep] - ds.episode_starts[keep])):,} steps")
 
 

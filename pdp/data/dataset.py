@@ -109,24 +109,35 @@ class DatasetWriter:
         return int(self.group["episode_ends"].shape[0])
 
     def add(self, episode: Episode) -> None:
-        n = len(episode)
+        self.add_block(episode.steps, [len(episode)], [episode.clip], [episode.kind], [episode.expert])
+
+    def add_block(self, steps: dict[str, np.ndarray], lengths, clips, kinds, experts) -> None:
+        """Append several episodes at once: ``steps`` their rows one after another (each field
+        (sum(lengths), ...)), and per episode its length and labels. One write per field, so a
+        merge or a filter of whole datasets takes seconds, not an episode-by-episode resize."""
+        lengths = np.asarray(lengths, dtype=np.int64)
+        keep = lengths > 0
+        n = int(lengths.sum())
         if n == 0:
             return
-        missing = set(STEP_FIELDS) - set(episode.steps)
+        missing = set(STEP_FIELDS) - set(steps)
         if missing:
             raise DatasetError(f"episode misses fields {sorted(missing)}")
         for name, (shape, _) in STEP_FIELDS.items():
-            arr = self.group[name]
-            value = np.asarray(episode.steps[name])
+            value = np.asarray(steps[name])
             if value.shape != (n, *shape):
                 raise DatasetError(f"episode field {name} has shape {value.shape}, expected {(n, *shape)}")
+        for name, (shape, _) in STEP_FIELDS.items():
+            arr = self.group[name]
             arr.resize((self.rows + n, *shape))  # drops any partial rows of a killed run
-            arr[self.rows : self.rows + n] = value
+            arr[self.rows : self.rows + n] = np.asarray(steps[name])
+        ends = self.rows + np.cumsum(lengths[keep])
         self.rows += n
-        # The commit point: the episode exists once its end is written.
-        for name, value in (("episode_clip", episode.clip), ("episode_kind", episode.kind),
-                            ("episode_expert", episode.expert), ("episode_ends", self.rows)):
-            self.group[name].append(np.array([value], dtype=EPISODE_FIELDS[name]))
+        # The commit point: the episodes exist once their ends are written.
+        for name, value in (("episode_clip", clips), ("episode_kind", kinds), ("episode_expert", experts),
+                            ("episode_ends", ends)):
+            picked = np.asarray(value)[keep] if name != "episode_ends" else value
+            self.group[name].append(np.asarray(picked, dtype=EPISODE_FIELDS[name]))
 
 
 class Dataset:
@@ -170,6 +181,17 @@ class Dataset:
         if unknown:
             raise DatasetError(f"{self.path}: unknown fields {unknown}; it has {list(STEP_FIELDS)}")
         return {f: self.group[f][: self.num_steps] for f in fields}
+
+    def copy_to(self, writer: DatasetWriter, episodes: np.ndarray | None = None, *, block: int = 512) -> None:
+        """Append the given episodes (default: all, in order) to ``writer``, ``block`` episodes a write."""
+        every = np.arange(self.num_episodes) if episodes is None else np.asarray(episodes, dtype=np.int64)
+        for k in range(0, len(every), block):
+            idx = every[k:k + block]
+            rows = np.concatenate([np.arange(self.episode_starts[i], self.episode_ends[i]) for i in idx])
+            lo, hi = int(rows.min()), int(rows.max()) + 1
+            steps = {f: self.group[f][lo:hi][rows - lo] for f in STEP_FIELDS}
+            writer.add_block(steps, self.episode_ends[idx] - self.episode_starts[idx], self.episode_clip[idx],
+                             self.episode_kind[idx], self.episode_expert[idx])
 
     def episode(self, i: int, fields: list[str] | None = None) -> dict[str, np.ndarray]:
         lo, hi = int(self.episode_starts[i]), int(self.episode_ends[i])

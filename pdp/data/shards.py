@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from pdp.data.collect import CollectConfig, collect
-from pdp.data.dataset import Dataset, DatasetError, DatasetWriter, Episode
+from pdp.data.dataset import Dataset, DatasetError, DatasetWriter
 
 SHARD_SEED_STRIDE = 100_003  # seeds of different shards never meet
 
@@ -61,9 +61,7 @@ def merge(shards: list[str | Path], out: str | Path) -> dict:
     meta["config"] = {**first.get("config", {}), "episodes": sum(p.num_episodes for p in parts)}
     writer = DatasetWriter(out, meta)
     for p in parts:
-        for i in range(p.num_episodes):
-            writer.add(Episode(p.episode(i), clip=int(p.episode_clip[i]), kind=int(p.episode_kind[i]),
-                               expert=int(p.episode_expert[i])))
+        p.copy_to(writer)
     return {"episodes": writer.num_episodes, "rows": writer.rows, "shards": len(parts)}
 
 
