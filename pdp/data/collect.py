@@ -104,6 +104,12 @@ def offset_root(qpos: np.ndarray, qvel: np.ndarray, rng: np.random.Generator, of
     return q, v
 
 
+WRITE_EVERY = 32
+"""Finished episodes are written this many at a time (one write per field: an episode at a time
+cost about 0.1-0.3 s, most of a collection's time on one core); a killed collection loses at
+most these, every episode written before stays readable."""
+
+
 class _Recorder:
     """Per-env buffers of the current episode's rows."""
 
@@ -163,6 +169,14 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
     margin = int(round(cfg.failure_margin_s / sim.dt))
     recorder = _Recorder(n)
     started, finished, rows_written = 0, 0, 0
+    pending: list[Episode] = []
+
+    def flush() -> None:
+        if pending:
+            writer.add_block({f: np.concatenate([e.steps[f] for e in pending]) for f in pending[0].steps},
+                             [len(e) for e in pending], [e.clip for e in pending], [e.kind for e in pending],
+                             [e.expert for e in pending])
+            pending.clear()
     kind = np.zeros(n, dtype=int)
     limit = np.zeros(n, dtype=int)
 
@@ -215,8 +229,10 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
             data = recorder.take(i, keep)
             if data is not None:
                 clip = int(data["clip"][0]) if frame_clip is not None else clip_ids[tables[sim.clip[i]].name]
-                writer.add(Episode(data, clip=clip, kind=int(kind[i]), expert=expert_index))
+                pending.append(Episode(data, clip=clip, kind=int(kind[i]), expert=expert_index))
                 rows_written += len(data["action"])
+                if len(pending) >= WRITE_EVERY:
+                    flush()
             finished += 1
             if progress is not None:
                 progress.update(1)
@@ -225,6 +241,7 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
                 steps[i] = 0
             else:
                 running[i] = False
+    flush()
     sim.close()
     return rows_written
 
