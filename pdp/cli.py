@@ -313,7 +313,8 @@ def cmd_collect(args: argparse.Namespace) -> int:
                         episode_seconds=args.episode_seconds, recovery_fraction=args.recovery_fraction,
                         transition_fraction=args.transition_fraction, sequences=args.sequences,
                         sequence_seconds=args.sequence_seconds, sequence_seed=args.sequence_seed,
-                        clips=tuple(args.clips or ()), drop_failed=args.drop_failed, num_envs=args.envs,
+                        caption_lead_s=args.caption_lead, clips=tuple(args.clips or ()),
+                        drop_failed=args.drop_failed, num_envs=args.envs,
                         seed=args.seed)
     if args.ray is not None:
         from pdp.data.shards import collect_ray
@@ -640,6 +641,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_field(s, "--sequences", CollectConfig, "sequences", metavar="N")
     add_field(s, "--sequence-seconds", CollectConfig, "sequence_seconds", metavar="S")
     add_field(s, "--sequence-seed", CollectConfig, "sequence_seed", metavar="K")
+    add_field(s, "--caption-lead", CollectConfig, "caption_lead_s", metavar="S")
     s.add_argument("--clips", nargs="+", metavar="CLIP",
                    help="only these of the experts' clips (an expert of several, the universal tracker: its episodes "
                         "and --sequences run along just these); default: all")

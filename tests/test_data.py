@@ -335,6 +335,21 @@ def test_a_bridges_frames_stand_for_the_clip_it_leads_into():
     assert labels[-3:] == [labels[seq.num_frames - 1]] * 3
 
 
+def test_a_caption_lead_labels_the_walk_before_a_bridge_with_the_next_motion():
+    """With a lead, the last half second of the run before its bridge into dance_a stands for
+    dance_a (the prompt comes while running; the bridge leaves at its transition point); the
+    walk before the kick and the kick before the run keep their own labels."""
+    from pdp.motion.library import MotionLibrary
+    from pdp.motion.stitch import segment_clips, stitch
+
+    seq = stitch(MotionLibrary.default(), [("walk", 2.0), ("kick", 0.0), ("run", 2.0), ("dance_a", 2.0)])
+    plain, led = segment_clips(seq, seq.num_frames), segment_clips(seq, seq.num_frames, lead_s=0.5)
+    run, into_dance = [s for s in seq.segments if s.clip in ("run", "run->dance_a")]
+    changed = [k for k in range(seq.num_frames) if plain[k] != led[k]]
+    assert changed == list(range(into_dance.start - 15, into_dance.start)) and run.end == into_dance.start
+    assert {led[k] for k in changed} == {"dance_a"} and {plain[k] for k in changed} == {"run"}
+
+
 def test_drop_failed_keeps_no_row_of_an_episode_the_expert_lost(tmp_path):
     """Under an action noise the walk expert cannot stand (3.0), every episode loses the reference:
     by default each keeps its rows up to a second before the failure, with ``drop_failed`` none."""

@@ -11,6 +11,7 @@ import pytest
 
 from conftest import ROOT
 from pdp.eval.report import ReportError
+from pdp.eval.prompts import PROTOCOL
 from pdp.eval.runner import Trajectory, first_touchdowns, fpc, score
 from pdp.eval.experts import failure_summary
 from pdp.sim.reference import build_tables
@@ -113,7 +114,7 @@ def test_report_on_the_tiny_config_writes_every_table_and_the_figure(tmp_path):
         f.write_text(json.dumps({**json.loads(f.read_text()), "protocol": 1}))
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert r.returncode == 0 and {p: p.stat().st_mtime for p in policies} == policies
-    assert json.loads(older.read_text())["protocol"] == 3
+    assert json.loads(older.read_text())["protocol"] == PROTOCOL
     assert json.loads((out / "results.json").read_text())["config"]["collect"] == {
         "episodes": 4, "episode_seconds": 2.0, "num_envs": 4, "recovery_fraction": 0.25}  # as the TOML sets it
 

@@ -60,6 +60,9 @@ class CollectConfig:
     sequence_seconds: float = 20.0
     sequence_seed: int = 2
     """Sequence i is drawn with seed ``sequence_seed * 100_000 + i`` (``pdp.motion.stitch``)."""
+    caption_lead_s: float = 0.0
+    """With ``sequences``: the last this many seconds of a cyclic clip before a bridge into another
+    are labelled with the clip the bridge leads into (``pdp.motion.stitch.segment_clips``)."""
     clips: tuple[str, ...] = ()
     """Only these of the experts' clips (empty: all): an expert of several clips (the universal
     tracker) runs along just these, and its sequences stitch just these."""
@@ -84,6 +87,8 @@ class CollectConfig:
         if self.episodes < 1 or self.num_envs < 1:
             raise ValueError("episodes and num_envs must be >= 1")
         object.__setattr__(self, "clips", tuple(self.clips))
+        if self.caption_lead_s < 0:
+            raise ValueError(f"caption_lead_s must be >= 0, got {self.caption_lead_s}")
         if self.sequences < 0 or (self.sequences and not self.sequence_seconds > 0):
             raise ValueError(f"sequences must be >= 0 and sequence_seconds positive, got {self.sequences}, "
                              f"{self.sequence_seconds}")
@@ -160,7 +165,7 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
         seqs = random_sequences(MotionLibrary.default(), own, cfg.sequences,
                                 seconds=cfg.sequence_seconds, seed=cfg.sequence_seed)
         tables = [ReferenceTable.build(q, CONTROL_DT, horizon_s=cfg.episode_seconds) for q in seqs]
-        frame_clip = [np.array([clip_ids[c] for c in segment_clips(q, len(t.qpos))], dtype=np.int16)
+        frame_clip = [np.array([clip_ids[c] for c in segment_clips(q, len(t.qpos), cfg.caption_lead_s)], dtype=np.int16)
                       for q, t in zip(seqs, tables)]
     n = min(cfg.num_envs, episodes)
     sim = TrackingSim(tables, n, config=tracking, seed=seed)  # uniform starts: the collection chooses its own

@@ -455,8 +455,20 @@ def random_sequences(library: MotionLibrary, clips: list[str], count: int, *, se
             for i in range(count)]
 
 
-def segment_clips(seq: MotionClip, frames: int) -> list[str]:
+def segment_clips(seq: MotionClip, frames: int, lead_s: float = 0.0) -> list[str]:
     """(frames,) the clip each of the first ``frames`` frames stands for (past the end: the
-    last frame's): a clip's frames its own, a bridge's the clip it leads into (its captions)."""
-    labels = frame_labels(seq)
-    return [labels[min(k, len(labels) - 1)].captions for k in range(frames)]
+    last frame's): a clip's frames its own, a bridge's the clip it leads into (its captions).
+    ``lead_s``: the last seconds of a cyclic clip's segment before a bridge into another cyclic
+    clip stand for the clip the bridge leads into too. A prompt comes at any moment of a walk,
+    while the bridge leaves it at one transition point; labelled so, the data shows the walk
+    going on under the new prompt until that point. Not around one-shot clips: a kick is done
+    before the next prompt counts, and a kick's prompt lasts just the kick, no lead."""
+    labels = [s.captions for s in frame_labels(seq)]
+    lead = int(round(lead_s * seq.fps))
+    if lead > 0:
+        for before, bridge in zip(seq.segments, seq.segments[1:]):
+            if (bridge.bridge and not before.bridge and base_name(before.captions) not in ONE_SHOT | STARTS_ONLY
+                    and base_name(bridge.captions) not in ONE_SHOT):
+                labels[max(before.start, bridge.start - lead):bridge.start] = [bridge.captions] * min(
+                    lead, bridge.start - before.start)
+    return [labels[min(k, len(labels) - 1)] for k in range(frames)]
