@@ -364,3 +364,15 @@ def test_drop_failed_keeps_no_row_of_an_episode_the_expert_lost(tmp_path):
     assert kept["episodes"] == 3 and 0 < lengths.max() < 90 - 30  # cut a second (30 steps) before the failure
     dropped = collect([expert], tmp_path / "b.zarr", dataclasses.replace(cfg, drop_failed=True), progress=False)
     assert dropped["episodes"] == 0 and Dataset(tmp_path / "b.zarr").num_steps == 0
+
+
+def test_lead_labels_reach_back_from_a_change_between_cyclic_motions_only():
+    from pdp.motion.stitch import lead_labels
+
+    walk_spin = ["walk"] * 50 + ["spin"] * 10
+    assert lead_labels(walk_spin, 15) == ["walk"] * 35 + ["spin"] * 25
+    assert lead_labels(walk_spin, 0) == walk_spin
+    for one_shot in (["kick"] * 40 + ["walk"] * 10, ["walk"] * 30 + ["kick"] * 10):
+        assert lead_labels(one_shot, 15) == one_shot  # a kick's prompt lasts just the kick
+    # A lead never reaches back past the change before it: the short run goes to the spin.
+    assert lead_labels(["walk"] * 10 + ["run"] * 5 + ["spin"] * 20, 8) == ["walk"] * 2 + ["run"] * 8 + ["spin"] * 25

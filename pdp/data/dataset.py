@@ -182,14 +182,18 @@ class Dataset:
             raise DatasetError(f"{self.path}: unknown fields {unknown}; it has {list(STEP_FIELDS)}")
         return {f: self.group[f][: self.num_steps] for f in fields}
 
-    def copy_to(self, writer: DatasetWriter, episodes: np.ndarray | None = None, *, block: int = 512) -> None:
-        """Append the given episodes (default: all, in order) to ``writer``, ``block`` episodes a write."""
+    def copy_to(self, writer: DatasetWriter, episodes: np.ndarray | None = None, *, block: int = 512,
+                transform=None) -> None:
+        """Append the given episodes (default: all, in order) to ``writer``, ``block`` episodes a
+        write; ``transform(steps, lengths)`` may change a block's rows in place first."""
         every = np.arange(self.num_episodes) if episodes is None else np.asarray(episodes, dtype=np.int64)
         for k in range(0, len(every), block):
             idx = every[k:k + block]
             rows = np.concatenate([np.arange(self.episode_starts[i], self.episode_ends[i]) for i in idx])
             lo, hi = int(rows.min()), int(rows.max()) + 1
             steps = {f: self.group[f][lo:hi][rows - lo] for f in STEP_FIELDS}
+            if transform is not None:
+                transform(steps, self.episode_ends[idx] - self.episode_starts[idx])
             writer.add_block(steps, self.episode_ends[idx] - self.episode_starts[idx], self.episode_clip[idx],
                              self.episode_kind[idx], self.episode_expert[idx])
 

@@ -455,20 +455,27 @@ def random_sequences(library: MotionLibrary, clips: list[str], count: int, *, se
             for i in range(count)]
 
 
+def lead_labels(labels: list[str], lead: int) -> list[str]:
+    """``labels`` (one clip name a frame or row, a bridge's the clip it leads into) with the last
+    ``lead`` frames of a cyclic motion before a change into another cyclic motion relabelled
+    with the next one (``segment_clips``' ``lead_s``); a run never reaches back past the
+    change before it."""
+    out = list(labels)
+    changes = [k for k in range(1, len(labels)) if labels[k] != labels[k - 1]]
+    for before, k in zip([0, *changes], changes):
+        if lead > 0 and base_name(labels[k - 1]) not in ONE_SHOT | STARTS_ONLY and base_name(labels[k]) not in ONE_SHOT:
+            lo = max(before, k - lead)
+            out[lo:k] = [labels[k]] * (k - lo)
+    return out
+
+
 def segment_clips(seq: MotionClip, frames: int, lead_s: float = 0.0) -> list[str]:
     """(frames,) the clip each of the first ``frames`` frames stands for (past the end: the
     last frame's): a clip's frames its own, a bridge's the clip it leads into (its captions).
     ``lead_s``: the last seconds of a cyclic clip's segment before a bridge into another cyclic
-    clip stand for the clip the bridge leads into too. A prompt comes at any moment of a walk,
-    while the bridge leaves it at one transition point; labelled so, the data shows the walk
-    going on under the new prompt until that point. Not around one-shot clips: a kick is done
-    before the next prompt counts, and a kick's prompt lasts just the kick, no lead."""
-    labels = [s.captions for s in frame_labels(seq)]
-    lead = int(round(lead_s * seq.fps))
-    if lead > 0:
-        for before, bridge in zip(seq.segments, seq.segments[1:]):
-            if (bridge.bridge and not before.bridge and base_name(before.captions) not in ONE_SHOT | STARTS_ONLY
-                    and base_name(bridge.captions) not in ONE_SHOT):
-                labels[max(before.start, bridge.start - lead):bridge.start] = [bridge.captions] * min(
-                    lead, bridge.start - before.start)
+    clip stand for the clip the bridge leads into too (``lead_labels``). A prompt comes at any
+    moment of a walk, while the bridge leaves it at one transition point; labelled so, the data
+    shows the walk going on under the new prompt until that point. Not around one-shot clips: a
+    kick is done before the next prompt counts, and a kick's prompt lasts just the kick."""
+    labels = lead_labels([s.captions for s in frame_labels(seq)], int(round(lead_s * seq.fps)))
     return [labels[min(k, len(labels) - 1)] for k in range(frames)]
