@@ -186,8 +186,11 @@ class CollectSection(_Section):
     sequences: int | None = None
     sequence_seconds: float | None = None
     sequence_seed: int | None = None
+    caption_lead_s: float | None = None
     """Episodes along this many stitched sequences of each expert's clips (a universal tracker),
-    their length (s) and the seed of the set."""
+    their length (s), the seed of the set, and the caption lead (s) before each transition."""
+    drop_failed: bool | None = None
+    """Drop every episode in which the expert lost the reference (instead of its last second)."""
 
     def check(self) -> None:
         from pdp.data.collect import CollectConfig
