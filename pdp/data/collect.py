@@ -165,8 +165,8 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
         seqs = random_sequences(MotionLibrary.default(), own, cfg.sequences,
                                 seconds=cfg.sequence_seconds, seed=cfg.sequence_seed)
         tables = [ReferenceTable.build(q, CONTROL_DT, horizon_s=cfg.episode_seconds) for q in seqs]
-        frame_clip = [np.array([clip_ids[c] for c in segment_clips(q, len(t.qpos), cfg.caption_lead_s)], dtype=np.int16)
-                      for q, t in zip(seqs, tables)]
+        frame_clip = [np.array([clip_ids[c] for c in segment_clips(q, len(t.qpos), cfg.caption_lead_s)],
+                               dtype=np.int16) for q, t in zip(seqs, tables)]
     n = min(cfg.num_envs, episodes)
     sim = TrackingSim(tables, n, config=tracking, seed=seed)  # uniform starts: the collection chooses its own
     rng = np.random.default_rng(seed + 7)
@@ -230,7 +230,7 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
         failed = running & (mean_d > 0.5)
         ended = running & (failed | (steps >= limit))
         for i in np.flatnonzero(ended):
-            keep = len(recorder.rows[i]) - (margin if failed[i] else 0) if not (failed[i] and cfg.drop_failed) else 0
+            keep = 0 if failed[i] and cfg.drop_failed else len(recorder.rows[i]) - (margin if failed[i] else 0)
             data = recorder.take(i, keep)
             if data is not None:
                 clip = int(data["clip"][0]) if frame_clip is not None else clip_ids[tables[sim.clip[i]].name]

@@ -6,9 +6,10 @@ subsequence DTW on character-frame joint positions) names the clip the prompt as
 episode starts at a random time of one cyclic clip of the policy's (walk, when it has it), so
 where the character starts does not give the answer away; a prompt for a motion that no
 standing motion leads into (crawl, which the motion graph stitches only with itself,
-``pdp.motion.stitch.allowed``) starts at a random time of its own clip and must keep it up. A one-shot clip's prompt (a kick)
-lasts the clip's length and is judged over it; then the walking caption takes over, as in the
-sandbox, and the character must stay up for one more second. A prompt conditions the policy
+``pdp.motion.stitch.allowed``) starts at a random time of its own clip and must keep it up.
+A one-shot clip's prompt (a kick) lasts the clip's length and is judged over it; then the
+walking caption takes over, as in the sandbox, and the character must stay up for one more
+second. A prompt conditions the policy
 through the nearest of its training captions unless ``snap_prompts`` is off.
 """
 
@@ -36,10 +37,10 @@ from pdp.sim.tracking import TrackingSim
 
 PROTOCOL = 4
 """Version of this evaluation, in its results; 4: a prompt the start clip cannot lead into (crawl)
-starts from its own clip (3 started it from walking, where no data shows the way down); 3: a fall is the tracking evaluation's (the pelvis
-below 0.5 m for 0.5 s, ``pdp.eval.metrics.fall_time``; 2 counted any frame below 0.5 m); 2: a
-one-shot prompt lasts its clip, then the walking caption (1: the prompt held for the clip and a
-second more)."""
+starts from its own clip (3 started it from walking, where no data shows the way down); 3: a
+fall is the tracking evaluation's (the pelvis below 0.5 m for 0.5 s,
+``pdp.eval.metrics.fall_time``; 2 counted any frame below 0.5 m); 2: a one-shot prompt lasts its
+clip, then the walking caption (1: the prompt held for the clip and a second more)."""
 
 ONE_SHOT_MARGIN_S = 1.0
 """After a one-shot clip's prompt has lasted the clip, the episode walks on this long (no fall)."""
