@@ -110,9 +110,9 @@ def offset_root(qpos: np.ndarray, qvel: np.ndarray, rng: np.random.Generator, of
 
 
 WRITE_EVERY = 32
-"""Finished episodes are written this many at a time (one write per field: an episode at a time
-cost about 0.1-0.3 s, most of a collection's time on one core); a killed collection loses at
-most these, every episode written before stays readable."""
+"""Finished episodes are written this many at a time, one write per field (an episode at a time
+took 0.27 s, measured beside a training); a killed collection loses at most these, and every
+episode written before stays readable."""
 
 
 class _Recorder:
