@@ -192,10 +192,10 @@ class Dataset:
             rows = np.concatenate([np.arange(self.episode_starts[i], self.episode_ends[i]) for i in idx])
             lo, hi = int(rows.min()), int(rows.max()) + 1
             steps = {f: self.group[f][lo:hi][rows - lo] for f in STEP_FIELDS}
+            lengths = self.episode_ends[idx] - self.episode_starts[idx]
             if transform is not None:
-                transform(steps, self.episode_ends[idx] - self.episode_starts[idx])
-            writer.add_block(steps, self.episode_ends[idx] - self.episode_starts[idx], self.episode_clip[idx],
-                             self.episode_kind[idx], self.episode_expert[idx])
+                transform(steps, lengths)
+            writer.add_block(steps, lengths, self.episode_clip[idx], self.episode_kind[idx], self.episode_expert[idx])
 
     def episode(self, i: int, fields: list[str] | None = None) -> dict[str, np.ndarray]:
         lo, hi = int(self.episode_starts[i]), int(self.episode_ends[i])

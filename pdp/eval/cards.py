@@ -210,8 +210,8 @@ def chain_section(command: str, r: dict) -> str:
     falls = "; ".join(f"{t} {n} of {r['transitions'][t]}"
                       for t, n in sorted(r["falls_per_transition"].items(), key=lambda kv: -kv[1])) or "none"
     lo, hi = r["prompt_seconds"]
-    return (f"- Chains, `{command}` ({r['episodes']} episodes of {r['chain']} random prompts held {lo:g}-{hi:g} s each, "
-            "each reachable from the motion before it; a fall ends the episode): **no fall in "
+    return (f"- Chains, `{command}` ({r['episodes']} episodes of {r['chain']} random prompts held "
+            f"{lo:g}-{hi:g} s each, each reachable from the motion before it; a fall ends the episode): **no fall in "
             f"{100 * r['no_fall_rate']:.1f} % of the chains**, prompts followed {100 * r['success_rate']:.1f} %\n\n"
             "| prompt | clip | followed | falls under it | judged as |\n|---|---|---|---|---|\n" + "\n".join(rows)
             + f"\n\nFalls per transition (of the episodes that got there): {falls}\n")
@@ -228,8 +228,8 @@ def text_section(command: str, r: dict) -> str:
     own = sorted({v["start"] for v in r["prompts"].values() if v.get("start") not in (None, "walk")})
     starts = f" (of its own clip for {', '.join(own)}, which no standing motion leads into)" if own else ""
     return (f"- Evaluated with `{command}` ({r['episodes_per_prompt']} episodes per prompt from random times of the "
-            f"walk clip{starts}, {r['seconds']:g} s, or a one-shot clip's length under the prompt and 1 s of walking after "
-            "it; success: no fall (pelvis below 0.5 m for 0.5 s) and the judge names the prompted clip; each prompt "
+            f"walk clip{starts}, {r['seconds']:g} s, or a one-shot clip's length under the prompt and 1 s of walking "
+            "after it; success: no fall (pelvis below 0.5 m for 0.5 s) and the judge names the prompted clip; each prompt "
             f"conditions the policy through its nearest training caption): {100 * r['success_rate']:.1f} % over all "
             "prompts\n\n| prompt | taken as | clip | seconds | success | falls | judged as |\n"
             "|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n")

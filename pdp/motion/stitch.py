@@ -463,7 +463,9 @@ def lead_labels(labels: list[str], lead: int) -> list[str]:
     out = list(labels)
     changes = [k for k in range(1, len(labels)) if labels[k] != labels[k - 1]]
     for before, k in zip([0, *changes], changes):
-        if lead > 0 and base_name(labels[k - 1]) not in ONE_SHOT | STARTS_ONLY and base_name(labels[k]) not in ONE_SHOT:
+        cyclic_to_cyclic = (base_name(labels[k - 1]) not in ONE_SHOT | STARTS_ONLY
+                            and base_name(labels[k]) not in ONE_SHOT)
+        if lead > 0 and cyclic_to_cyclic:
             lo = max(before, k - lead)
             out[lo:k] = [labels[k]] * (k - lo)
     return out
