@@ -314,7 +314,7 @@ def cmd_collect(args: argparse.Namespace) -> int:
                         transition_fraction=args.transition_fraction, sequences=args.sequences,
                         sequence_seconds=args.sequence_seconds, sequence_seed=args.sequence_seed,
                         caption_lead_s=args.caption_lead, clips=tuple(args.clips or ()),
-                        drop_failed=args.drop_failed, num_envs=args.envs,
+                        drop_failed=args.drop_failed, balance_clips=args.balance_clips, num_envs=args.envs,
                         seed=args.seed)
     if args.ray is not None:
         from pdp.data.shards import collect_ray
@@ -648,6 +648,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--drop-failed", action="store_true",
                    help="drop an episode in which the expert lost the reference whole (default: only the "
                         "second before the failure): data of only the motions and transitions it got through")
+    s.add_argument("--balance-clips", action="store_true",
+                   help="give every clip about the same recorded time (default: episodes in proportion to the "
+                        "clips' start frames, so long clips get most of the data)")
     add_field(s, "--envs", CollectConfig, "num_envs")
     add_field(s, "--seed", CollectConfig, "seed")
     s.add_argument("--out", required=True, help="dataset folder (zarr); appends if it exists")

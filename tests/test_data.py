@@ -376,3 +376,36 @@ def test_lead_labels_reach_back_from_a_change_between_cyclic_motions_only():
         assert lead_labels(one_shot, 15) == one_shot  # a kick's prompt lasts just the kick
     # A lead never reaches back past the change before it: the short run goes to the spin.
     assert lead_labels(["walk"] * 10 + ["run"] * 5 + ["spin"] * 20, 8) == ["walk"] * 2 + ["run"] * 8 + ["spin"] * 25
+
+
+def test_balanced_clips_get_alike_recorded_time():
+    """By start frames a 4.4 s spin gets several times a 0.8 s run's episodes; balanced, the start
+    shares are in inverse proportion to an episode's mean length, so the expected steps match."""
+    from pdp.data.collect import CollectConfig, balanced_weights
+    from pdp.sim.reference import build_tables
+
+    tables = build_tables(("run", "spin", "kick"), 1 / 30, 5.0)
+    by_starts = np.array([t.num_starts for t in tables], dtype=float)
+    w = balanced_weights(tables)
+    steps = np.array([w[i] * t.max_steps[:t.num_starts].mean() for i, t in enumerate(tables)])
+    assert np.allclose(steps, steps[0]) and np.isclose(w.sum(), 1.0)
+    assert by_starts[1] / by_starts[0] > 4 and w[2] > w[0]  # the short one-shot kick gets the most starts
+    with pytest.raises(ValueError, match="balance_clips"):
+        CollectConfig(balance_clips=True, sequences=4)
+
+
+def test_an_episode_of_an_expert_of_several_clips_is_labelled_with_its_own_clip(tmp_path):
+    """The simulator restarts an env whose episode ran out on a clip it draws; the finished
+    episode keeps the label of the clip it tracked (its rows'), not the next one's."""
+    from conftest import ROOT
+    from pdp.data.collect import CollectConfig, collect
+
+    cfg = CollectConfig(episodes=10, episode_seconds=0.5, recovery_fraction=0.0, clips=("walk", "kick"),
+                        balance_clips=True, num_envs=4, seed=3)
+    collect([ROOT / "checkpoints" / "wip" / "universal.pt"], tmp_path / "u.zarr", cfg, progress=False)
+    ds = Dataset(tmp_path / "u.zarr")
+    rows = np.asarray(ds.group["clip"][:])
+    assert ds.num_episodes == 10 and set(rows) == {0, 1}
+    assert np.array_equal(np.asarray(ds.episode_clip), rows[ds.episode_starts])
+    for s, e in zip(ds.episode_starts, ds.episode_ends):
+        assert len(set(rows[s:e])) == 1

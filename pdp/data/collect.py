@@ -72,6 +72,11 @@ class CollectConfig:
     """Drop an episode in which the expert lost the reference whole: the data holds only the
     motions and transitions it got through (an expert that fails often, the universal tracker
     on random stitched windows, leaves data that is mostly the lead-up to failures)."""
+    balance_clips: bool = False
+    """Share the episodes out so that every clip gets about the same recorded time (start
+    probability in inverse proportion to an episode's mean length), instead of in proportion to
+    its start frames (which gives a 4.4 s spin five times a 0.8 s run's data, and a one-shot kick,
+    ending after 1.5 s, less still). Not with ``sequences``."""
     num_envs: int = 32
     seed: int = 0
 
@@ -92,6 +97,17 @@ class CollectConfig:
         if self.sequences < 0 or (self.sequences and not self.sequence_seconds > 0):
             raise ValueError(f"sequences must be >= 0 and sequence_seconds positive, got {self.sequences}, "
                              f"{self.sequence_seconds}")
+        if self.balance_clips and self.sequences:
+            raise ValueError("balance_clips shares episodes out over clips; with sequences the episodes run "
+                             "along stitched sequences instead: give one or the other")
+
+
+def balanced_weights(tables: list[ReferenceTable]) -> np.ndarray:
+    """Start probabilities under which every table gets the same expected recorded steps: in
+    inverse proportion to the mean length of an episode from its start frames."""
+    mean_steps = np.array([t.max_steps[:t.num_starts].mean() for t in tables], dtype=float)
+    w = 1.0 / np.maximum(mean_steps, 1.0)
+    return w / w.sum()
 
 
 def offset_root(qpos: np.ndarray, qvel: np.ndarray, rng: np.random.Generator, offset_m: float,
@@ -169,6 +185,8 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
                                dtype=np.int16) for q, t in zip(seqs, tables)]
     n = min(cfg.num_envs, episodes)
     sim = TrackingSim(tables, n, config=tracking, seed=seed)  # uniform starts: the collection chooses its own
+    if cfg.balance_clips:
+        sim.clip_weights = balanced_weights(tables)
     rng = np.random.default_rng(seed + 7)
     lo, hi = sim.envs[0].model.actuator_ctrlrange.T
     margin = int(round(cfg.failure_margin_s / sim.dt))
@@ -233,7 +251,9 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
             keep = 0 if failed[i] and cfg.drop_failed else len(recorder.rows[i]) - (margin if failed[i] else 0)
             data = recorder.take(i, keep)
             if data is not None:
-                clip = int(data["clip"][0]) if frame_clip is not None else clip_ids[tables[sim.clip[i]].name]
+                # the rows' own label: sim.step has already restarted an env whose episode ran out,
+                # on another clip perhaps
+                clip = int(data["clip"][0])
                 pending.append(Episode(data, clip=clip, kind=int(kind[i]), expert=expert_index))
                 rows_written += len(data["action"])
                 if len(pending) >= WRITE_EVERY:

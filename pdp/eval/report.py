@@ -72,10 +72,10 @@ class Report:
 
         experts = self.experts(task)
         c = self.cfg.collect_config(task, strategy, noise)
-        # clips, drop_failed and caption_lead_s came after the caches of earlier reports; at their
+        # clips, drop_failed, caption_lead_s and balance_clips came after the caches of earlier reports; at their
         # defaults they stay out of the key
         settings = {"experts": experts, "expert_files": {p: self._digest(p) for p in experts},
-                    **{k: v for k, v in dataclasses.asdict(c).items() if k not in ("clips", "drop_failed", "caption_lead_s") or v}}
+                    **{k: v for k, v in dataclasses.asdict(c).items() if k not in ("clips", "drop_failed", "caption_lead_s", "balance_clips") or v}}
 
         def make(path: Path) -> None:
             if path.exists():

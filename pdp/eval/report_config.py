@@ -191,6 +191,8 @@ class CollectSection(_Section):
     their length (s), the seed of the set, and the caption lead (s) before each transition."""
     drop_failed: bool | None = None
     """Drop every episode in which the expert lost the reference (instead of its last second)."""
+    balance_clips: bool | None = None
+    """Every clip about the same recorded time (instead of in proportion to its start frames)."""
 
     def check(self) -> None:
         from pdp.data.collect import CollectConfig
