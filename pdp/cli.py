@@ -336,8 +336,12 @@ def cmd_train(args: argparse.Namespace) -> int:
                       encoder_layers=args.encoder_layers, decoder_layers=args.decoder_layers, batch=args.batch,
                       steps=args.steps, lr=args.lr, text_encoder=args.text_encoder, seed=args.seed,
                       diffusion_steps=args.diffusion_steps, checkpoint_every_s=args.checkpoint_every, beta=args.beta,
-                      threads=args.threads, precision=args.precision, dropout=args.dropout)
-    trainer = BCTrainer(cfg, resume=args.resume)
+                      threads=args.threads, precision=args.precision, dropout=args.dropout, init=args.init or "")
+    try:
+        trainer = BCTrainer(cfg, resume=args.resume)
+    except (ValueError, CheckpointError) as e:
+        print(f"pdp train: error: {e}", file=sys.stderr)
+        return 2
     r = trainer.run(progress=not args.quiet, max_seconds=args.max_minutes * 60 if args.max_minutes else None)
     if trainer.rank == 0:
         print(f"{args.out}: step {r['step']}, loss {r['loss']:.4f}, {r['samples_per_s']:.0f} samples/s")
@@ -668,6 +672,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_field(s, "--task", TrainConfig, "task", choices=("track", "push", "text"))
     s.add_argument("--out", required=True, help="checkpoint file (.pt)")
     s.add_argument("--resume", action="store_true")
+    s.add_argument("--init", metavar="POLICY", help="start from this policy's weights and normalizers (a fine-tune "
+                   "on more or other data; the same network and task), not at random")
     add_field(s, "--obs-horizon", TrainConfig, "obs_horizon")
     add_field(s, "--action-horizon", TrainConfig, "action_horizon", help="actions per plan (the paper: 12 for text)")
     add_field(s, "--emb", TrainConfig, "emb")

@@ -497,3 +497,26 @@ def test_train_warns_that_bf16_is_emulated_on_a_cpu_without_it(tiny_dataset, tmp
                      "--precision", "bf16", "--quiet"]) == 0
     err = capsys.readouterr().err
     assert ("no bfloat16 instructions" in err) is not has_bf16, err
+
+
+def test_a_warm_start_takes_the_policys_weights_and_refuses_another_network(tiny_dataset, tmp_path):
+    """``init``: the fine-tune starts from the given policy's weights and normalizers (its first
+    loss is the trained policy's, not a random network's) and names it in the lineage."""
+    trained = tmp_path / "trained.pt"
+    BCTrainer(dataclass_replace(_cfg(tiny_dataset, trained), steps=60)).run(progress=False)
+    fresh = BCTrainer(_cfg(tiny_dataset, tmp_path / "fresh.pt"))
+    warm = BCTrainer(_cfg(tiny_dataset, tmp_path / "warm.pt", init=str(trained)))
+    source = torch.load(trained, weights_only=True)["model"]
+    assert all(torch.equal(v, source[k]) for k, v in warm.model.state_dict().items())
+    assert not all(torch.equal(v, source[k]) for k, v in fresh.model.state_dict().items())
+    assert all(torch.equal(v, source[k]) for k, v in warm.ema.module.state_dict().items())
+    torch.manual_seed(0)
+    warm_loss = warm.train_step()
+    torch.manual_seed(0)
+    assert warm_loss < fresh.train_step()
+    warm.run(progress=False)
+    assert torch.load(tmp_path / "warm.pt", weights_only=True)["lineage"]["parent"]["init"]["file"] == "trained.pt"
+    with pytest.raises(ValueError, match="trained.pt: its network"):
+        BCTrainer(dataclass_replace(_cfg(tiny_dataset, tmp_path / "wide.pt", init=str(trained)), emb=64))
+    with pytest.raises(ValueError, match="a diffusion policy"):
+        BCTrainer(_cfg(tiny_dataset, tmp_path / "mlp.pt", init=str(trained), policy="mlp"))

@@ -90,6 +90,11 @@ class TrainConfig:
     """"bf16": the forward pass under bfloat16 autocast (weights, optimizer and EMA stay fp32);
     faster on CPUs with bf16 units (AMX, AVX512-BF16), see README "Training speed"."""
 
+    init: str = ""
+    """Start from this policy's weights and normalizers instead of at random (a fine-tune on more
+    or other data of the same task; its network must be this one's): its raw weights, with the
+    average starting from them."""
+
     def __post_init__(self) -> None:
         if self.task not in ("track", "push", "text"):
             raise ValueError(f"task must be track, push or text, got {self.task!r}")
@@ -175,6 +180,25 @@ class BCTrainer:
         self._sitting: tuple[int, float] | None = None  # (step, time) when this sitting began
         if resume and self.out.exists():
             self._load()
+        elif cfg.init:
+            self._warm_start(Path(cfg.init))
+
+    def _warm_start(self, path: Path) -> None:
+        """The weights and normalizers of the policy at ``path`` (``cfg.init``), and it as the
+        lineage's starting point beside the dataset."""
+        ck = load_checkpoint(path, expect=FORMAT)
+        for key in ("task", "policy"):
+            if ck.get(key) != getattr(self.cfg, key):
+                raise ValueError(f"{path}: a {ck.get(key)} policy; --init needs one of this run's {key} "
+                                 f"({getattr(self.cfg, key)})")
+        try:
+            self.model.load_state_dict(ck["model"])
+        except RuntimeError as e:
+            shapes = ", ".join(f"{k}={v}" for k, v in ck.get("net", {}).items() if k != "text_dim")
+            raise ValueError(f"{path}: its network ({shapes}) is not this run's; give --init a policy of the "
+                             f"same --emb, layers, horizons and observation ({str(e).splitlines()[0]})") from None
+        self.ema = AveragedModel(self.model, multi_avg_fn=get_ema_multi_avg_fn(self.cfg.ema_decay))
+        self.lineage["parent"]["init"] = parent_of(path)
 
     def _prepare_text(self, ds: Dataset, rows) -> None:
         from pdp.policy.text import caption_pairs, text_encoder
