@@ -297,9 +297,15 @@ def cmd_eval_expert(args: argparse.Namespace) -> int:
         if args.json:
             Path(args.json).write_text(json.dumps(result, indent=2))
         return 0
+    if args.entry_anchor is not None and not args.entry_from:
+        print("pdp eval-expert: error: --entry-anchor sets how entries are anchored; give --entry-from too",
+              file=sys.stderr)
+        return 2
     result = evaluate_expert(args.checkpoint, episodes=args.episodes, action_noise=args.action_noise,
                              push_fraction=args.push_fraction, seed=args.seed, clips=args.clips,
-                             entry_from=args.entry_from, every_start=args.every_start, seconds=args.seconds)
+                             entry_from=args.entry_from, every_start=args.every_start, seconds=args.seconds,
+                             entry_anchor_s=args.entry_anchor)
+
     print(format_result(result))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))
@@ -615,6 +621,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--push-fraction", type=float, default=0.0, help="one random push of F x body weight per episode")
     s.add_argument("--entry-from", nargs="+", metavar="CLIP",
                    help="start every episode in a pose of these clips (a one-shot clip's reference at its beginning)")
+    s.add_argument("--entry-anchor", type=float, metavar="S",
+                   help="with --entry-from: the reference's pelvis follows the character's for S seconds after the "
+                        "entry (default: as the expert was trained, train-expert --entry-anchor)")
     s.add_argument("--clips", nargs="+", help="evaluate on these clips (default: the expert's)")
     s.add_argument("--every-start", action="store_true",
                    help="one episode from every start frame of each clip instead of --episodes random starts "

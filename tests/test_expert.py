@@ -421,8 +421,12 @@ def test_eval_expert_can_start_every_episode_entering_from_another_clip():
 
     assert pose_gap(None).max() < 0.05  # on the reference (its pose after one step)
     assert pose_gap(["walk"]).min() > 0.06  # in a walk pose while the kick's reference begins
-    r = evaluate_expert(KICK, episodes=2, entry_from=["walk"])
-    assert r["entry_from"] == ["walk"] and r["episodes"] == 2
+    r = evaluate_expert(KICK, episodes=4, entry_from=["walk"])
+    assert r["entry_from"] == ["walk"] and r["episodes"] == 4 and r["entry_anchor_s"] == 0.0
+    # Anchored for a second (whatever the expert was trained with), the kick's reference starts
+    # where the character is: the global error halves (161 -> 78 mm here), the local one stays.
+    anchored = evaluate_expert(KICK, episodes=4, entry_from=["walk"], entry_anchor_s=1.0)
+    assert anchored["entry_anchor_s"] == 1.0 and anchored["g_mpjpe_mm"] < 0.7 * r["g_mpjpe_mm"]
 
 
 def test_eval_expert_can_start_one_episode_from_every_start_frame():

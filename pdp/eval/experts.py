@@ -22,12 +22,13 @@ from pdp.eval.runner import evaluate
 
 def evaluate_expert(path: str | Path, *, episodes: int = 100, action_noise: float = 0.0, push_fraction: float = 0.0,
                     seed: int = 0, clips: list[str] | None = None, entry_from: list[str] | None = None,
-                    every_start: bool = False, seconds: float = 10.0) -> dict:
+                    every_start: bool = False, seconds: float = 10.0, entry_anchor_s: float | None = None) -> dict:
     """``pdp eval-expert``: success rate, survival and tracking errors (see ``pdp.eval.runner``);
     ``entry_from``: every episode starts in a pose of these clips (entering the expert's motion);
     ``every_start``: one episode from each start frame instead of ``episodes`` random ones."""
     return evaluate(path, episodes=episodes, seed=seed, action_noise=action_noise, push_fraction=push_fraction,
-                    clips=clips, entry_from=entry_from, every_start=every_start, seconds=seconds)
+                    clips=clips, entry_from=entry_from, every_start=every_start, seconds=seconds,
+                    entry_anchor_s=entry_anchor_s)
 
 
 def format_result(r: dict) -> str:
@@ -38,7 +39,8 @@ def format_result(r: dict) -> str:
             f"MPJPE {r['mpjpe_mm']:.1f} mm (global {r['g_mpjpe_mm']:.1f} mm), "
             f"mean episode {r['episode_length_s']:.2f} s "
             f"(action noise {r['action_noise']}, push {r['push_fraction']}"
-            + (f", entering from {', '.join(r['entry_from'])}" if r.get("entry_from") else "") + ")"
+            + (f", entering from {', '.join(r['entry_from'])}" if r.get("entry_from") else "")
+            + (f", anchored {r['entry_anchor_s']:g} s" if r.get("entry_anchor_s") else "") + ")"
             + (f"; failures at clip time: {where}" if where else ""))
 
 

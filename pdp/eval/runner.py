@@ -257,10 +257,15 @@ def score(trajectories: list[Trajectory], dt: float = CONTROL_DT) -> dict:
 def evaluate(path: str | Path, *, episodes: int = 100, seconds: float = 10.0, seed: int = 0,
              action_noise: float = 0.0, push_fraction: float = 0.0, pushes: str | None = None,
              clips: list[str] | None = None, fpc_truth: dict | None = None, progress: bool = False,
-             entry_from: list[str] | None = None, every_start: bool = False, **predict_kwargs) -> dict:
+             entry_from: list[str] | None = None, every_start: bool = False, entry_anchor_s: float | None = None,
+             **predict_kwargs) -> dict:
     """Evaluate an expert or a policy; ``pushes`` "id" / "ood" for the perturbation task;
-    ``fpc_truth`` (from ``ground_truth_touchdowns``) adds FPC for id pushes."""
+    ``fpc_truth`` (from ``ground_truth_touchdowns``) adds FPC for id pushes. ``entry_anchor_s``:
+    with ``entry_from``, the seconds the reference's pelvis follows the character's after the
+    entry (``TrackingConfig.entry_anchor_s``), whatever the controller was trained with."""
     controller = load_controller(path, **predict_kwargs)
+    if entry_anchor_s is not None:
+        controller.tracking = dataclasses.replace(controller.tracking, entry_anchor_s=entry_anchor_s)
     if controller.uses_prompt:
         raise CheckpointError(f"{path}: a text policy; evaluate it with --task text (and --prompts FILE)")
     references = list(clips or [])  # as asked for (``pdp eval --clips``): names, variants, files
@@ -271,6 +276,8 @@ def evaluate(path: str | Path, *, episodes: int = 100, seconds: float = 10.0, se
     out = {**score(traj), "clips": clips, "references": references, "every_start": every_start, "action_noise": action_noise, "seconds": seconds,
            "push_fraction": push_fraction,
            "pushes": pushes, "entry_from": list(entry_from or []), "seed": seed, "checkpoint": str(path)}
+    if entry_from:
+        out["entry_anchor_s"] = controller.tracking.entry_anchor_s
     if fpc_truth is not None and pushes == "id":
         out["fpc_mm"] = fpc(traj, fpc_truth)
     if pushes == "id":
