@@ -16,7 +16,7 @@ from pdp.motion.clip import ClipError
 ROOT = Path(__file__).resolve().parents[1]
 # Shipped with the repository, in the order the GUI offers them: the diffusion policy first.
 # The PDP policies first (text, tracking, push recovery), then the walk expert.
-DEFAULT_CHECKPOINTS = [ROOT / "checkpoints" / n for n in ("text.pt", "track_walk.pt", "push.pt", "experts/walk.pt")]
+DEFAULT_CHECKPOINTS = [ROOT / "checkpoints" / n for n in ("text.pt", "track.pt", "push.pt", "experts/walk.pt")]
 
 
 def build_parser() -> argparse.ArgumentParser:

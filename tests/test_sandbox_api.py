@@ -332,7 +332,7 @@ def test_without_flags_the_shipped_checkpoints_load(tmp_path):
     box = Sandbox(recordings=tmp_path)
     try:
         health = box.api.get("/api/health").json()
-        assert health["mode"] == "physics" and health["checkpoints"] == ["text", "track_walk", "push", "walk"]
+        assert health["mode"] == "physics" and health["checkpoints"] == ["text", "track", "push", "walk"]
         sid = box.api.post("/api/sessions").json()["session"]
         s = box.wait_for(lambda: (lambda s: s if s["time"] > 0.5 else None)(
             box.api.get("/api/state", params={"session": sid}).json()), what="the text policy to step")
