@@ -305,7 +305,6 @@ def cmd_eval_expert(args: argparse.Namespace) -> int:
                              push_fraction=args.push_fraction, seed=args.seed, clips=args.clips,
                              entry_from=args.entry_from, every_start=args.every_start, seconds=args.seconds,
                              entry_anchor_s=args.entry_anchor)
-
     print(format_result(result))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))

@@ -72,8 +72,8 @@ class Report:
 
         experts = self.experts(task)
         c = self.cfg.collect_config(task, strategy, noise)
-        # clips, drop_failed, caption_lead_s and balance_clips came after the caches of earlier reports; at their
-        # defaults they stay out of the key
+        # clips, drop_failed, caption_lead_s and balance_clips came after the caches of earlier
+        # reports; at their defaults they stay out of the key
         settings = {"experts": experts, "expert_files": {p: self._digest(p) for p in experts},
                     **{k: v for k, v in dataclasses.asdict(c).items() if k not in ("clips", "drop_failed", "caption_lead_s", "balance_clips") or v}}
 
@@ -106,8 +106,9 @@ class Report:
                        h=t.action_horizon if t.action_horizon != shared.action_horizon else None,
                        e=t.emb if t_net != shared_net else None,
                        l=f"{t.encoder_layers}x{t.decoder_layers}" if t_net != shared_net else None)
+        # init came after the caches of earlier reports; unset it stays out of the key
         settings = {"dataset": data.name,
-                    **{k: v for k, v in dataclasses.asdict(t).items() if k not in ("dataset", "out")}}
+                    **{k: v for k, v in dataclasses.asdict(t).items() if k not in ("dataset", "out", "init") or v}}
 
         def make(out: Path) -> None:
             cfg = dataclasses.replace(t, dataset=str(data), out=str(out))
