@@ -306,8 +306,9 @@ def test_the_config_sections_are_typed_frozen_and_cover_the_configs_they_feed():
     # (clips narrows an expert of several clips; a report collects each task's experts whole.)
     assert {f.name for f in dataclasses.fields(CollectSection)} == \
         {f.name for f in dataclasses.fields(CollectConfig)} - {"strategy", "seed", "clips"}
+    # (init warm-starts one run from another policy: a report trains each of its policies afresh)
     assert {f.name for f in dataclasses.fields(TrainSection)} == \
-        {f.name for f in dataclasses.fields(TrainConfig)} - {"dataset", "out", "policy", "task", "seed"}
+        {f.name for f in dataclasses.fields(TrainConfig)} - {"dataset", "out", "policy", "task", "seed", "init"}
 
 
 def test_the_commands_are_the_cli_calls_with_the_settings_off_their_defaults():
