@@ -316,7 +316,9 @@ def cmd_collect(args: argparse.Namespace) -> int:
 
     cfg = CollectConfig(strategy=args.strategy, noise=args.noise, episodes=args.episodes,
                         episode_seconds=args.episode_seconds, recovery_fraction=args.recovery_fraction,
-                        transition_fraction=args.transition_fraction, sequences=args.sequences,
+                        transition_fraction=args.transition_fraction,
+                        transition_seconds=args.transition_seconds, entry_from=tuple(args.entry_from or ()),
+                        entry_anchor_s=args.entry_anchor, sequences=args.sequences,
                         sequence_seconds=args.sequence_seconds, sequence_seed=args.sequence_seed,
                         caption_lead_s=args.caption_lead, clips=tuple(args.clips or ()),
                         drop_failed=args.drop_failed, balance_clips=args.balance_clips, num_envs=args.envs,
@@ -650,6 +652,13 @@ def build_parser() -> argparse.ArgumentParser:
               help="share of episodes from an offset root")
     add_field(s, "--transition-fraction", CollectConfig, "transition_fraction",
               help="share of episodes from a pose of another clip of the collection (text data)")
+    add_field(s, "--transition-seconds", CollectConfig, "transition_seconds", metavar="S")
+    s.add_argument("--entry-from", nargs="+", metavar="CLIP",
+                   help="with --transition-fraction: the clips whose poses those episodes start from (default: "
+                        "the collection's clips)")
+    add_field(s, "--entry-anchor", CollectConfig, "entry_anchor_s", metavar="S", type=float,
+              help="seconds the reference's pelvis follows the character's after a transition episode's start",
+              shown_default="as the expert was trained")
     add_field(s, "--sequences", CollectConfig, "sequences", metavar="N")
     add_field(s, "--sequence-seconds", CollectConfig, "sequence_seconds", metavar="S")
     add_field(s, "--sequence-seed", CollectConfig, "sequence_seed", metavar="K")

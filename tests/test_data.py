@@ -409,3 +409,36 @@ def test_an_episode_of_an_expert_of_several_clips_is_labelled_with_its_own_clip(
     assert np.array_equal(np.asarray(ds.episode_clip), rows[ds.episode_starts])
     for s, e in zip(ds.episode_starts, ds.episode_ends):
         assert len(set(rows[s:e])) == 1
+
+
+def test_transition_episodes_start_in_poses_of_the_clips_asked_for_under_the_anchor_asked_for(tmp_path, monkeypatch):
+    """``entry_from`` names where transition episodes start (a crawl pose lies low, a walk's
+    stands), and ``entry_anchor_s`` overrides the expert's own anchor in the collection's sim."""
+    import pdp.data.collect as collect_module
+    from conftest import ROOT
+    from pdp.data.collect import CollectConfig, collect
+
+    anchors = []
+
+    class Sim(collect_module.TrackingSim):
+        def __init__(self, tables, n, *, config, **kwargs):
+            anchors.append(config.entry_anchor_s)
+            super().__init__(tables, n, config=config, **kwargs)
+
+    monkeypatch.setattr(collect_module, "TrackingSim", Sim)
+    expert = ROOT / "checkpoints" / "wip" / "universal.pt"
+    heights = {}
+    for source, anchor in (("crawl", None), ("walk", 2.5)):
+        cfg = CollectConfig(episodes=4, episode_seconds=1.0, recovery_fraction=0.0, transition_fraction=1.0,
+                            transition_seconds=1.0, clips=("walk", "kick"), entry_from=(source,),
+                            entry_anchor_s=anchor, failure_margin_s=0.0, num_envs=4, seed=3)
+        collect([expert], tmp_path / f"{source}.zarr", cfg, progress=False)
+        ds = Dataset(tmp_path / f"{source}.zarr")
+        heights[source] = np.asarray(ds.group["qpos"][:])[ds.episode_starts, 2]
+        assert ds.num_episodes == 4
+    assert heights["crawl"].max() < 0.5 < 0.8 < heights["walk"].min()
+    assert anchors == [1.0, 2.5]  # the expert was trained with a 1 s anchor
+    with pytest.raises(ValueError, match="entry_from: hop is not a clip"):
+        collect([expert], tmp_path / "x.zarr", dataclasses.replace(cfg, entry_from=("hop",)), progress=False)
+    with pytest.raises(ValueError, match="transition_fraction"):
+        CollectConfig(entry_from=("walk",))

@@ -52,6 +52,14 @@ class CollectConfig:
     transition_fraction: float = 0.0
     """Share of episodes that start from a pose of another clip of the collection (text data)."""
     transition_seconds: float = 3.0
+    entry_from: tuple[str, ...] = ()
+    """The clips whose poses transition episodes start from (empty: the collection's clips). Text
+    data wants the entries a prompt change makes, from the standing motions: no standing motion
+    is entered from a crawl."""
+    entry_anchor_s: float | None = None
+    """Seconds the reference's pelvis follows the character's after a transition episode's start
+    (``TrackingConfig.entry_anchor_s``; None: as the expert was trained). Longer gives the
+    expert time to speed up into a faster motion, a walk into a run."""
     sequences: int = 0
     """Episodes run along this many random stitched sequences over each expert's clips
     (``pdp.motion.stitch``; an expert of several clips, the universal tracker) instead of along
@@ -92,6 +100,12 @@ class CollectConfig:
         if self.episodes < 1 or self.num_envs < 1:
             raise ValueError("episodes and num_envs must be >= 1")
         object.__setattr__(self, "clips", tuple(self.clips))
+        object.__setattr__(self, "entry_from", tuple(self.entry_from))
+        if self.entry_from and not self.transition_fraction > 0:
+            raise ValueError(f"entry_from ({', '.join(self.entry_from)}) names where transition episodes start; "
+                             "give a transition_fraction above 0 too")
+        if self.entry_anchor_s is not None and self.entry_anchor_s < 0:
+            raise ValueError(f"entry_anchor_s must be >= 0, got {self.entry_anchor_s}")
         if self.caption_lead_s < 0:
             raise ValueError(f"caption_lead_s must be >= 0, got {self.caption_lead_s}")
         if self.sequences < 0 or (self.sequences and not self.sequence_seconds > 0):
@@ -171,6 +185,8 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
     expert = ExpertController(expert_path)
     torch.set_num_threads(1)
     tracking = dataclasses.replace(expert.tracking, terminate_distance=np.inf, horizon_s=cfg.episode_seconds)
+    if cfg.entry_anchor_s is not None:
+        tracking = dataclasses.replace(tracking, entry_anchor_s=cfg.entry_anchor_s)
     own = expert_clips(expert, cfg, expert_path)
     tables = build_tables(own, CONTROL_DT, cfg.episode_seconds)
     frame_clip = None  # per table: the clip id each reference frame stands for (stitched sequences)
@@ -295,7 +311,12 @@ def collect(experts: list[str | Path], out: str | Path, cfg: CollectConfig, *, p
         bar = tqdm(total=cfg.episodes, unit="episodes")
     start, rows = time.perf_counter(), 0
     per = np.array_split(np.arange(cfg.episodes), len(experts))
-    poses = build_tables(clips, CONTROL_DT, cfg.transition_seconds) if cfg.transition_fraction > 0 else None
+    unknown = [c for c in cfg.entry_from if c not in lib]
+    if unknown:
+        raise ValueError(f"entry_from: {', '.join(unknown)} is not a clip of the motion library (`pdp clips` lists "
+                         "them)")
+    sources = cfg.entry_from or tuple(clips)
+    poses = build_tables(sources, CONTROL_DT, cfg.transition_seconds) if cfg.transition_fraction > 0 else None
     for k, (path, share) in enumerate(zip(experts, per)):
         if len(share):
             rows += collect_from_expert(path, writer, cfg, episodes=len(share), expert_index=k, clip_ids=clip_ids,

@@ -72,10 +72,10 @@ class Report:
 
         experts = self.experts(task)
         c = self.cfg.collect_config(task, strategy, noise)
-        # clips, drop_failed, caption_lead_s and balance_clips came after the caches of earlier
-        # reports; at their defaults they stay out of the key
+        # these came after the caches of earlier reports; at their defaults they stay out of the key
+        later = ("clips", "drop_failed", "caption_lead_s", "balance_clips", "entry_from", "entry_anchor_s")
         settings = {"experts": experts, "expert_files": {p: self._digest(p) for p in experts},
-                    **{k: v for k, v in dataclasses.asdict(c).items() if k not in ("clips", "drop_failed", "caption_lead_s", "balance_clips") or v}}
+                    **{k: v for k, v in dataclasses.asdict(c).items() if k not in later or v}}
 
         def make(path: Path) -> None:
             if path.exists():

@@ -180,9 +180,12 @@ class CollectSection(_Section):
     the turn (degrees) and their length (s)."""
     transition_fraction: float | None = None
     transition_seconds: float | None = None
+    entry_from: tuple[str, ...] | None = None
+    entry_anchor_s: float | None = None
     failure_margin_s: float | None = None
-    """Transition episodes, from another clip's pose: their share and length (s); and the
-    seconds of rows dropped before a failure."""
+    """Transition episodes, from another clip's pose: their share and length (s), the clips
+    whose poses they start from, the seconds the reference's pelvis follows the character's
+    after their start; and the seconds of rows dropped before a failure."""
     sequences: int | None = None
     sequence_seconds: float | None = None
     sequence_seed: int | None = None
