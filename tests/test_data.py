@@ -442,3 +442,23 @@ def test_transition_episodes_start_in_poses_of_the_clips_asked_for_under_the_anc
         collect([expert], tmp_path / "x.zarr", dataclasses.replace(cfg, entry_from=("hop",)), progress=False)
     with pytest.raises(ValueError, match="transition_fraction"):
         CollectConfig(entry_from=("walk",))
+
+
+def test_a_collection_of_some_of_a_datasets_clips_appends_under_the_datasets_ids(tmp_path):
+    """More data of the clips that need it goes into the same dataset: its rows take the
+    dataset's clip ids, the meta lists what was appended, and a clip the dataset lacks is refused."""
+    from conftest import ROOT
+    from pdp.data.collect import CollectConfig, collect
+
+    expert, out = ROOT / "checkpoints" / "wip" / "universal.pt", tmp_path / "d.zarr"
+    cfg = CollectConfig(episodes=4, episode_seconds=0.5, recovery_fraction=0.0, clips=("walk", "kick"), num_envs=4,
+                        seed=3)
+    collect([expert], out, cfg, progress=False)
+    collect([expert], out, dataclasses.replace(cfg, clips=("kick",), episodes=3), progress=False)
+    ds = Dataset(out)
+    assert ds.meta["clips"] == ["walk", "kick"] and ds.num_episodes == 7
+    assert list(ds.episode_clip[4:]) == [1, 1, 1]
+    assert set(np.asarray(ds.group["clip"][ds.episode_starts[4]:]).tolist()) == {1}
+    assert [a["clips"] for a in ds.meta["appended"]] == [["kick"]]
+    with pytest.raises(DatasetError, match="clips"):
+        collect([expert], out, dataclasses.replace(cfg, clips=("walk", "run")), progress=False)

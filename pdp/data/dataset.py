@@ -84,9 +84,16 @@ class DatasetWriter:
                 raise DatasetError(f"{self.path}: exists and is not a pdp dataset; choose another --out")
             if meta is not None:
                 for key in ("strategy", "noise", "control_dt", "clips"):
-                    if key in meta and old.get(key) != meta[key]:
-                        raise DatasetError(f"{self.path}: holds {key}={old.get(key)!r}, this collection has "
-                                           f"{meta[key]!r}; use a new --out")
+                    if key not in meta or old.get(key) == meta[key]:
+                        continue
+                    if key == "clips" and set(meta[key]) <= set(old.get(key, ())):
+                        continue  # some of the dataset's clips: their rows take the dataset's ids
+                    raise DatasetError(f"{self.path}: holds {key}={old.get(key)!r}, this collection has "
+                                       f"{meta[key]!r}; use a new --out")
+                # what each later collection added, beside the first one's settings
+                old["appended"] = [*old.get("appended", []),
+                                   {k: meta[k] for k in ("clips", "experts", "config") if k in meta}]
+                self.group.attrs["meta"] = old
             self.meta = old
         else:
             if meta is None:
