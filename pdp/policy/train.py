@@ -163,6 +163,8 @@ class BCTrainer:
         self.model = build_model(cfg.policy, net, diffusion if cfg.policy == "diffusion" else None,
                                  {"beta": cfg.beta} if cfg.policy == "cvae" else None)
         self.model.fit_normalizers(self.obs, self.actions)
+        resuming = resume and Path(cfg.out).exists()
+        init = self._warm_start(Path(cfg.init)) if cfg.init and not resuming else None
         self.ema = AveragedModel(self.model, multi_avg_fn=get_ema_multi_avg_fn(cfg.ema_decay))
         self.net = self.model
         if self.world > 1:
@@ -177,15 +179,15 @@ class BCTrainer:
         # What it was made from: the dataset (by name) and the experts that collected it (name, SHA-256).
         experts = [parent_of(e) for e in ds.meta.get("experts", []) if Path(e).is_file()]
         self.lineage = {"parent": {"file": Path(cfg.dataset).name, "experts": experts}, "sittings": []}
+        if init is not None:
+            self.lineage["parent"]["init"] = init
         self._sitting: tuple[int, float] | None = None  # (step, time) when this sitting began
-        if resume and self.out.exists():
+        if resuming:
             self._load()
-        elif cfg.init:
-            self._warm_start(Path(cfg.init))
 
-    def _warm_start(self, path: Path) -> None:
-        """The weights and normalizers of the policy at ``path`` (``cfg.init``), and it as the
-        lineage's starting point beside the dataset."""
+    def _warm_start(self, path: Path) -> dict:
+        """Load the weights and normalizers of the policy at ``path`` (``cfg.init``) into the
+        model; returns its lineage entry (the run's starting point beside the dataset)."""
         ck = load_checkpoint(path, expect=FORMAT)
         for key in ("task", "policy"):
             if ck.get(key) != getattr(self.cfg, key):
@@ -197,8 +199,7 @@ class BCTrainer:
             shapes = ", ".join(f"{k}={v}" for k, v in ck.get("net", {}).items() if k != "text_dim")
             raise ValueError(f"{path}: its network ({shapes}) is not this run's; give --init a policy of the "
                              f"same --emb, layers, horizons and observation ({str(e).splitlines()[0]})") from None
-        self.ema = AveragedModel(self.model, multi_avg_fn=get_ema_multi_avg_fn(self.cfg.ema_decay))
-        self.lineage["parent"]["init"] = parent_of(path)
+        return parent_of(path)
 
     def _prepare_text(self, ds: Dataset, rows) -> None:
         from pdp.policy.text import caption_pairs, text_encoder
