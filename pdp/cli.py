@@ -370,6 +370,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
                                    prompt_s=tuple(args.prompt_seconds), seed=args.seed, steps=args.sampling_steps,
                                    sampler=args.sampler, progress=not args.quiet, snap_prompts=not args.free_text)
                 print(format_chain(r))
+                if args.prompts:
+                    r["prompts_file"] = args.prompts  # the card's command names it
                 if args.json:
                     Path(args.json).write_text(json.dumps(r, indent=2))
                 return 0
@@ -379,6 +381,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         except ValueError as e:
             print(f"pdp eval: error: {e}", file=sys.stderr)
             return 2
+        if args.prompts:
+            r["prompts_file"] = args.prompts
         for prompt, v in r["prompts"].items():
             heard = "" if v["taken_as"] == prompt else f" as {v['taken_as']!r}"
             print(f"{100 * v['success_rate']:5.1f} %  {prompt!r}{heard} ({v['clip']}, {v['seconds']:.1f} s, "

@@ -52,6 +52,9 @@ def test_a_policy_card_names_each_evaluation_with_the_command_that_gives_it():
     assert e["name"] == "chain" and e["command"] == (
         "pdp eval --checkpoint checkpoints/text.pt --task text --chain 5 --episodes 30 --seed 21 "
         "--prompt-seconds 4 8 --prompts configs/prompts_text.txt")
+    # a result that names its prompts file gets that file in its command
+    assert policy_evaluation("checkpoints/text.pt", {**chain, "prompts_file": "my.txt"})["command"].endswith(
+        "--prompts my.txt")
     md = chain_section(e["command"], chain)
     assert "no fall in 50.0 % of the chains" in md and "| a person kicks | kick | 1 of 2 | 1 | kick 1 |" in md
     assert "crawls" not in md and "walk -> kick 1 of 2" in md  # a prompt no chain reached has no row

@@ -176,12 +176,14 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
         sim.close()
         body, quat = np.stack(body, 1), np.stack(quat, 1)  # (N, T, ...)
         ref_pelvis = np.stack(ref_pelvis, 1)
-        fell = np.array([fall_time(body[i, :, 0, 2], ref_pelvis[i], CONTROL_DT) is not None for i in range(episodes)])
+        falls = [fall_time(body[i, :, 0, 2], ref_pelvis[i], CONTROL_DT) for i in range(episodes)]
+        fell = np.array([t is not None for t in falls])
         judged = [judge.classify(motion_features(body[i, :action_steps], quat[i, :action_steps], CONTROL_HZ))
                   for i in range(episodes)]
         ok = [(not f) and j in alternatives(clip) for f, j in zip(fell, judged)]
         per_prompt[prompt] = {"clip": clip, "success_rate": float(np.mean(ok)), "fall_rate": float(np.mean(fell)),
                               "judged": {j: judged.count(j) for j in sorted(set(judged))},
+                              "fall_s": sorted(round(float(t), 2) for t in falls if t is not None),
                               "seconds": total_steps / CONTROL_HZ, "prompt_seconds": action_steps / CONTROL_HZ,
                               "taken_as": taken_as, "margin": actor.caption_margin(prompt), "start": entry}
         row = confusion.setdefault(clip, {})
