@@ -366,15 +366,15 @@ def test_a_clip_brought_by_the_user_is_tracked_in_its_session_only(tmp_path):
 
 
 def test_an_ambiguous_prompt_names_the_skill_it_nearly_asked_for():
-    """The shipped text policy knows walk, punch and kick: "a person dances" is nearest a kick
-    caption, a walk caption 0.03 behind; the panel and /api/state say so."""
+    """Under the shipped text policy's captions "a person moves" is nearest a jump caption, a walk
+    caption 0.003 behind; the panel and /api/state say so."""
     from app.sim import AMBIGUOUS_MARGIN
 
     sim = PhysicsSim(ROOT / "checkpoints" / "text.pt", MotionLibrary.default())
     try:
-        ranked = sim.controller.nearest_clips("a person dances")
-        assert [c for c, _ in ranked] == ["kick", "walk", "punch"] and ranked[0][1] - ranked[1][1] < AMBIGUOUS_MARGIN
-        sim.set_prompt("a person dances")
+        ranked = sim.controller.nearest_clips("a person moves")
+        assert [c for c, _ in ranked[:2]] == ["jump", "walk"] and ranked[0][1] - ranked[1][1] < AMBIGUOUS_MARGIN
+        sim.set_prompt("a person moves")
         assert sim.prompt_rivals() == ("walk", pytest.approx(ranked[0][1] - ranked[1][1]))
         sim.set_prompt("a person kicks")  # a training caption names its skill clearly
         assert sim.prompt_rivals() is None
