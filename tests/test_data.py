@@ -417,6 +417,7 @@ def test_transition_episodes_start_in_poses_of_the_clips_asked_for_under_the_anc
     import pdp.data.collect as collect_module
     from conftest import ROOT
     from pdp.data.collect import CollectConfig, collect
+    from pdp.expert.controller import ExpertController
 
     anchors = []
 
@@ -427,8 +428,9 @@ def test_transition_episodes_start_in_poses_of_the_clips_asked_for_under_the_anc
 
     monkeypatch.setattr(collect_module, "TrackingSim", Sim)
     expert = ROOT / "checkpoints" / "wip" / "universal.pt"
+    own = ExpertController(expert).tracking.entry_anchor_s
     heights = {}
-    for source, anchor in (("crawl", None), ("walk", 2.5)):
+    for source, anchor in (("crawl", None), ("walk", own + 0.5)):
         cfg = CollectConfig(episodes=4, episode_seconds=1.0, recovery_fraction=0.0, transition_fraction=1.0,
                             transition_seconds=1.0, clips=("walk", "kick"), entry_from=(source,),
                             entry_anchor_s=anchor, failure_margin_s=0.0, num_envs=4, seed=3)
@@ -437,7 +439,7 @@ def test_transition_episodes_start_in_poses_of_the_clips_asked_for_under_the_anc
         heights[source] = np.asarray(ds.group["qpos"][:])[ds.episode_starts, 2]
         assert ds.num_episodes == 4
     assert heights["crawl"].max() < 0.5 < 0.8 < heights["walk"].min()
-    assert anchors == [1.0, 2.5]  # the expert was trained with a 1 s anchor
+    assert anchors == [own, own + 0.5]  # the expert's own anchor, then the one asked for
     with pytest.raises(ValueError, match="entry_from: hop is not a clip"):
         collect([expert], tmp_path / "x.zarr", dataclasses.replace(cfg, entry_from=("hop",)), progress=False)
     with pytest.raises(ValueError, match="transition_fraction"):

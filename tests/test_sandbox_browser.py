@@ -74,11 +74,19 @@ def test_prompt_scrub_click_push_record_and_download(sandbox, chromium_path):
         before = state()
         target_end = before["clip_time"] < before["duration"] / 2
         slider = _widget(page, "Clip time (s)", "[role=slider]")
-        slider.focus()
-        page.keyboard.press("End" if target_end else "Home")
         target = before["duration"] if target_end else 0.0
-        after = sandbox.wait_for(lambda: (lambda s: s if abs(s["clip_time"] - target) < 0.05 else None)(state()),
-                                 what="the scrubbed time")
+        after = None
+        for _ in range(3):  # a key press can land before the slider holds the focus: press again
+            slider.focus()
+            page.keyboard.press("End" if target_end else "Home")
+            deadline = time.time() + 10.0
+            while after is None and time.time() < deadline:
+                s = state()
+                after = s if abs(s["clip_time"] - target) < 0.05 else None
+                time.sleep(0.1)
+            if after is not None:
+                break
+        assert after is not None, f"the clip time never reached the scrubbed {target:.2f} s"
         ghost_shift = np.abs(np.array(after["reference_body_pos"]) - np.array(before["reference_body_pos"])).max()
         assert ghost_shift > 0.05
         slider.blur()  # a focused slider shows its value label, which can cover the checkbox above it
