@@ -312,6 +312,14 @@ def cmd_eval_expert(args: argparse.Namespace) -> int:
 
 
 def cmd_collect(args: argparse.Namespace) -> int:
+    try:
+        return _collect(args)
+    except ValueError as e:  # a bad setting or clip: named in the message
+        print(f"pdp collect: error: {e}", file=sys.stderr)
+        return 2
+
+
+def _collect(args: argparse.Namespace) -> int:
     from pdp.data.collect import CollectConfig, collect
 
     cfg = CollectConfig(strategy=args.strategy, noise=args.noise, episodes=args.episodes,
@@ -322,7 +330,15 @@ def cmd_collect(args: argparse.Namespace) -> int:
                         sequence_seconds=args.sequence_seconds, sequence_seed=args.sequence_seed,
                         caption_lead_s=args.caption_lead, clips=tuple(args.clips or ()),
                         drop_failed=args.drop_failed, balance_clips=args.balance_clips, num_envs=args.envs,
-                        seed=args.seed)
+                        seed=args.seed, actor=args.actor or "")
+    actor = None
+    if args.actor:
+        from pdp.policy.controller import load_controller
+
+        if args.ray is not None:
+            print("pdp collect: error: --actor runs in this process; leave --ray out", file=sys.stderr)
+            return 2
+        actor = load_controller(args.actor, sampler="ddim", steps=3)  # sampled as `pdp eval` and the sandbox do
     if args.ray is not None:
         from pdp.data.shards import collect_ray
 
@@ -330,7 +346,7 @@ def cmd_collect(args: argparse.Namespace) -> int:
                         address=None if args.ray == "local" else args.ray)
         print(f"{args.out}: {r['episodes']} episodes, {r['rows']:,} steps, merged from {r['shards']} Ray shards")
         return 0
-    r = collect(args.experts, args.out, cfg, progress=not args.quiet)
+    r = collect(args.experts, args.out, cfg, progress=not args.quiet, actor=actor)
     print(f"{args.out}: {r['episodes']} episodes, {r['rows']:,} steps ({r['rows_added']:,} new in {r['seconds']:.0f} s)")
     return 0
 
@@ -676,6 +692,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--balance-clips", action="store_true",
                    help="give every clip about the same recorded time (default: episodes in proportion to the "
                         "clips' start frames, so long clips get most of the data)")
+    s.add_argument("--actor", metavar="POLICY",
+                   help="a policy (or expert) file whose actions are executed while the experts' clean actions "
+                        "are recorded (DAgger: the states it visits, labelled by the experts); a text policy is "
+                        "prompted with a caption of the clip each episode's reference stands for")
     add_field(s, "--envs", CollectConfig, "num_envs")
     add_field(s, "--seed", CollectConfig, "seed")
     s.add_argument("--out", required=True, help="dataset folder (zarr); appends if it exists")

@@ -172,6 +172,13 @@ def test_collect_cli(tmp_path, tiny_expert, capsys):
                  "--envs", "2", "--out", str(out), "--quiet"]) == 0
     assert Dataset(out).num_episodes == 2
     assert main(["collect", "--experts", str(tmp_path / "nope.pt"), "--episodes", "1", "--out", str(out)]) == 2
+    capsys.readouterr()
+    # a bad setting is one message naming it, not a traceback
+    assert main(["collect", "--experts", str(tiny_expert), "--clips", "hop", "--out", str(out), "--quiet"]) == 2
+    assert main(["collect", "--experts", str(tiny_expert), "--actor", str(tiny_expert), "--strategy",
+                 "noisy-noisy", "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "clips asked for (hop)" in err and "noisy-noisy" in err and "Traceback" not in err
 
 
 def _rows(rng, n=4):
@@ -464,3 +471,54 @@ def test_a_collection_of_some_of_a_datasets_clips_appends_under_the_datasets_ids
     assert [a["clips"] for a in ds.meta["appended"]] == [["kick"]]
     with pytest.raises(DatasetError, match="clips"):
         collect([expert], out, dataclasses.replace(cfg, clips=("walk", "run")), progress=False)
+
+
+def test_an_actor_acts_while_the_expert_labels_each_state_it_visits(tmp_path):
+    """DAgger rows (``CollectConfig.actor``): the actor's actions are executed, the expert's
+    clean action at each visited state is recorded, a text actor is prompted with a caption of
+    the clip each row stands for, and each episode after the first batch restarts its history."""
+    from conftest import ROOT
+    from pdp.character import load_model
+    from pdp.data.collect import CollectConfig, collect
+    from pdp.expert.controller import ExpertController
+
+    class Actor:  # the controller contract; its action says which clip's caption it was given
+        clips, uses_prompt, tracks_any, action_scale = ["walk", "kick"], True, False, 0.5
+        captions = {"walk": ["a person walks", "someone strolls"], "kick": ["a person kicks"]}
+
+        def reset(self, n, seed=0):
+            self.restarts, self.prompts = [], None
+
+        def restart(self, i):
+            self.restarts.append(i)
+
+        def set_prompts(self, prompts):
+            self.prompts = list(prompts)
+
+        def act(self, rows):
+            offset = np.array([0.02 if p == "a person kicks" else 0.01 if p in self.captions["walk"] else 0.5
+                               for p in self.prompts])
+            return rows["ref_qpos"][:, 0, 7:] + offset[:, None]
+
+    expert, actor = ROOT / "checkpoints" / "wip" / "universal.pt", Actor()
+    cfg = CollectConfig(noise=0.0, episodes=6, episode_seconds=0.5, recovery_fraction=0.0, transition_fraction=1.0,
+                        entry_from=("walk",), clips=("walk", "kick"), failure_margin_s=0.0, num_envs=3, seed=4,
+                        actor="fake.pt")
+    collect([expert], tmp_path / "d.zarr", cfg, progress=False, actor=actor)
+    ds = Dataset(tmp_path / "d.zarr")
+    rows = {k: v.astype(np.float64) if v.dtype.kind == "f" else v for k, v in ds.load().items()}
+    lo, hi = load_model().actuator_ctrlrange.T
+    want = np.where(rows["clip"][:, None] == ds.meta["clips"].index("kick"), 0.02, 0.01)
+    assert np.abs(rows["executed"] - np.clip(rows["ref_qpos"][:, 0, 7:] + want, lo, hi)).max() < 2e-3
+    clean = np.clip(ExpertController(expert).act(rows), lo, hi)
+    assert np.abs(rows["action"] - clean).max() < 2e-3  # the expert's action where the actor went
+    assert np.abs(rows["action"] - rows["executed"]).max() > 0.05
+    assert len(set(rows["clip"].tolist())) == 2 and set(actor.restarts) <= {0, 1, 2}
+    assert len(actor.restarts) == 3 and ds.meta["config"]["actor"] == "fake.pt"  # episodes 4-6 restart an env
+    with pytest.raises(ValueError, match="together"):
+        collect([expert], tmp_path / "e.zarr", cfg, progress=False)
+    with pytest.raises(ValueError, match="no caption of punch"):
+        collect([expert], tmp_path / "f.zarr", dataclasses.replace(cfg, clips=("walk", "punch")), progress=False,
+                actor=actor)
+    with pytest.raises(ValueError, match="noisy-noisy"):
+        CollectConfig(actor="fake.pt", strategy="noisy-noisy")

@@ -121,6 +121,26 @@ def test_sequence_policy_timing():
         SequencePolicy(model, execute=4)
 
 
+def test_a_restarted_episode_of_a_batch_refills_its_history_from_its_next_observation():
+    """A collection restarts its envs one by one: the restarted one's history is its new
+    episode's first observation, the others' run on."""
+
+    class Oldest(MLPModel):  # predicts the oldest observation of each history
+        def predict(self, obs, text=None, **kw):
+            return obs[:, :1, :3]
+
+    model = Oldest(TransformerConfig(**SMALL))
+    policy = SequencePolicy(model)
+    assert model.net_cfg.obs_horizon == 2
+    policy.act(np.full((2, 6), 0.0))
+    policy.act(np.full((2, 6), 1.0))
+    policy.restart(1)
+    a = policy.act(np.full((2, 6), 9.0))  # histories [1, 9] and [9, 9]
+    assert np.allclose(a[0], 1.0) and np.allclose(a[1], 9.0)
+    a = policy.act(np.full((2, 6), 7.0))  # [9, 7] both: the restart held for one step only
+    assert np.allclose(a, 9.0)
+
+
 # ----------------------------------------------------------------------------- training on a dataset
 @pytest.fixture(scope="module")
 def tiny_dataset(tmp_path_factory):

@@ -10,6 +10,10 @@ offset, so the data also covers getting back onto the motion (the paper's extens
 Transition episodes (for text-to-motion) start from a pose of another clip of the collection,
 put where the expert's reference stands and facing its way: the expert goes from that motion
 into its own, which is what a text policy must do when the prompt changes.
+With an actor (a behaviour-cloned policy), the actor's actions are executed and the expert's
+clean action is recorded (DAgger): the rows lie where the policy itself goes, its own mistakes
+included, each labelled with what the expert would do there. A text actor is prompted with a
+caption of the clip each env's reference stands for.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from pdp.expert.controller import ExpertController
 from pdp.motion.library import MotionLibrary
 from pdp.motion.rotations import quat_mul, quat_to_mat
 from pdp.motion.stitch import random_sequences, segment_clips
+from pdp.sim.controller import Controller
 from pdp.sim.reference import ReferenceTable, build_tables, entry_start
 from pdp.sim.tracking import TrackingSim
 
@@ -85,6 +90,10 @@ class CollectConfig:
     probability in inverse proportion to an episode's mean length), instead of in proportion to
     its start frames (which gives a 4.4 s spin five times a 0.8 s run's data, and a one-shot kick,
     ending after 1.5 s, less still). Not with ``sequences``."""
+    actor: str = ""
+    """The file of the policy whose actions are executed in place of the expert's (the
+    ``actor`` passed to ``collect``; empty: the expert's own): the expert labels the states the
+    policy visits. Noise, if any, is added to the actor's actions."""
     num_envs: int = 32
     seed: int = 0
 
@@ -111,6 +120,9 @@ class CollectConfig:
         if self.sequences < 0 or (self.sequences and not self.sequence_seconds > 0):
             raise ValueError(f"sequences must be >= 0 and sequence_seconds positive, got {self.sequences}, "
                              f"{self.sequence_seconds}")
+        if self.actor and self.strategy == "noisy-noisy":
+            raise ValueError(f"actor ({self.actor}) executes its own actions and the expert's are recorded; "
+                             "noisy-noisy would record the actor's: use noisy-clean or clean-clean")
         if self.balance_clips and self.sequences:
             raise ValueError("balance_clips shares episodes out over clips; with sequences the episodes run "
                              "along stitched sequences instead: give one or the other")
@@ -176,12 +188,23 @@ def expert_clips(expert: ExpertController, cfg: CollectConfig, path: str | Path)
     return own
 
 
+def actor_prompts(actor: Controller, clips: list[str]) -> dict[str, list[str]]:
+    """The captions a text actor is prompted with for each of the collection's clips (its own
+    training captions); a clip it has none of is an error that names it."""
+    missing = [c for c in clips if not actor.captions.get(c)]
+    if missing:
+        raise ValueError(f"the actor knows no caption of {', '.join(missing)} (it was trained on "
+                         f"{', '.join(actor.clips)}): collect just its clips (--clips)")
+    return {c: list(actor.captions[c]) for c in clips}
+
+
 @torch.no_grad()
 def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: CollectConfig, *, episodes: int,
                         expert_index: int, clip_ids: dict[str, int], seed: int, progress=None,
-                        start_poses: list | None = None) -> int:
+                        start_poses: list | None = None, actor: Controller | None = None) -> int:
     """Run ``episodes`` episodes of one expert into ``writer``; returns the rows written.
-    ``start_poses``: reference tables whose poses transition episodes start from."""
+    ``start_poses``: reference tables whose poses transition episodes start from; ``actor``: the
+    controller whose actions are executed (``CollectConfig.actor``), the expert's recorded."""
     expert = ExpertController(expert_path)
     torch.set_num_threads(1)
     tracking = dataclasses.replace(expert.tracking, terminate_distance=np.inf, horizon_s=cfg.episode_seconds)
@@ -241,22 +264,41 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
         elif kind[i] == 2:
             sim.enter(i, start_poses, rng)
 
+    names = {i: c for c, i in clip_ids.items()}
+    captions = actor_prompts(actor, own) if actor is not None and actor.uses_prompt else None
+    prompt_of: list[tuple[int, str] | None] = [None] * n  # per env: (clip id, caption) it is prompted with
+    if actor is not None:
+        actor.reset(n, seed)
     for i in range(n):
         begin(i)
     running = np.ones(n, dtype=bool)
     steps = np.zeros(n, dtype=int)
+
+    def row_clip(i: int) -> int:
+        return int(frame_clip[sim.clip[i]][sim.start[i] + sim.step_count[i]] if frame_clip is not None
+                   else clip_ids[tables[sim.clip[i]].name])
+
     while running.any():
         state = sim.state_rows()
         clean = expert.act(state)  # absolute PD targets
-        noisy = clean + rng.normal(0.0, cfg.noise, size=clean.shape) * expert.action_scale if cfg.noise > 0 else clean
-        execute = clean if cfg.strategy == "clean-clean" else noisy
+        behaviour = clean
+        if actor is not None:
+            if captions is not None:
+                labels = [row_clip(i) for i in range(n)]
+                if any(p is None or p[0] != c for p, c in zip(prompt_of, labels)):
+                    prompt_of = [p if p is not None and p[0] == c else (c, str(rng.choice(captions[names[c]])))
+                                 for p, c in zip(prompt_of, labels)]
+                    actor.set_prompts([p[1] for p in prompt_of])
+            behaviour = actor.act(state)
+        noisy = behaviour + rng.normal(0.0, cfg.noise, size=clean.shape) * expert.action_scale if cfg.noise > 0 \
+            else behaviour
+        execute = behaviour if cfg.strategy == "clean-clean" else noisy
         record = noisy if cfg.strategy == "noisy-noisy" else clean
         for i in np.flatnonzero(running):
             row = {k: v[i] for k, v in state.items()}
             row["action"] = np.clip(record[i], lo, hi)
             row["executed"] = np.clip(execute[i], lo, hi)
-            row["clip"] = (frame_clip[sim.clip[i]][sim.start[i] + sim.step_count[i]] if frame_clip is not None
-                           else np.int16(clip_ids[tables[sim.clip[i]].name]))
+            row["clip"] = np.int16(row_clip(i))
             recorder.add(i, row)
         result = sim.step(execute)
         steps += 1
@@ -280,6 +322,9 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
             if started < episodes:
                 begin(i)
                 steps[i] = 0
+                prompt_of[i] = None  # a caption drawn anew for the next episode
+                if actor is not None:
+                    actor.restart(i)
             else:
                 running[i] = False
     flush()
@@ -287,8 +332,12 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
     return rows_written
 
 
-def collect(experts: list[str | Path], out: str | Path, cfg: CollectConfig, *, progress: bool = True) -> dict:
-    """Collect ``cfg.episodes`` episodes from the experts into the dataset at ``out``."""
+def collect(experts: list[str | Path], out: str | Path, cfg: CollectConfig, *, progress: bool = True,
+            actor: Controller | None = None) -> dict:
+    """Collect ``cfg.episodes`` episodes from the experts into the dataset at ``out``;
+    ``actor``: the controller of ``cfg.actor`` (the policy that acts while the experts label)."""
+    if bool(cfg.actor) != (actor is not None):
+        raise ValueError("give the actor's controller and its file (CollectConfig.actor) together")
     lib = MotionLibrary.default()
     clips: list[str] = []
     for path in experts:
@@ -321,7 +370,7 @@ def collect(experts: list[str | Path], out: str | Path, cfg: CollectConfig, *, p
         if len(share):
             rows += collect_from_expert(path, writer, cfg, episodes=len(share), expert_index=k, clip_ids=clip_ids,
                                         seed=cfg.seed + 1000 * k + writer.num_episodes, progress=bar,
-                                        start_poses=poses)
+                                        start_poses=poses, actor=actor)
     if bar is not None:
         bar.close()
     return {"episodes": writer.num_episodes, "rows": writer.rows, "rows_added": rows,

@@ -254,10 +254,15 @@ def policy_card(ck: dict, name: str, shown: str) -> str:
     body = ""
     if motion:
         commands = "; ".join(f"{e['name']}: `{e['command']}`" for e in motion)
+        push = ck["task"] == "push"
+        survival = "survival (the paper's success)" if push else "survival"
+        paper = (". Survival is what the paper calls a push recovery's success (an episode succeeds when the "
+                 "character does not fall within 6 s of the push); success here asks for the tracking of the "
+                 "reference as well.") if push else ""
         body += ("- Evaluated with DDIM in 3 steps (10 s episodes from random clip times, or the push task's; "
                  "success: mean body distance to the reference under 0.5 m throughout; survival: no fall, or none "
-                 "within 6 s of the push; errors over successful episodes)\n\n"
-                 "| pushes or references | episodes | success | survival | E_g-mpjpe (mm) | E_mpjpe (mm) | "
+                 f"within 6 s of the push; errors over successful episodes){paper}\n\n"
+                 f"| pushes or references | episodes | success | {survival} | E_g-mpjpe (mm) | E_mpjpe (mm) | "
                  "E_vel (mm/frame) | E_acc (mm/frame^2) |\n|---|---|---|---|---|---|---|---|\n"
                  f"{motion_rows(motion)}\n\nCommands and seeds: {commands}\n")
     for e in runs:

@@ -73,7 +73,8 @@ class Report:
         experts = self.experts(task)
         c = self.cfg.collect_config(task, strategy, noise)
         # these came after the caches of earlier reports; at their defaults they stay out of the key
-        later = ("clips", "drop_failed", "caption_lead_s", "balance_clips", "entry_from", "entry_anchor_s")
+        later = ("clips", "drop_failed", "caption_lead_s", "balance_clips", "entry_from", "entry_anchor_s",
+                 "actor")
         settings = {"experts": experts, "expert_files": {p: self._digest(p) for p in experts},
                     **{k: v for k, v in dataclasses.asdict(c).items() if k not in later or v}}
 

@@ -35,6 +35,9 @@ class ExpertController:
         """Nothing to clear: an expert keeps no history (its observation is the state and the
         reference ahead)."""
 
+    def restart(self, i: int) -> None:
+        """Nothing to clear for episode ``i`` either."""
+
     def features(self, rows: dict[str, np.ndarray]) -> np.ndarray:
         """(N, D) the expert's observation of the rows (``terms.observation``)."""
         ahead = [k - 1 for k in terms.LOOKAHEAD]  # rows hold the reference 1, 2, ... steps ahead

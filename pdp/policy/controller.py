@@ -122,6 +122,10 @@ class PolicyController:
         if self.uses_prompt:
             self.policy.set_text(self._encode(self.taken_as))
 
+    def restart(self, i: int) -> None:
+        """Episode ``i`` of the batch starts anew: its observation history is cleared."""
+        self.policy.restart(i)
+
     def act(self, rows: dict[str, np.ndarray]) -> np.ndarray:
         """(N, 28) the PD targets the policy predicts for the rows."""
         return self.policy.act(observation(self.task_name, rows))

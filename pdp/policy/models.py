@@ -78,6 +78,7 @@ class DiffusionModel(BCModel):
         self.diffusion = diffusion
         self.net = DiffusionTransformer(net_cfg)
         self.train_scheduler = make_scheduler(diffusion, "ddpm")
+        self._samplers: dict[tuple[str, int], object] = {}  # per (sampler, steps); building one takes ~0.1 s
 
     def loss(self, obs, actions, text=None, valid=None, generator: torch.Generator | None = None,
              next_obs=None) -> torch.Tensor:
@@ -97,8 +98,12 @@ class DiffusionModel(BCModel):
         """Sample an action sequence (B, Ta, Da) by denoising from Gaussian noise: ``noise``
         (B, Ta, Da) when given (each row drawn by its own episode's generator, so a batch of
         episodes from several callers samples what each would alone), else drawn here."""
-        scheduler = make_scheduler(self.diffusion, sampler)
-        scheduler.set_timesteps(steps or self.diffusion.inference_steps)
+        key = (sampler or self.diffusion.sampler, steps or self.diffusion.inference_steps)
+        if key not in self._samplers:  # set up once: its step() then reads it and changes nothing
+            scheduler = make_scheduler(self.diffusion, key[0])
+            scheduler.set_timesteps(key[1])
+            self._samplers[key] = scheduler
+        scheduler = self._samplers[key]
         o = self.obs_norm.normalize(obs)
         memory_text = text
         x = noise if noise is not None else torch.randn(

@@ -65,6 +65,14 @@ class SequencePolicy:
     def reset(self) -> None:
         self.history: collections.deque = collections.deque(maxlen=self.obs_horizon)
         self.queue = collections.deque()
+        self.fresh: set[int] = set()
+
+    def restart(self, i: int) -> None:
+        """Episode ``i`` of the batch starts anew (a collection restarts its envs one by one):
+        its history refills from its next observation, as a first step's does. The queued
+        actions of the whole batch are dropped, so the next step predicts anew."""
+        self.fresh.add(int(i))
+        self.queue = collections.deque()
 
     def act(self, observation: np.ndarray) -> np.ndarray:
         """The next action (Da,) for one observation (Do,), or (N, Da) for a batch of N
@@ -75,6 +83,12 @@ class SequencePolicy:
             self.history.extend([batch] * self.obs_horizon)
         else:
             self.history.append(batch)
+            if self.fresh:
+                anew = np.zeros(len(batch), dtype=bool)
+                anew[sorted(self.fresh)] = True
+                self.history = collections.deque([np.where(anew[:, None], batch, h) for h in self.history],
+                                                 maxlen=self.obs_horizon)
+        self.fresh = set()
         if not self.queue:
             o = torch.from_numpy(np.stack(self.history, axis=1))  # (N, To, Do)
             text = None if self.text is None else self.text.expand(len(o), -1) if len(self.text) == 1 else self.text

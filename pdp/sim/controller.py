@@ -3,6 +3,7 @@ policy) is driven the same way by the sandbox, the evaluator and the collector.
 
     controller.reset(n, seed)            # n episodes stepped together: clear histories
     targets = controller.act(rows)       # (N, 28) absolute PD targets (rad), once per step
+    controller.restart(i)                # episode i of the batch starts anew (its history cleared)
 
 ``rows`` are the tracking simulator's ``state_rows()``: the state, the reference ahead, the
 push flag and the phase, as the dataset stores them; each controller computes its own
@@ -37,3 +38,5 @@ class Controller(Protocol):
     def reset(self, n: int = 1, seed: int = 0) -> None: ...
 
     def act(self, rows: dict[str, np.ndarray]) -> np.ndarray: ...
+
+    def restart(self, i: int) -> None: ...
