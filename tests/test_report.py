@@ -303,9 +303,10 @@ def test_the_config_sections_are_typed_frozen_and_cover_the_configs_they_feed():
         cfg.eval.episodes = 3
     assert ReportConfig(collect={"noise": 0}).collect.noise == 0.0  # a TOML integer for a float setting
     # Every CollectConfig / TrainConfig field a report does not set per artifact is a [collect] / [train] key.
-    # (clips narrows an expert of several clips; a report collects each task's experts whole.)
+    # (clips narrows an expert of several clips; a report collects each task's experts whole, and from
+    # the experts alone: no actor.)
     assert {f.name for f in dataclasses.fields(CollectSection)} == \
-        {f.name for f in dataclasses.fields(CollectConfig)} - {"strategy", "seed", "clips"}
+        {f.name for f in dataclasses.fields(CollectConfig)} - {"strategy", "seed", "clips", "actor"}
     # (init warm-starts one run from another policy: a report trains each of its policies afresh)
     assert {f.name for f in dataclasses.fields(TrainSection)} == \
         {f.name for f in dataclasses.fields(TrainConfig)} - {"dataset", "out", "policy", "task", "seed", "init"}
