@@ -319,18 +319,25 @@ def cmd_collect(args: argparse.Namespace) -> int:
         return 2
 
 
-def _collect(args: argparse.Namespace) -> int:
-    from pdp.data.collect import CollectConfig, collect
+def collect_config(args: argparse.Namespace):
+    """The ``CollectConfig`` of `pdp collect`'s arguments."""
+    from pdp.data.collect import CollectConfig
 
-    cfg = CollectConfig(strategy=args.strategy, noise=args.noise, episodes=args.episodes,
-                        episode_seconds=args.episode_seconds, recovery_fraction=args.recovery_fraction,
-                        transition_fraction=args.transition_fraction,
-                        transition_seconds=args.transition_seconds, entry_from=tuple(args.entry_from or ()),
-                        entry_anchor_s=args.entry_anchor, sequences=args.sequences,
-                        sequence_seconds=args.sequence_seconds, sequence_seed=args.sequence_seed,
-                        caption_lead_s=args.caption_lead, clips=tuple(args.clips or ()),
-                        drop_failed=args.drop_failed, balance_clips=args.balance_clips, num_envs=args.envs,
-                        seed=args.seed, actor=args.actor or "")
+    return CollectConfig(strategy=args.strategy, noise=args.noise, episodes=args.episodes,
+                         episode_seconds=args.episode_seconds, recovery_fraction=args.recovery_fraction,
+                         transition_fraction=args.transition_fraction,
+                         transition_seconds=args.transition_seconds, entry_from=tuple(args.entry_from or ()),
+                         entry_anchor_s=args.entry_anchor, sequences=args.sequences,
+                         sequence_seconds=args.sequence_seconds, sequence_seed=args.sequence_seed,
+                         caption_lead_s=args.caption_lead, clips=tuple(args.clips or ()),
+                         drop_failed=args.drop_failed, balance_clips=args.balance_clips, num_envs=args.envs,
+                         seed=args.seed, actor=args.actor or "")
+
+
+def _collect(args: argparse.Namespace) -> int:
+    from pdp.data.collect import collect
+
+    cfg = collect_config(args)
     actor = None
     if args.actor:
         from pdp.policy.controller import load_controller

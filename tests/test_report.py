@@ -321,6 +321,30 @@ def test_the_commands_are_the_cli_calls_with_the_settings_off_their_defaults():
                                   "--checkpoint-every 600 --beta 0.001 --seed 0 --out p.pt")
 
 
+
+def test_a_collect_command_gives_back_its_config_through_the_cli():
+    """Every setting `pdp collect` has a flag for is written (lists, switches and all), so the
+    README's command collects what the report did; a setting without a flag is named."""
+    import dataclasses
+    import shlex
+
+    from pdp.cli import build_parser, collect_config
+    from pdp.data.collect import CollectConfig
+    from pdp.eval.report_commands import collect_command
+
+    cfg = CollectConfig(strategy="clean-clean", noise=0.2, episodes=40, episode_seconds=3.0, recovery_fraction=0.1,
+                        transition_fraction=0.5, transition_seconds=2.0, entry_from=("walk", "run"),
+                        entry_anchor_s=2.0, sequences=0, caption_lead_s=0.5, clips=("walk", "run", "kick"),
+                        drop_failed=True, balance_clips=True, actor="text.pt", num_envs=8, seed=9)
+    line = collect_command(["e.pt"], cfg, "d.zarr")
+    args = build_parser().parse_args(shlex.split(line)[1:])
+    assert collect_config(args) == cfg and args.experts == ["e.pt"] and args.out == "d.zarr"
+    seq = dataclasses.replace(cfg, balance_clips=False, sequences=30, sequence_seconds=8.0, sequence_seed=4)
+    assert collect_config(build_parser().parse_args(shlex.split(collect_command(["e.pt"], seq, "d.zarr"))[1:])) == seq
+    odd = collect_command(["e.pt"], dataclasses.replace(cfg, recovery_offset_m=0.3), "d.zarr")
+    assert "# with recovery_offset_m 0.3 (no pdp collect flag" in odd
+
+
 def test_a_finished_push_policy_is_taken_only_with_the_data_it_learnt_from(tmp_path, monkeypatch):
     import dataclasses
 

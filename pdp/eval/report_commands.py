@@ -8,14 +8,23 @@ import dataclasses
 from pathlib import Path
 
 COLLECT_FLAGS = {"episode_seconds": "episode-seconds", "recovery_fraction": "recovery-fraction",
-                 "transition_fraction": "transition-fraction", "num_envs": "envs"}
-"""CollectConfig fields `pdp collect` sets beyond strategy, noise, episodes and seed."""
+                 "transition_fraction": "transition-fraction", "transition_seconds": "transition-seconds",
+                 "entry_from": "entry-from", "entry_anchor_s": "entry-anchor", "sequences": "sequences",
+                 "sequence_seconds": "sequence-seconds", "sequence_seed": "sequence-seed",
+                 "caption_lead_s": "caption-lead", "clips": "clips", "drop_failed": "drop-failed",
+                 "balance_clips": "balance-clips", "actor": "actor", "num_envs": "envs"}
+"""CollectConfig fields `pdp collect` sets beyond strategy, noise, episodes and seed; the others
+(the recovery offsets, the failure margin) have no flag, and a command that changes them says so."""
 
 TRAIN_FLAGS = {"checkpoint_every_s": "checkpoint-every"}
 """TrainConfig fields whose `pdp train` flag is not the field's name with dashes."""
 
 
 def _arg(flag: str, v) -> str:
+    if isinstance(v, bool):
+        return f" --{flag}" if v else ""
+    if isinstance(v, (tuple, list)):
+        return f" --{flag} {' '.join(map(str, v))}"
     return f" --{flag} {v:g}" if isinstance(v, float) else f" --{flag} {v}"
 
 
@@ -28,9 +37,13 @@ def _changed(cfg) -> dict:
 def collect_command(experts: list[str], cfg, out: Path) -> str:
     """``pdp collect`` of a ``CollectConfig`` into ``out``."""
     changed = _changed(cfg)
+    unflagged = [f"{k} {v:g}" if isinstance(v, float) else f"{k} {v}" for k, v in changed.items()
+                 if k not in COLLECT_FLAGS and k not in ("strategy", "noise", "episodes", "seed")]
     return (f"pdp collect --experts {' '.join(experts)} --strategy {cfg.strategy} --noise {cfg.noise:g} "
             f"--episodes {cfg.episodes}" + "".join(_arg(flag, changed[k]) for k, flag in COLLECT_FLAGS.items()
-                                                   if k in changed) + f" --seed {cfg.seed} --out {out}")
+                                                   if k in changed) + f" --seed {cfg.seed} --out {out}"
+            + (f"  # with {', '.join(unflagged)} (no pdp collect flag: the report's [collect])" if unflagged
+               else ""))
 
 
 def train_command(cfg) -> str:
