@@ -331,7 +331,7 @@ def collect_config(args: argparse.Namespace):
                          sequence_seconds=args.sequence_seconds, sequence_seed=args.sequence_seed,
                          caption_lead_s=args.caption_lead, clips=tuple(args.clips or ()),
                          drop_failed=args.drop_failed, balance_clips=args.balance_clips, num_envs=args.envs,
-                         seed=args.seed, actor=args.actor or "")
+                         seed=args.seed, actor=args.actor or "", retime_s=args.retime)
 
 
 def _collect(args: argparse.Namespace) -> int:
@@ -703,6 +703,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a policy (or expert) file whose actions are executed while the experts' clean actions "
                         "are recorded (DAgger: the states it visits, labelled by the experts); a text policy is "
                         "prompted with a caption of the clip each episode's reference stands for")
+    s.add_argument("--retime", type=float, default=0.0, metavar="SECONDS",
+                   help="with --actor: at every step, move each reference's clock to the frame nearest the "
+                        "character's state, up to this far ahead (default 0: the reference's own clock); a text "
+                        "policy keeps a clock of its own")
     add_field(s, "--envs", CollectConfig, "num_envs")
     add_field(s, "--seed", CollectConfig, "seed")
     s.add_argument("--out", required=True, help="dataset folder (zarr); appends if it exists")

@@ -522,3 +522,22 @@ def test_an_actor_acts_while_the_expert_labels_each_state_it_visits(tmp_path):
                 actor=actor)
     with pytest.raises(ValueError, match="noisy-noisy"):
         CollectConfig(actor="fake.pt", strategy="noisy-noisy")
+
+    class Still(Actor):  # holds the pose it first saw: a character on a clock slower than the reference's
+        def act(self, rows):
+            if self.pose is None:
+                self.pose = rows["qpos"][:, 7:].copy()
+            return self.pose
+
+    gaps = {}
+    for retime in (0.0, 0.2):
+        still = Still()
+        still.pose = None
+        still_cfg = dataclasses.replace(cfg, transition_fraction=0.0, entry_from=(), clips=("walk",), episodes=3,
+                                        retime_s=retime)
+        collect([expert], tmp_path / f"r{retime}.zarr", still_cfg, progress=False, actor=still)
+        r = Dataset(tmp_path / f"r{retime}.zarr").load()
+        gaps[retime] = np.abs(r["ref_qpos"][:, 0, 7:] - r["qpos"][:, 7:]).mean()
+    assert gaps[0.2] < 0.7 * gaps[0.0]  # retimed, the reference waits where the character is
+    with pytest.raises(ValueError, match="retime_s"):
+        CollectConfig(retime_s=0.2)

@@ -714,6 +714,31 @@ def test_a_one_shot_clip_is_entered_from_only_at_its_end():
     assert walk_frames.min() < 10 and walk_frames.max() > len(walk.qpos) - 20  # a cyclic clip: anywhere
 
 
+def test_a_retimed_reference_moves_its_clock_to_the_character_within_its_window():
+    """``TrackingSim.retime``: the reference jumps to the frame of the character's state when it
+    lies within the window (ahead, or the frame before), never further; the reads follow it,
+    and a clock moved past a one-shot clip's end holds its last frame (never the next table's)."""
+    kick, walk = build_tables(("kick", "walk"), 1.0 / 30.0, 1.0)
+    sim = TrackingSim([kick, walk], 3, config=TrackingConfig(terminate_distance=9.0), threads=1)
+    sim.reset(np.ones(3, dtype=bool), clip=np.array([1, 1, 1]), start=np.array([10, 10, 10]))
+    for i, frame in enumerate((14, 9, 25)):  # ahead in the window, the frame before, far ahead
+        sim.reset_to_state(i, walk.qpos[frame], walk.qvel[frame])
+    sim.retime(np.array([True, True, True]), ahead=6)
+    assert sim.frame[0] == 14 and sim.frame[1] == 9
+    assert 10 <= sim.frame[2] <= 16  # no further than the window
+    assert np.allclose(sim.reference("qpos"), walk.qpos[sim.frame])
+    assert np.allclose(sim.state_rows()["ref_qpos"][0, 0], walk.qpos[15])  # the rows' look-ahead follows too
+    sim.reset(np.array([True, False, False]), clip=np.array([0, 1, 1]), start=np.array([0, 10, 10]))
+    assert sim.frame[0] == 0  # a reset forgets the shift
+    end = len(kick.qpos) - 1
+    sim.reset_to_state(0, kick.qpos[end - 4], kick.qvel[end - 4])
+    sim.step_count[0] = end - 8
+    sim.retime(np.array([True, False, False]), ahead=6)
+    assert sim.frame[0] == end - 4  # as far as the look-ahead allows
+    sim.step_count[0] += 10  # the episode runs on past the clip
+    assert np.allclose(sim.reference("qpos", 4)[0], kick.qpos[end])  # the kick's last frame, not the walk's first
+
+
 def test_random_pushes_take_the_configured_magnitudes_and_the_flag_sets_them():
     from pdp.cli import _expert_config, build_parser
     from pdp.sim.env import GRAVITY, TOTAL_MASS

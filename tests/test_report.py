@@ -304,9 +304,9 @@ def test_the_config_sections_are_typed_frozen_and_cover_the_configs_they_feed():
     assert ReportConfig(collect={"noise": 0}).collect.noise == 0.0  # a TOML integer for a float setting
     # Every CollectConfig / TrainConfig field a report does not set per artifact is a [collect] / [train] key.
     # (clips narrows an expert of several clips; a report collects each task's experts whole, and from
-    # the experts alone: no actor.)
+    # the experts alone: no actor, nor its retime.)
     assert {f.name for f in dataclasses.fields(CollectSection)} == \
-        {f.name for f in dataclasses.fields(CollectConfig)} - {"strategy", "seed", "clips", "actor"}
+        {f.name for f in dataclasses.fields(CollectConfig)} - {"strategy", "seed", "clips", "actor", "retime_s"}
     # (init warm-starts one run from another policy: a report trains each of its policies afresh)
     assert {f.name for f in dataclasses.fields(TrainSection)} == \
         {f.name for f in dataclasses.fields(TrainConfig)} - {"dataset", "out", "policy", "task", "seed", "init"}
@@ -335,7 +335,7 @@ def test_a_collect_command_gives_back_its_config_through_the_cli():
     cfg = CollectConfig(strategy="clean-clean", noise=0.2, episodes=40, episode_seconds=3.0, recovery_fraction=0.1,
                         transition_fraction=0.5, transition_seconds=2.0, entry_from=("walk", "run"),
                         entry_anchor_s=2.0, sequences=0, caption_lead_s=0.5, clips=("walk", "run", "kick"),
-                        drop_failed=True, balance_clips=True, actor="text.pt", num_envs=8, seed=9)
+                        drop_failed=True, balance_clips=True, actor="text.pt", retime_s=0.25, num_envs=8, seed=9)
     line = collect_command(["e.pt"], cfg, "d.zarr")
     args = build_parser().parse_args(shlex.split(line)[1:])
     assert collect_config(args) == cfg and args.experts == ["e.pt"] and args.out == "d.zarr"

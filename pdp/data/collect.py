@@ -94,6 +94,12 @@ class CollectConfig:
     """The file of the policy whose actions are executed in place of the expert's (the
     ``actor`` passed to ``collect``; empty: the expert's own): the expert labels the states the
     policy visits. Noise, if any, is added to the actor's actions."""
+    retime_s: float = 0.0
+    """With an actor: at every step, each env's reference clock moves to the frame nearest the
+    character's state, from the frame before now up to this many seconds ahead
+    (``TrackingSim.retime``; 0: the reference keeps its own clock). A policy that sees no
+    reference (text) keeps a clock of its own; the expert then labels the motion where the
+    character is in it, instead of asking it to catch up with the reference's time."""
     num_envs: int = 32
     seed: int = 0
 
@@ -123,6 +129,9 @@ class CollectConfig:
         if self.actor and self.strategy == "noisy-noisy":
             raise ValueError(f"actor ({self.actor}) executes its own actions and the expert's are recorded; "
                              "noisy-noisy would record the actor's: use noisy-clean or clean-clean")
+        if self.retime_s < 0 or (self.retime_s > 0 and not self.actor):
+            raise ValueError(f"retime_s ({self.retime_s}) moves the reference's clock to where an actor's "
+                             "character is: give it (>= 0) with an actor")
         if self.balance_clips and self.sequences:
             raise ValueError("balance_clips shares episodes out over clips; with sequences the episodes run "
                              "along stitched sequences instead: give one or the other")
@@ -275,10 +284,15 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
     steps = np.zeros(n, dtype=int)
 
     def row_clip(i: int) -> int:
-        return int(frame_clip[sim.clip[i]][sim.start[i] + sim.step_count[i]] if frame_clip is not None
-                   else clip_ids[tables[sim.clip[i]].name])
+        if frame_clip is None:
+            return clip_ids[tables[sim.clip[i]].name]
+        labels = frame_clip[sim.clip[i]]
+        return int(labels[min(int(sim.frame[i]), len(labels) - 1)])
 
+    ahead = int(round(cfg.retime_s / sim.dt))
     while running.any():
+        if ahead > 0:
+            sim.retime(running, ahead)
         state = sim.state_rows()
         clean = expert.act(state)  # absolute PD targets
         behaviour = clean

@@ -244,8 +244,10 @@ class TrackingSim:
         self.prev_com = np.zeros((num_envs, 3))
         self.entering = np.zeros(num_envs, dtype=bool)  # started in another clip's pose
         self.anchor = np.zeros((num_envs, 2))  # x, y added to the reference (entry_anchor_s)
+        self.shift = np.zeros(num_envs, dtype=int)  # frames the reference clock was moved by (``retime``)
         # All tables end to end, so a batch of reference frames is one fancy index.
         self._offset = np.cumsum([0] + [len(t.qpos) for t in tables[:-1]])
+        self._last = self._offset + np.array([len(t.qpos) for t in tables]) - 1  # each table's last frame
         self._cat = {f: np.concatenate([getattr(t, f) for t in tables])
                      for f in ("qpos", "qvel", "body_pos", "body_quat", "com_vel", "phase")}
         self._anchored = np.concatenate([anchored_frames(t, config.bridge_anchor_s) for t in tables])
@@ -254,6 +256,7 @@ class TrackingSim:
         self.clip_weights = weights / weights.sum()
         """Each clip's share of the random starts: in proportion to its start frames."""
         self._entry_features: dict[int, np.ndarray] = {}  # per cyclic clip: its start frames' state_features
+        self._frame_features: dict[int, np.ndarray] = {}  # per clip: every frame's state_features (``retime``)
         self._pool = ThreadPoolExecutor(threads) if threads > 1 else None
         self._chunks = np.array_split(np.arange(num_envs), max(1, threads))
         self.reset(np.ones(num_envs, dtype=bool))
@@ -281,7 +284,7 @@ class TrackingSim:
             self.clip[i], self.start[i], self.step_count[i] = s.clip, s.frame, 0
             q, v = s.state if s.state is not None else (table.qpos[s.frame], table.qvel[s.frame])
             self.envs[i].reset_to(q, v)
-            self.entering[i], self.anchor[i] = False, 0.0
+            self.entering[i], self.anchor[i], self.shift[i] = False, 0.0, 0
             if s.enter:
                 self.enter(i, self.starts.entry_tables, self.rng)
             self.prev_com[i] = self.envs[i].com()
@@ -346,11 +349,41 @@ class TrackingSim:
             self.next_push[i] = t[i] + dur + self._draw_push_time()
 
     # ----------------------------------------------------------------------------- state
+    @property
+    def frame(self) -> np.ndarray:
+        """(N,) the reference frame each env is at: its start, the steps since, and any ``retime``."""
+        return self.start + self.step_count + self.shift
+
+    def _index(self, offset: int = 0) -> np.ndarray:
+        """(N,) every env's reference frame ``offset`` steps from now in the tables laid end to end;
+        a reference retimed ahead holds its table's last frame."""
+        return np.minimum(self._offset[self.clip] + self.frame + offset, self._last[self.clip])
+
+    def retime(self, mask: np.ndarray, ahead: int) -> None:
+        """Move the reference clock of the envs in ``mask`` to the frame nearest each character's
+        state (``pdp.motion.stitch.state_features``) among the frame before now up to ``ahead``
+        frames after it: the reference waits for a character slower than itself and skips ahead
+        for a faster one. A character acting on a clock of its own (a text policy, which sees no
+        reference) is then labelled by a tracker for the motion where it is, not asked to catch
+        up with, or wait for, the reference's time."""
+        look = max(ROW_LOOKAHEAD, max(terms.LOOKAHEAD))
+        for i in np.flatnonzero(mask):
+            c, table = int(self.clip[i]), self.tables[int(self.clip[i])]
+            if c not in self._frame_features:
+                self._frame_features[c] = state_features(table.qpos, table.qvel)
+            f = int(self.frame[i])
+            lo, hi = max(0, f - 1), min(len(table.qpos) - 1 - look, f + ahead)
+            if hi < lo:
+                continue
+            d = self.envs[i].data
+            here = state_features(d.qpos[None], d.qvel[None])
+            self.shift[i] += lo + int(np.argmin(((self._frame_features[c][lo:hi + 1] - here) ** 2).sum(1))) - f
+
     def reference(self, field: str, offset: int = 0) -> np.ndarray:
         """(N, ...) a fresh array: the reference ``field`` (a ``ReferenceTable`` array: qpos,
         qvel, body_pos, body_quat, com_vel, phase) of every env ``offset`` steps from now,
         moved by the entry or bridge anchor."""
-        value = self._cat[field][self._offset[self.clip] + self.start + self.step_count + offset]
+        value = self._cat[field][self._index(offset)]
         if field in ("qpos", "body_pos") and self._anchors:
             if field == "qpos":
                 value[:, :2] += self.anchor
@@ -412,7 +445,7 @@ class TrackingSim:
         qpos, qvel, body = self._sim()
         anchoring = self.entering & (self.step_count <= round(self.config.entry_anchor_s / self.dt))
         if self.config.bridge_anchor_s is not None:
-            anchoring |= self._anchored[self._offset[self.clip] + self.start + self.step_count]
+            anchoring |= self._anchored[self._index()]
         if anchoring.any():
             self.anchor[anchoring] += (qpos[:, :2] - self.reference("qpos")[:, :2])[anchoring]
         com = np.stack([e.data.subtree_com[e.ids.root] for e in self.envs])
@@ -447,7 +480,7 @@ class TrackingSim:
             "envs": {k: np.stack([np.asarray(s[k]) for s in envs]) for k in envs[0]},
             "clip": self.clip.copy(), "start": self.start.copy(), "step_count": self.step_count.copy(),
             "push_flag": self.push_flag.copy(), "next_push": self.next_push.copy(), "prev_com": self.prev_com.copy(),
-            "entering": self.entering.copy(), "anchor": self.anchor.copy(),
+            "entering": self.entering.copy(), "anchor": self.anchor.copy(), "shift": self.shift.copy(),
             "rng": json.dumps(self.rng.bit_generator.state),
         }
 
@@ -466,4 +499,5 @@ class TrackingSim:
         # States saved before entry anchors: no env was anchored.
         self.entering = np.array(state.get("entering", np.zeros(self.n, dtype=bool)))
         self.anchor = np.array(state.get("anchor", np.zeros((self.n, 2))))
+        self.shift = np.array(state.get("shift", np.zeros(self.n, dtype=int)))
         self.rng.bit_generator.state = json.loads(state["rng"])
