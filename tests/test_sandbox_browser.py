@@ -193,9 +193,10 @@ TEXT = ROOT / "checkpoints" / "text.pt"
 def test_typing_a_person_dances_makes_the_character_dance(tmp_path, chromium_path):
     """The user's own example: type "a person dances" in the panel, record what follows, and the
     judge of the text evaluation names a dance over 6 s, with the character standing. The
-    path from the panel to the motion is what this tests, in up to three recordings one after
+    path from the panel to the motion is what this tests, in up to five recordings one after
     another (a fall resets the character); how often a dance succeeds is the card's figure, over
-    20 episodes a prompt."""
+    20 episodes a prompt. (With the card's 30-35 % of dances falling, three tries all fell in one
+    of two runs here; five fall together about once in 200 runs, if the tries are alike.)"""
     from pdp.character import CONTROL_HZ
     from pdp.eval.judge import Judge, motion_features
     from pdp.motion.kinematics import ForwardKinematics
@@ -213,7 +214,7 @@ def test_typing_a_person_dances_makes_the_character_dance(tmp_path, chromium_pat
         _widget(page, "Prompt").fill("a person dances")
         box.wait_for(lambda: state()["prompt"] == "a person dances", what="the prompt to reach the session")
         seen, judge = [], Judge.from_library()
-        for _ in range(3):
+        for _ in range(5):
             before = state()["last_recording"]
             page.get_by_role("button", name="Start recording").click()
             box.wait_for(lambda: state()["recorded_steps"] >= 6 * CONTROL_HZ, timeout=180, what="6 s recorded")
@@ -227,7 +228,7 @@ def test_typing_a_person_dances_makes_the_character_dance(tmp_path, chromium_pat
             seen.append(f"{judged}{'' if body[:, 0, 2].min() > 0.5 else ' and fell'}")
             if judged in ("dance_a", "dance_b") and body[:, 0, 2].min() > 0.5:
                 return
-        raise AssertionError(f"after 'a person dances' the judge saw {', '.join(seen)} in three recordings")
+        raise AssertionError(f"after 'a person dances' the judge saw {', '.join(seen)} in five recordings")
 
     try:
         _browse(box, chromium_path, scenario)
