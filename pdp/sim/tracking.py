@@ -255,8 +255,7 @@ class TrackingSim:
         weights = np.array([t.num_starts for t in tables], dtype=float)
         self.clip_weights = weights / weights.sum()
         """Each clip's share of the random starts: in proportion to its start frames."""
-        self._entry_features: dict[int, np.ndarray] = {}  # per cyclic clip: its start frames' state_features
-        self._frame_features: dict[int, np.ndarray] = {}  # per clip: every frame's state_features (``retime``)
+        self._features: dict[int, np.ndarray] = {}  # per clip: every frame's state_features (``frame_features``)
         self._pool = ThreadPoolExecutor(threads) if threads > 1 else None
         self._chunks = np.array_split(np.arange(num_envs), max(1, threads))
         self.reset(np.ones(num_envs, dtype=bool))
@@ -304,9 +303,7 @@ class TrackingSim:
         table = self.tables[c]
         q, v = entry_pose(sources, rng)
         if table.loop:
-            if c not in self._entry_features:
-                self._entry_features[c] = state_features(table.qpos[: table.num_starts], table.qvel[: table.num_starts])
-            frame = matched_frame(table, q, v, self._entry_features[c])
+            frame = matched_frame(table, q, v, self.frame_features(c)[: table.num_starts])
             self.start[i] = frame
             self.envs[i].reset_to(table.qpos[frame], table.qvel[frame])  # the reference's place and heading
         start_from_pose(self.envs[i], q, v)
@@ -367,17 +364,23 @@ class TrackingSim:
         reference) is then labelled by a tracker for the motion where it is, not asked to catch
         up with, or wait for, the reference's time."""
         look = max(ROW_LOOKAHEAD, max(terms.LOOKAHEAD))
-        for i in np.flatnonzero(mask):
-            c, table = int(self.clip[i]), self.tables[int(self.clip[i])]
-            if c not in self._frame_features:
-                self._frame_features[c] = state_features(table.qpos, table.qvel)
+        idx = np.flatnonzero(mask)
+        here = state_features(np.stack([self.envs[i].data.qpos for i in idx]),
+                              np.stack([self.envs[i].data.qvel for i in idx])) if len(idx) else None
+        for k, i in enumerate(idx):
+            c = int(self.clip[i])
             f = int(self.frame[i])
-            lo, hi = max(0, f - 1), min(len(table.qpos) - 1 - look, f + ahead)
-            if hi < lo:
-                continue
-            d = self.envs[i].data
-            here = state_features(d.qpos[None], d.qvel[None])
-            self.shift[i] += lo + int(np.argmin(((self._frame_features[c][lo:hi + 1] - here) ** 2).sum(1))) - f
+            lo, hi = max(0, f - 1), min(len(self.tables[c].qpos) - 1 - look, f + ahead)
+            if hi >= lo:
+                gap = ((self.frame_features(c)[lo:hi + 1] - here[k]) ** 2).sum(1)
+                self.shift[i] += lo + int(np.argmin(gap)) - f
+
+    def frame_features(self, clip: int) -> np.ndarray:
+        """(F, D) ``state_features`` of every frame of table ``clip``, computed once."""
+        if clip not in self._features:
+            table = self.tables[clip]
+            self._features[clip] = state_features(table.qpos, table.qvel)
+        return self._features[clip]
 
     def reference(self, field: str, offset: int = 0) -> np.ndarray:
         """(N, ...) a fresh array: the reference ``field`` (a ``ReferenceTable`` array: qpos,
