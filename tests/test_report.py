@@ -279,7 +279,10 @@ def test_a_bad_key_or_value_names_the_file_section_and_key(tmp_path):
                         ('[eval]\nepisodes = 0\n', ("[eval] episodes must be >= 1, got 0",)),
                         ('[train]\nsteps = "many"\n', ("[train] steps must be an integer, got 'many'",)),
                         ('[tables]\nstrategies = ["noisy-clean", "clean"]\n', ("[tables] strategies", "'clean'")),
-                        ('[collect]\nrecovery_fraction = 1.5\n', ("[collect] recovery_fraction", "1.5"))]:
+                        ('[collect]\nrecovery_fraction = 1.5\n', ("[collect] recovery_fraction", "1.5")),
+                        ('[collect]\nclips = ["walk", "moonwalk"]\n', ("[collect] clips: moonwalk", "pdp clips")),
+                        ('[experts]\ntext = ["w.pt"]\n[text]\nprompts = "p.txt"\n[text.collect]\n'
+                         'transition_fraction = 0.3\nentry_from = ["tango"]\n', ("[text.collect] entry_from: tango",))]:
         bad.write_text(toml)
         with pytest.raises(ReportError) as e:
             ReportConfig.load(bad)
@@ -294,19 +297,27 @@ def test_the_config_sections_are_typed_frozen_and_cover_the_configs_they_feed():
     from pdp.eval.report_config import CollectSection, TrainSection
     from pdp.policy.train import TrainConfig
 
+    for shipped in (ROOT / "configs").glob("report_*.toml"):  # every config the README names loads
+        ReportConfig.load(shipped)
+    text_only = ReportConfig.load(ROOT / "configs" / "report_text.toml")
+    assert text_only.collect_config("text", "noisy-clean").clips[-1] == "crawl" and not text_only.tables.strategies
     cfg = ReportConfig.load(ROOT / "configs" / "report_reduced.toml")
     assert cfg.tables.network_sizes == ((128, 2, 2), (256, 2, 4)) and cfg.tables.baseline_betas[0] == 1e-4
     text = cfg.collect_config("text", "noisy-clean")
     assert (text.episodes, text.transition_fraction, text.num_envs, text.noise) == (1500, 0.4, 32, 0.1)
+    # a universal tracker's clips: [text.collect] clips reaches the text data's CollectConfig alone
+    narrowed = ReportConfig(experts={"text": ["u.pt"]},
+                            text={"prompts": "p.txt", "collect": {"clips": ["walk", "crawl"]}})
+    assert narrowed.collect_config("text", "noisy-clean").clips == ("walk", "crawl")
+    assert narrowed.collect_config("push", "noisy-clean").clips == ()
     assert cfg.train_config("text", "mlp").steps == 10000 and cfg.train_config("push", "mlp").steps == 3000
     with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.eval.episodes = 3
     assert ReportConfig(collect={"noise": 0}).collect.noise == 0.0  # a TOML integer for a float setting
     # Every CollectConfig / TrainConfig field a report does not set per artifact is a [collect] / [train] key.
-    # (clips narrows an expert of several clips; a report collects each task's experts whole, and from
-    # the experts alone: no actor, nor its retime.)
+    # (a report collects from the experts alone: no actor, nor its retime.)
     assert {f.name for f in dataclasses.fields(CollectSection)} == \
-        {f.name for f in dataclasses.fields(CollectConfig)} - {"strategy", "seed", "clips", "actor", "retime_s"}
+        {f.name for f in dataclasses.fields(CollectConfig)} - {"strategy", "seed", "actor", "retime_s"}
     # (init warm-starts one run from another policy: a report trains each of its policies afresh)
     assert {f.name for f in dataclasses.fields(TrainSection)} == \
         {f.name for f in dataclasses.fields(TrainConfig)} - {"dataset", "out", "policy", "task", "seed", "init"}

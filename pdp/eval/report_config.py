@@ -192,6 +192,9 @@ class CollectSection(_Section):
     caption_lead_s: float | None = None
     """Episodes along this many stitched sequences of each expert's clips (a universal tracker),
     their length (s), the seed of the set, and the caption lead (s) before each transition."""
+    clips: tuple[str, ...] | None = None
+    """Only these clips (an expert of several clips, the universal tracker, tracks any library
+    clip; unset: each expert's own clips)."""
     drop_failed: bool | None = None
     """Drop every episode in which the expert lost the reference (instead of its last second)."""
     balance_clips: bool | None = None
@@ -204,6 +207,16 @@ class CollectSection(_Section):
         _at_least(self, 0, "sequences")
         _at_least(self, 0, "episode_seconds", "recovery_seconds", "transition_seconds", strict=True)
         self.check_by(CollectConfig)
+        named = {k: getattr(self, k) for k in ("clips", "entry_from") if getattr(self, k)}
+        if named:
+            from pdp.motion.library import MotionLibrary
+
+            library = MotionLibrary.default()
+            for key, clips in named.items():
+                unknown = [c for c in clips if c not in library]
+                if unknown:
+                    raise self.error(f"{key}: {', '.join(unknown)} is not a clip of the motion library "
+                                     f"(`pdp clips` lists them)")
 
 
 @dataclasses.dataclass(frozen=True)
