@@ -381,9 +381,14 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_eval(args: argparse.Namespace) -> int:
     from pdp.eval.runner import evaluate
 
+    if args.guidance is not None and args.task != "text":
+        print(f"pdp eval: error: --guidance {args.guidance:g} steers a text policy by its prompt; the {args.task} "
+              "task has none", file=sys.stderr)
+        return 2
     if args.task == "text":
         from pdp.eval.prompts import evaluate_text, read_prompts
 
+        guide = {"guidance": args.guidance} if args.guidance is not None else {}
         try:
             prompts = read_prompts(args.prompts) if args.prompts else None
             if args.chain:
@@ -391,7 +396,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
                 r = evaluate_chain(args.checkpoint, prompts, episodes=args.episodes, chain=args.chain,
                                    prompt_s=tuple(args.prompt_seconds), seed=args.seed, steps=args.sampling_steps,
-                                   sampler=args.sampler, progress=not args.quiet, snap_prompts=not args.free_text)
+                                   sampler=args.sampler, progress=not args.quiet, snap_prompts=not args.free_text,
+                                   **guide)
                 print(format_chain(r))
                 if args.prompts:
                     r["prompts_file"] = args.prompts  # the card's command names it
@@ -400,7 +406,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
                 return 0
             r = evaluate_text(args.checkpoint, prompts, episodes=args.episodes, seconds=args.seconds, seed=args.seed,
                               steps=args.sampling_steps, sampler=args.sampler, progress=not args.quiet,
-                              snap_prompts=not args.free_text)
+                              snap_prompts=not args.free_text, **guide)
         except ValueError as e:
             print(f"pdp eval: error: {e}", file=sys.stderr)
             return 2
@@ -738,6 +744,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_field(s, "--lr", TrainConfig, "lr")
     add_field(s, "--diffusion-steps", TrainConfig, "diffusion_steps")
     add_field(s, "--text-encoder", TrainConfig, "text_encoder", help="minilm, clip, or clip:/path/to/weights.pt")
+    add_field(s, "--text-dropout", TrainConfig, "text_dropout",
+              help="text task: share of windows trained on the null caption (for pdp eval --guidance)")
     add_field(s, "--seed", TrainConfig, "seed")
     add_field(s, "--checkpoint-every", TrainConfig, "checkpoint_every_s", help="seconds")
     s.add_argument("--max-minutes", type=float)
@@ -767,6 +775,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(walk:mirrored, spin:x1.25) or clip files (.npz, .bvh), space- or comma-separated")
     s.add_argument("--sampler", default="ddim", choices=("ddim", "ddpm"))
     s.add_argument("--sampling-steps", type=int, default=3, help="denoising steps per action")
+    s.add_argument("--guidance", type=float,
+                   help="text task: classifier-free guidance scale (default: the checkpoint's, 1: none; above 1 "
+                        "needs a policy trained with --text-dropout)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--json", metavar="OUT")
     s.add_argument("--quiet", action="store_true", help="no progress bar")

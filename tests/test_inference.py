@@ -158,7 +158,8 @@ def test_the_fused_ddim_graph_samples_what_the_diffusers_scheduler_does(predicti
             got = fast.predict(obs, text, noise=noise, steps=steps, sampler="ddim")
             np.testing.assert_allclose(got.numpy(), want.numpy(), atol=1e-5)
             assert not torch.equal(want, model.predict(obs, text, noise=noise + 0.5, steps=steps, sampler="ddim"))
-    assert sorted(fast._samplers) == [2, 4] and all(isinstance(s, OnnxSampler) for s in fast._samplers.values())
+    assert sorted(fast._samplers) == [(2, 1.0), (4, 1.0)]
+    assert all(isinstance(s, OnnxSampler) for s in fast._samplers.values())
     ddpm = fast.predict(obs, text, steps=4, sampler="ddpm", generator=torch.Generator().manual_seed(5))
     again = model.predict(obs, text, steps=4, sampler="ddpm", generator=torch.Generator().manual_seed(5))
     np.testing.assert_allclose(ddpm.numpy(), again.numpy(), atol=1e-5)
@@ -218,3 +219,39 @@ def test_the_capacity_is_measured_on_the_machine(tmp_path):
     shared.close()
     assert costs.step_ms > 0 and costs.policy_batch_ms > 0 and costs.policy_ms > 0 and costs.cores >= 1
     assert 1 <= sessions_for(costs) <= 32
+
+
+def test_guidance_moves_the_prediction_from_the_null_caption_the_way_the_text_does():
+    """Classifier-free guidance: at scale 1 the plain prediction; at w the null-text (zeros)
+    prediction plus w times the text's difference from it, in the model's own loop and the
+    fused ONNX graph alike; a config's scale is the one used when a caller sets none."""
+    import dataclasses
+
+    import torch
+
+    from pdp.policy.models import DiffusionConfig, DiffusionModel, guided
+    from pdp.policy.runtime import accelerated
+    from pdp.policy.transformer import TransformerConfig
+
+    torch.manual_seed(0)
+    cfg = TransformerConfig(obs_dim=7, action_dim=5, obs_horizon=2, action_horizon=3, emb=32, encoder_layers=1,
+                            decoder_layers=1, heads=2, text_dim=6)
+    model = DiffusionModel(cfg, DiffusionConfig(sampler="ddim", inference_steps=4)).eval()
+    model.fit_normalizers(torch.randn(50, 2, 7) * 3 + 1, torch.randn(50, 3, 5) * 0.5)
+    g = torch.Generator().manual_seed(1)
+    x, o, text = torch.randn(4, 3, 5, generator=g), torch.randn(4, 2, 7, generator=g), torch.randn(4, 6, generator=g)
+    k = torch.full((4,), 7)
+    with torch.no_grad():
+        cond, null = model.net(x, k, o, text), model.net(x, k, o, torch.zeros_like(text))
+        torch.testing.assert_close(guided(model.net, x, k, o, text, 1.0), cond)
+        torch.testing.assert_close(guided(model.net, x, k, o, text, 3.0), null + 3.0 * (cond - null),
+                                   atol=1e-5, rtol=1e-5)
+    noise = torch.randn(4, 3, 5, generator=g)
+    plain = model.predict(o, text, noise=noise, steps=4, sampler="ddim")
+    steered = model.predict(o, text, noise=noise, steps=4, sampler="ddim", guidance=3.0)
+    assert not torch.allclose(plain, steered)
+    fast = accelerated(model)
+    np.testing.assert_allclose(fast.predict(o, text, noise=noise, steps=4, sampler="ddim", guidance=3.0).numpy(),
+                               steered.numpy(), atol=1e-5)
+    model.diffusion = dataclasses.replace(model.diffusion, guidance=3.0)  # a checkpoint's own scale
+    torch.testing.assert_close(model.predict(o, text, noise=noise, steps=4, sampler="ddim"), steered)

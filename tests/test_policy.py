@@ -218,6 +218,40 @@ def test_text_policy_records_its_encoder(tiny_dataset, tmp_path):
     assert ck["net"]["text_dim"] == 384 and ck["net"]["action_horizon"] == 4
 
 
+def test_text_dropout_trains_the_null_caption_that_guidance_needs(tiny_dataset, tmp_path):
+    """With ``text_dropout`` about that share of a batch's windows see the null text (zeros) and
+    the rest their caption; without it a policy refuses guidance, with it the guided policy
+    acts through the controller and the result names its scale."""
+    from pdp.policy.controller import PolicyController
+
+    with pytest.raises(ValueError, match="text task"):
+        _cfg(tiny_dataset, tmp_path / "x.pt", text_dropout=0.2)  # a push policy has no caption to drop
+    with pytest.raises(ValueError, match="text_dropout"):
+        dataclass_replace(_cfg(tiny_dataset, tmp_path / "x.pt"), task="text", text_dropout=1.0)
+    out = tmp_path / "cfg.pt"
+    trainer = BCTrainer(dataclass_replace(_cfg(tiny_dataset, out), task="text", text_dropout=0.3, batch=400))
+    text = trainer.batch()[2]
+    null = (text == 0).all(1)
+    assert 0.2 < null.float().mean() < 0.4, null.float().mean()
+    assert (text[~null].norm(dim=1) > 0.5).all()  # the others keep their whole caption embedding
+    trainer.run(progress=False)
+    plain = tmp_path / "plain.pt"
+    BCTrainer(dataclass_replace(_cfg(tiny_dataset, plain), task="text")).run(progress=False)
+    with pytest.raises(CheckpointError, match="text-dropout"):
+        PolicyController(plain, guidance=2.0)
+    assert PolicyController(plain).guidance == 1.0
+    guided = PolicyController(out, guidance=2.0)
+    assert guided.guidance == 2.0
+    guided.reset(2)
+    obs_dim = guided.model.net_cfg.obs_dim
+    o = torch.randn(2, 4, obs_dim)
+    text = torch.from_numpy(np.stack([guided._encode("a person walks")] * 2))
+    noise = torch.randn(2, guided.model.net_cfg.action_horizon, 28)
+    a1 = guided.model.predict(o, text, noise=noise, steps=3, sampler="ddim", guidance=1.0)
+    a2 = guided.model.predict(o, text, noise=noise, steps=3, sampler="ddim", guidance=2.0)
+    assert not torch.allclose(a1, a2)
+
+
 def dataclass_replace(cfg, **kw):
     import dataclasses
 

@@ -169,13 +169,14 @@ def policy_command(shown: str, result: dict) -> str:
     """The ``pdp eval`` line that gives ``result`` (a ``pdp eval --json``) for the policy ``shown``."""
     # results from before their JSON named the prompts file were made on configs/prompts_text.txt
     prompts = result.get("prompts_file", "configs/prompts_text.txt")
+    guide = f" --guidance {result['guidance']:g}" if result.get("guidance", 1.0) != 1.0 else ""
     if "no_fall_rate" in result:
         lo, hi = result["prompt_seconds"]
         return (f"pdp eval --checkpoint {shown} --task text --chain {result['chain']} --episodes {result['episodes']} "
-                f"--seed {result.get('seed', 0)} --prompt-seconds {lo:g} {hi:g} --prompts {prompts}")
+                f"--seed {result.get('seed', 0)} --prompt-seconds {lo:g} {hi:g} --prompts {prompts}{guide}")
     if "prompts" in result:
         return (f"pdp eval --checkpoint {shown} --task text --episodes {result['episodes_per_prompt']} "
-                f"--seed {result.get('seed', 0)} --seconds {result['seconds']:g} --prompts {prompts}")
+                f"--seed {result.get('seed', 0)} --seconds {result['seconds']:g} --prompts {prompts}{guide}")
     if result.get("pushes"):
         return (f"pdp eval --checkpoint {shown} --task push --pushes {result['pushes']} --episodes "
                 f"{result['episodes']} --seconds {result.get('seconds', 10):g} --seed {result.get('seed', 0)}")

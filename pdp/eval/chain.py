@@ -125,7 +125,7 @@ def evaluate_chain(path: str | Path, prompts: dict[str, str] | None = None, *, e
     body, quat, ref_pelvis = np.stack(body, 1), np.stack(quat, 1), np.stack(ref_pelvis, 1)
     return score_chains(chains, prompts, body, quat, ref_pelvis, Judge.from_library(library)) | {
         "episodes": episodes, "chain": chain, "prompt_seconds": list(prompt_s), "seed": seed,
-        "snap_prompts": snap_prompts, "protocol": PROTOCOL, "checkpoint": str(path),
+        "snap_prompts": snap_prompts, "protocol": PROTOCOL, "guidance": actor.guidance, "checkpoint": str(path),
         "taken_as": {p: actor.caption_for(p)[1] for p in prompts},
         "margins": {p: actor.caption_margin(p) for p in prompts}}
 

@@ -193,5 +193,5 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
     rates = [v["success_rate"] for v in per_prompt.values()]
     return {"success_rate": float(np.mean(rates)), "prompts": per_prompt, "confusion": confusion,
             "episodes_per_prompt": episodes, "seconds": seconds, "snap_prompts": snap_prompts, "seed": seed,
-            "protocol": PROTOCOL,
+            "protocol": PROTOCOL, "guidance": actor.guidance,
             "checkpoint": str(path)}

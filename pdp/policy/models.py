@@ -26,6 +26,9 @@ class DiffusionConfig:
     inference_steps: int = 10
     sampler: str = "ddpm"
     """"ddpm" or "ddim" (DDIM allows fewer inference steps than training steps)."""
+    guidance: float = 1.0
+    """A text policy's classifier-free guidance scale when a caller sets none (1: none; a policy
+    trained with ``text_dropout``)."""
 
     def __post_init__(self) -> None:
         if self.sampler not in ("ddpm", "ddim"):
@@ -43,6 +46,17 @@ def make_scheduler(cfg: DiffusionConfig, sampler: str | None = None):
     kind = DDIMScheduler if (sampler or cfg.sampler) == "ddim" else DDPMScheduler
     return kind(num_train_timesteps=cfg.train_steps, beta_schedule=cfg.beta_schedule, prediction_type=cfg.prediction,
                 clip_sample=True)
+
+
+def guided(net: nn.Module, x, k, o, text, guidance: float = 1.0) -> torch.Tensor:
+    """``net(x, k, o, text)``, with classifier-free guidance when ``guidance`` is not 1: the
+    prediction for the null text (zeros: what a policy trained with ``text_dropout`` sees for a
+    dropped caption) moved ``guidance`` times the way the text moves it, both in one batch."""
+    if guidance == 1.0 or text is None:
+        return net(x, k, o, text)
+    cond, null = net(torch.cat([x, x]), torch.cat([k, k]), torch.cat([o, o]),
+                     torch.cat([text, torch.zeros_like(text)])).chunk(2)
+    return null + guidance * (cond - null)
 
 
 class BCModel(nn.Module):
@@ -94,10 +108,13 @@ class DiffusionModel(BCModel):
 
     @torch.no_grad()
     def predict(self, obs, text=None, *, steps: int | None = None, sampler: str | None = None,
-                generator: torch.Generator | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
+                generator: torch.Generator | None = None, noise: torch.Tensor | None = None,
+                guidance: float | None = None) -> torch.Tensor:
         """Sample an action sequence (B, Ta, Da) by denoising from Gaussian noise: ``noise``
         (B, Ta, Da) when given (each row drawn by its own episode's generator, so a batch of
-        episodes from several callers samples what each would alone), else drawn here."""
+        episodes from several callers samples what each would alone), else drawn here.
+        ``guidance``: classifier-free guidance of a text policy (``guided``; None: the config's)."""
+        guidance = self.diffusion.guidance if guidance is None else guidance
         key = (sampler or self.diffusion.sampler, steps or self.diffusion.inference_steps)
         if key not in self._samplers:  # set up once: its step() then reads it and changes nothing
             scheduler = make_scheduler(self.diffusion, key[0])
@@ -109,7 +126,7 @@ class DiffusionModel(BCModel):
         x = noise if noise is not None else torch.randn(
             (len(obs), self.net_cfg.action_horizon, self.net_cfg.action_dim), generator=generator)
         for k in scheduler.timesteps:
-            pred = self.net(x, k.expand(len(x)), o, memory_text)
+            pred = guided(self.net, x, k.expand(len(x)), o, memory_text, guidance)
             x = scheduler.step(pred, k, x, generator=generator).prev_sample
         return self.action_norm.unnormalize(x.clamp(-1, 1))
 

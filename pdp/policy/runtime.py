@@ -27,6 +27,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from pdp.policy.models import guided, make_scheduler
+
 INTRA_OP_THREADS = 1
 """A server runs one session per checkpoint beside the physics threads: one thread each."""
 
@@ -78,11 +80,9 @@ class _DDIMLoop(nn.Module):
     observation, denoise through the scheduler's timesteps (``scheduler.step`` between the calls),
     clamp and unnormalize."""
 
-    def __init__(self, model, steps: int) -> None:
+    def __init__(self, model, steps: int, guidance: float = 1.0) -> None:
         super().__init__()
-        from pdp.policy.models import make_scheduler
-
-        self.model = model
+        self.model, self.guidance = model, guidance
         self.scheduler = make_scheduler(model.diffusion, "ddim")
         self.scheduler.set_timesteps(steps)
 
@@ -92,15 +92,16 @@ class _DDIMLoop(nn.Module):
         x = noise
         zero = torch.zeros_like(noise[:, 0, 0], dtype=torch.long)  # (B,): the batch size stays dynamic
         for k in self.scheduler.timesteps:
-            pred = m.net(x, zero + int(k), o, text)
+            pred = guided(m.net, x, zero + int(k), o, text, self.guidance)
             x = self.scheduler.step(pred, int(k), x).prev_sample
         return m.action_norm.unnormalize(x.clamp(-1, 1))
 
 
 class OnnxSampler:
-    """A whole DDIM prediction of ``model`` with ``steps`` steps in one ONNX Runtime call."""
+    """A whole DDIM prediction of ``model`` with ``steps`` steps (and ``guidance``) in one ONNX
+    Runtime call."""
 
-    def __init__(self, model, steps: int) -> None:
+    def __init__(self, model, steps: int, guidance: float = 1.0) -> None:
         cfg = model.net_cfg
         self.uses_text = cfg.text_dim > 0
         example = (torch.zeros(1, cfg.action_horizon, cfg.action_dim), torch.zeros(1, cfg.obs_horizon, cfg.obs_dim))
@@ -108,7 +109,7 @@ class OnnxSampler:
         if self.uses_text:
             example += (torch.zeros(1, cfg.text_dim),)
             self.names.append("text")
-        self.session = _session(_DDIMLoop(model, steps), example, self.names)
+        self.session = _session(_DDIMLoop(model, steps, guidance), example, self.names)
 
     def __call__(self, noise: torch.Tensor, obs: torch.Tensor, text: torch.Tensor | None = None) -> torch.Tensor:
         inputs = (noise, obs) + ((text,) if self.uses_text else ())
@@ -126,7 +127,7 @@ class FastDiffusion:
         self.model._modules["net"] = OnnxDenoiser(model.net, model.net_cfg)
         self._source = model  # the torch model the fused samplers are traced from
         self.net_cfg, self.diffusion = model.net_cfg, model.diffusion
-        self._samplers: dict[int, OnnxSampler] = {}
+        self._samplers: dict[tuple[int, float], OnnxSampler] = {}
         self._lock = threading.Lock()
 
     @property
@@ -136,21 +137,24 @@ class FastDiffusion:
     def eval(self) -> FastDiffusion:
         return self
 
-    def sampler(self, steps: int) -> OnnxSampler:
-        """The fused DDIM graph of ``steps`` steps (traced on first use)."""
+    def sampler(self, steps: int, guidance: float = 1.0) -> OnnxSampler:
+        """The fused DDIM graph of ``steps`` steps and ``guidance`` (traced on first use)."""
         with self._lock:
-            if steps not in self._samplers:
-                self._samplers[steps] = OnnxSampler(self._source, steps)
-            return self._samplers[steps]
+            if (steps, guidance) not in self._samplers:
+                self._samplers[steps, guidance] = OnnxSampler(self._source, steps, guidance)
+            return self._samplers[steps, guidance]
 
     @torch.no_grad()
     def predict(self, obs, text=None, *, steps: int | None = None, sampler: str | None = None,
-                generator: torch.Generator | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
+                generator: torch.Generator | None = None, noise: torch.Tensor | None = None,
+                guidance: float | None = None) -> torch.Tensor:
+        guidance = self.diffusion.guidance if guidance is None else guidance
         if (sampler or self.diffusion.sampler) != "ddim":
-            return self.model.predict(obs, text, steps=steps, sampler=sampler, generator=generator, noise=noise)
+            return self.model.predict(obs, text, steps=steps, sampler=sampler, generator=generator, noise=noise,
+                                      guidance=guidance)
         if noise is None:
             noise = torch.randn((len(obs), self.net_cfg.action_horizon, self.net_cfg.action_dim), generator=generator)
-        return self.sampler(steps or self.diffusion.inference_steps)(noise, obs, text)
+        return self.sampler(steps or self.diffusion.inference_steps, guidance)(noise, obs, text)
 
 
 def accelerated(model):

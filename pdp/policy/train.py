@@ -80,6 +80,10 @@ class TrainConfig:
     ema_decay: float = 0.999
     diffusion_steps: int = 10
     text_encoder: str = "minilm"
+    text_dropout: float = 0.0
+    """Text policies: the share of training windows whose caption embedding is the null text
+    (zeros), so the network also learns the unconditioned policy that classifier-free guidance
+    (``pdp eval --guidance``) steers away from."""
     beta: float = 1e-3
     """C-VAE: weight of the KL term."""
     seed: int = 0
@@ -104,6 +108,10 @@ class TrainConfig:
             raise ValueError("the C-VAE baseline is for the push and track tasks (its latent takes the text slot)")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
+        if not 0.0 <= self.text_dropout < 1.0:
+            raise ValueError(f"text_dropout must be in [0, 1), got {self.text_dropout}")
+        if self.text_dropout and self.task != "text":
+            raise ValueError(f"text_dropout drops captions: it is for the text task, not {self.task}")
         if self.precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
         for f in ("batch", "steps", "obs_horizon", "action_horizon"):
@@ -228,6 +236,8 @@ class BCTrainer:
             u = torch.rand(len(clip), generator=self.gen)
             pick = self.caption_first[clip] + (u * self.caption_count[clip]).long().clamp(max=self.caption_count[clip] - 1)
             text = self.text_table[pick]
+            if self.cfg.text_dropout:
+                text = text * (torch.rand(len(text), 1, generator=self.gen) >= self.cfg.text_dropout)
         return obs, act, text, valid, self.obs[self.next_row[self.win.obs_index[idx, -1]]]
 
     # ----------------------------------------------------------------------------- state
