@@ -4,6 +4,8 @@ import os
 import numpy as np
 import pytest
 
+from conftest import ROOT
+
 from pdp.cli import main
 from pdp.motion.bvh import load_bvh
 from pdp.motion.io import load_npz
@@ -64,7 +66,10 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
                  ["train-expert", "--clips", "walk", "--out", str(tmp_path / "run"),
                   "--demos", str(tmp_path / "no.pt")],
                  ["train-expert", "--clips", "walk", "--out", str(tmp_path / "run"), "--demos", str(bad),
-                  "--demo-weight", "-1"]):
+                  "--demo-weight", "-1"],
+                 ["eval", "--checkpoint", str(ROOT / "checkpoints" / "push.pt"), "--task", "push", "--guidance", "2"],
+                 ["eval", "--checkpoint", str(ROOT / "checkpoints" / "text.pt"), "--task", "text", "--guidance", "2",
+                  "--episodes", "1"]):  # text.pt was trained without --text-dropout
         try:  # in this process (an exception that escaped would fail the test as a traceback would)
             code = main(args)
         except SystemExit as stop:  # argparse's own refusals
