@@ -41,10 +41,12 @@ class PolicyController:
         self.tracking = TrackingConfig()  # whoever drives it pushes; no random pushes
         self.action_scale = DEFAULT_ACTION_SCALE  # the unit of action noise: its experts'
         self.predict_kwargs = predict_kwargs
-        default = (ck.get("diffusion") or {}).get("guidance", 1.0)
-        self.guidance = float(predict_kwargs.get("guidance", default) if ck.get("diffusion") else 1.0)
+        self.guidance = float(predict_kwargs.get("guidance", (ck.get("diffusion") or {}).get("guidance", 1.0)))
         """The classifier-free guidance scale the policy samples with (1: none)."""
         dropped = ((ck.get("train") or {}).get("config") or {}).get("text_dropout", 0.0)
+        if self.guidance != 1.0 and ck["policy"] != "diffusion":
+            raise CheckpointError(f"{path}: guidance steers a diffusion policy's denoising; this is a "
+                                  f"{ck['policy']} policy")
         if self.guidance != 1.0 and not dropped:
             raise CheckpointError(f"{path}: guidance {self.guidance:g} needs a text policy trained with "
                                   "--text-dropout (its null-caption prediction was never trained); use 1")
