@@ -193,7 +193,7 @@ def test_table_renderers_write_the_exact_rows_of_known_results():
     bench = {"parameters": 110_000, "samples_per_s": 3556.2, "final_loss": 0.48181, "ms_per_action": 5.0}
     assert t.network_row((48, 1, 1), bench, {"success_rate": 0.5, "mpjpe_mm": 23.84, "g_mpjpe_mm": 78.8}) == \
         "| 48, 1 + 1 | 0.11 M | 3,556 | 0.4818 | 5.00 | 50.0 | 23.8 | 78.8 |"
-    mlp = {"success_rate": 0.25, "prompts": {"a person walks": {"success_rate": 0.5}}}
+    mlp = {"success_rate": 0.25, "prompts": {"a person walks": {"success_rate": 0.5, "fall_rate": 0.5}}}
     pdp = {"success_rate": 0.75, "confusion": {"walk": {"walk": 2}, "kick": {"kick": 3, "walk": 1}},
            "prompts": {"a person walks": {"clip": "walk", "success_rate": 1.0, "fall_rate": 0.0, "judged": {"walk": 2},
                                           "taken_as": "a person is walking"},
@@ -202,9 +202,9 @@ def test_table_renderers_write_the_exact_rows_of_known_results():
     page = t.text_to_motion_table(mlp, pdp, episodes=2, seconds=2.0,
                                   captions={"walk": ["a person is walking"], "kick": ["someone kicks"]}).split("\n")
     assert page[0].startswith("2 episodes of 2 s per prompt")
-    assert page[4:7] == ["| a person walks * | a person is walking | walk | 50.0 | 100.0 | 0.0 | walk 2 |",
-                         "| someone kicks | = | kick | – | 50.0 | 50.0 | kick 3, walk 1 |",
-                         "| **all** | | | 25.0 | 75.0 | | |"]
+    assert page[4:7] == ["| a person walks * | a person is walking | walk | 50.0 | 50.0 | 100.0 | 0.0 | walk 2 |",
+                         "| someone kicks | = | kick | – | – | 50.0 | 50.0 | kick 3, walk 1 |",
+                         "| **all** | | | 25.0 | 50.0 | 75.0 | 25.0 | |"]
     assert page[-4:] == ["| prompted → judged | kick | walk |", "|---|---|---|", "| walk | 0 | 2 |",
                          "| kick | 3 | 1 |"]
     assert t.datasets_table({"a.zarr": {"rows": 20000, "episodes": 150, "strategy": "noisy-clean", "noise": 0.1}}) \

@@ -296,8 +296,11 @@ class Report:
         mlp, pdp = (self.text_evaluation(self.policy("text", kind)) for kind in ("mlp", "diffusion"))
         lib = MotionLibrary.default()
         clips = {r["clip"] for r in pdp["prompts"].values()}
+        from pdp.eval.prompts import alternatives
+
         return tables.text_to_motion_table(mlp, pdp, episodes=self.cfg.text.episodes, seconds=self.cfg.text.seconds,
-                                           captions={c: lib.captions(c) for c in clips if c in lib})
+                                           captions={c: [t for a in alternatives(c) if a in lib for t in lib.captions(a)]
+                                                     for c in clips})
 
     def figure(self, path: Path) -> str:
         """Left-foot first landings after a 15 % push of PDP (and the first beta's C-VAE) over the

@@ -93,8 +93,8 @@ def prompt_row(prompt: str, r: Mapping, mlp: Mapping, captions: Collection[str])
     judged = ", ".join(f"{c} {n}" for c, n in sorted(r["judged"].items(), key=lambda kv: -kv[1]))
     taken = r.get("taken_as", prompt)
     return (f"| {prompt}{'' if prompt in captions else ' *'} | {'=' if taken == prompt else taken} | {r['clip']} | "
-            f"{fmt(mlp.get('success_rate'), pct=True)} | {fmt(r['success_rate'], pct=True)} | "
-            f"{fmt(r['fall_rate'], pct=True)} | {judged} |")
+            f"{fmt(mlp.get('success_rate'), pct=True)} | {fmt(mlp.get('fall_rate'), pct=True)} | "
+            f"{fmt(r['success_rate'], pct=True)} | {fmt(r['fall_rate'], pct=True)} | {judged} |")
 
 
 def confusion_table(confusion: Mapping[str, Mapping[str, int]]) -> str:
@@ -102,6 +102,12 @@ def confusion_table(confusion: Mapping[str, Mapping[str, int]]) -> str:
     judged = sorted({j for row in confusion.values() for j in row})
     return _table(("prompted → judged", *judged),
                   (f"| {c} | " + " | ".join(str(row.get(j, 0)) for j in judged) + " |" for c, row in confusion.items()))
+
+
+def _falls(result: Mapping) -> float | None:
+    """The mean fall rate over a text evaluation's prompts (None where they hold none)."""
+    rates = [v["fall_rate"] for v in result.get("prompts", {}).values() if v.get("fall_rate") is not None]
+    return sum(rates) / len(rates) if rates else None
 
 
 def text_to_motion_table(mlp: Mapping, pdp: Mapping, *, episodes: int, seconds: float,
@@ -115,9 +121,10 @@ def text_to_motion_table(mlp: Mapping, pdp: Mapping, *, episodes: int, seconds: 
              "marked * are not among the training captions; a prompt conditions the policies through its nearest "
              "training caption (text-embedding cosine), shown as \"taken as\".")
     rows = [prompt_row(p, r, mlp["prompts"].get(p, {}), captions.get(r["clip"], ())) for p, r in pdp["prompts"].items()]
-    rows.append(f"| **all** | | | {fmt(mlp['success_rate'], pct=True)} | {fmt(pdp['success_rate'], pct=True)} | | |")
-    table = _table(("Prompt", "Taken as", "Clip", "MLP success (%) ↑", "PDP success (%) ↑", "PDP falls (%)",
-                    "PDP judged as"), rows)
+    rows.append(f"| **all** | | | {fmt(mlp['success_rate'], pct=True)} | {fmt(_falls(mlp), pct=True)} | "
+                f"{fmt(pdp['success_rate'], pct=True)} | {fmt(_falls(pdp), pct=True)} | |")
+    table = _table(("Prompt", "Taken as", "Clip", "MLP success (%) ↑", "MLP falls (%) ↓", "PDP success (%) ↑",
+                    "PDP falls (%) ↓", "PDP judged as"), rows)
     return "\n".join([intro, "", table, "", "PDP's confusion matrix (episodes; rows: the prompted clip, columns: "
                       "what the judge saw):", "", confusion_table(pdp["confusion"])])
 
