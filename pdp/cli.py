@@ -358,16 +358,24 @@ def _collect(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_train(args: argparse.Namespace) -> int:
-    from pdp.policy.train import BCTrainer, TrainConfig
+def _train_config(args: argparse.Namespace):
+    """The ``TrainConfig`` of ``pdp train``'s flags."""
+    from pdp.policy.train import TrainConfig
 
-    cfg = TrainConfig(dataset=args.dataset, out=args.out, policy=args.policy, task=args.task,
-                      obs_horizon=args.obs_horizon, action_horizon=args.action_horizon, emb=args.emb,
-                      encoder_layers=args.encoder_layers, decoder_layers=args.decoder_layers, batch=args.batch,
-                      steps=args.steps, lr=args.lr, text_encoder=args.text_encoder, seed=args.seed,
-                      diffusion_steps=args.diffusion_steps, checkpoint_every_s=args.checkpoint_every, beta=args.beta,
-                      threads=args.threads, precision=args.precision, dropout=args.dropout, init=args.init or "")
+    return TrainConfig(dataset=args.dataset, out=args.out, policy=args.policy, task=args.task,
+                       obs_horizon=args.obs_horizon, action_horizon=args.action_horizon, emb=args.emb,
+                       encoder_layers=args.encoder_layers, decoder_layers=args.decoder_layers, batch=args.batch,
+                       steps=args.steps, lr=args.lr, text_encoder=args.text_encoder, seed=args.seed,
+                       diffusion_steps=args.diffusion_steps, checkpoint_every_s=args.checkpoint_every, beta=args.beta,
+                       threads=args.threads, precision=args.precision, dropout=args.dropout, init=args.init or "",
+                       text_dropout=args.text_dropout)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from pdp.policy.train import BCTrainer
+
     try:
+        cfg = _train_config(args)
         trainer = BCTrainer(cfg, resume=args.resume)
     except (ValueError, CheckpointError) as e:
         print(f"pdp train: error: {e}", file=sys.stderr)

@@ -136,7 +136,7 @@ def test_train_expert_resumes_with_the_runs_own_settings(tmp_path, capsys):
 
 
 def test_flags_take_their_defaults_and_help_from_the_config_dataclasses():
-    from pdp.cli import _expert_config, build_parser
+    from pdp.cli import _expert_config, _train_config, build_parser
     from pdp.configs import field_docs
     from pdp.data.collect import CollectConfig
     from pdp.expert.config import ExpertConfig
@@ -151,6 +151,11 @@ def test_flags_take_their_defaults_and_help_from_the_config_dataclasses():
     train = parser.parse_args(["train", "--dataset", "d", "--out", "p.pt"])
     assert (train.steps, train.emb, train.lr, train.checkpoint_every) == (
         TrainConfig.steps, TrainConfig.emb, TrainConfig.lr, TrainConfig.checkpoint_every_s)
+    assert _train_config(train) == TrainConfig(dataset="d", out="p.pt")
+    # every flag reaches the config (a flag the config call forgot trains as if it were not given)
+    given = _train_config(parser.parse_args(["train", "--dataset", "d", "--out", "p.pt", "--task", "text",
+                                             "--text-dropout", "0.2", "--dropout", "0.05", "--steps", "7"]))
+    assert (given.text_dropout, given.dropout, given.steps) == (0.2, 0.05, 7)
     # A field's docstring is its flag's help, with the default.
     assert field_docs(ExpertConfig)["num_envs"] == "Environments stepped together."
     help_text = parser._subparsers._group_actions[0].choices["collect"].format_help()
