@@ -107,9 +107,10 @@ class Report:
                        h=t.action_horizon if t.action_horizon != shared.action_horizon else None,
                        e=t.emb if t_net != shared_net else None,
                        l=f"{t.encoder_layers}x{t.decoder_layers}" if t_net != shared_net else None)
-        # init came after the caches of earlier reports; unset it stays out of the key
+        # init and text_dropout came after the caches of earlier reports; unset they stay out of the key
         settings = {"dataset": data.name,
-                    **{k: v for k, v in dataclasses.asdict(t).items() if k not in ("dataset", "out", "init") or v}}
+                    **{k: v for k, v in dataclasses.asdict(t).items()
+                       if k not in ("dataset", "out", "init", "text_dropout") or v}}
 
         def make(out: Path) -> None:
             cfg = dataclasses.replace(t, dataset=str(data), out=str(out))
