@@ -31,25 +31,12 @@ def main() -> None:
     p.add_argument("dst", type=Path, help="where it ships, e.g. checkpoints/push.pt")
     p.add_argument("evals", nargs="+", type=Path, help="`pdp eval --json` results of it")
     p.add_argument("--note", action="append", default=[], help="a paragraph for the card (repeatable)")
-    p.add_argument("--guidance", type=float,
-                   help="the classifier-free guidance scale it samples with from now on (the sandbox too); "
-                        "every evaluation must have used it")
     args = p.parse_args()
     ck = load_checkpoint(args.src, expect=FORMAT)
-    if args.guidance is not None:
-        if not ck["train"]["config"].get("text_dropout"):
-            raise SystemExit(f"{args.src}: trained without --text-dropout; it cannot ship with guidance")
-        ck["diffusion"] = {**ck["diffusion"], "guidance": args.guidance}
-    scale = (ck.get("diffusion") or {}).get("guidance", 1.0)
     train = ck["train"]
     ck["train"] = {"step": train["step"], "config": train["config"]}  # what produced it, not how to resume it
     shown = _shown(args.dst)
     results = [json.loads(path.read_text()) for path in args.evals]
-    for path, r in zip(args.evals, results):
-        if "prompts" in r or "no_fall_rate" in r:
-            if r.get("guidance", 1.0) != scale:
-                raise SystemExit(f"{path}: evaluated with guidance {r.get('guidance', 1.0):g}, but the policy "
-                                 f"ships with {scale:g} (--guidance)")
     for r in results:
         r["checkpoint"] = shown  # the same weights, under the name they ship with
     lineage = lineage_of(ck)

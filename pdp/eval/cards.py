@@ -244,10 +244,6 @@ def policy_card(ck: dict, name: str, shown: str) -> str:
     train, net, meta = ck["train"], ck["net"], ck["dataset_meta"]
     cfg = train["config"]
     encoder = f", text encoder {ck['text_encoder']['name']}" if ck.get("text_encoder") else ""
-    scale = (ck.get("diffusion") or {}).get("guidance", 1.0)
-    if scale != 1.0:
-        encoder += (f", classifier-free guidance {scale:g} (trained with {cfg.get('text_dropout', 0):g} of the "
-                    "captions dropped)")
     experts = ", ".join(Path(e).as_posix() for e in meta.get("experts", []))
     head = (f"# Policy: {name}\n\n- {ck['policy']} policy, task {ck['task']}; emb {net['emb']}, "
             f"{net['encoder_layers']}+{net['decoder_layers']} layers, To={net['obs_horizon']}, "
