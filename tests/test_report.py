@@ -318,9 +318,11 @@ def test_the_config_sections_are_typed_frozen_and_cover_the_configs_they_feed():
     # (a report collects from the experts alone: no actor, nor its retime.)
     assert {f.name for f in dataclasses.fields(CollectSection)} == \
         {f.name for f in dataclasses.fields(CollectConfig)} - {"strategy", "seed", "actor", "retime_s"}
-    # (init warm-starts one run from another policy: a report trains each of its policies afresh)
+    # (init warm-starts one run from another policy: a report trains each of its policies afresh;
+    # text_dropout is for a guided text policy, and a report samples without guidance)
     assert {f.name for f in dataclasses.fields(TrainSection)} == \
-        {f.name for f in dataclasses.fields(TrainConfig)} - {"dataset", "out", "policy", "task", "seed", "init"}
+        {f.name for f in dataclasses.fields(TrainConfig)} - {"dataset", "out", "policy", "task", "seed", "init",
+                                                            "text_dropout"}
 
 
 def test_the_commands_are_the_cli_calls_with_the_settings_off_their_defaults():
