@@ -274,8 +274,10 @@ def test_collection_along_stitched_sequences_labels_each_row_with_the_clip_its_r
     from pdp.sim.reference import ReferenceTable
 
     expert = ROOT / "checkpoints" / "wip" / "universal.pt"
+    # the nine standing clips named (the shipped tracker's own list may change between its sittings)
     cfg = CollectConfig(episodes=6, episode_seconds=3.0, recovery_fraction=0.0, num_envs=3, failure_margin_s=0.0,
-                        sequences=2, sequence_seconds=8.0, sequence_seed=5)
+                        sequences=2, sequence_seconds=8.0, sequence_seed=5,
+                        clips=("walk", "run", "jump", "kick", "punch", "spin", "spinkick", "dance_a", "dance_b"))
     collect([expert], tmp_path / "s.zarr", cfg, progress=False)
     ds = Dataset(tmp_path / "s.zarr")
     d = ds.load(["ref_qpos", "clip"])
