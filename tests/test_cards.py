@@ -55,6 +55,10 @@ def test_a_policy_card_names_each_evaluation_with_the_command_that_gives_it():
     # a result that names its prompts file gets that file in its command
     assert policy_evaluation("checkpoints/text.pt", {**chain, "prompts_file": "my.txt"})["command"].endswith(
         "--prompts my.txt")
+    # a guided result's command samples with its scale; the plain scale adds nothing
+    assert policy_evaluation("checkpoints/text.pt", {**chain, "guidance": 2.0})["command"].endswith(
+        "--prompts configs/prompts_text.txt --guidance 2")
+    assert policy_evaluation("checkpoints/text.pt", {**chain, "guidance": 1.0})["command"] == e["command"]
     md = chain_section(e["command"], chain)
     assert "no fall in 50.0 % of the chains" in md and "| a person kicks | kick | 1 of 2 | 1 | kick 1 |" in md
     assert "crawls" not in md and "walk -> kick 1 of 2" in md  # a prompt no chain reached has no row

@@ -292,13 +292,12 @@ class Report:
 
     def text_to_motion(self) -> str:
         """PDP vs MLP success per prompt, and PDP's confusion matrix (asked clip -> judged clip)."""
+        from pdp.eval.prompts import alternatives
         from pdp.motion.library import MotionLibrary
 
         mlp, pdp = (self.text_evaluation(self.policy("text", kind)) for kind in ("mlp", "diffusion"))
         lib = MotionLibrary.default()
         clips = {r["clip"] for r in pdp["prompts"].values()}
-        from pdp.eval.prompts import alternatives
-
         return tables.text_to_motion_table(mlp, pdp, episodes=self.cfg.text.episodes, seconds=self.cfg.text.seconds,
                                            captions={c: [t for a in alternatives(c) if a in lib for t in lib.captions(a)]
                                                      for c in clips})
