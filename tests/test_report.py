@@ -396,9 +396,11 @@ def test_the_shipped_push_policy_is_a_row_and_a_panel_beside_the_reports_own(tmp
 
     monkeypatch.chdir(ROOT)
     cfg = ReportConfig.load(ROOT / "configs" / "report_push.toml")
+    cfg = dataclasses.replace(cfg, tables=dataclasses.replace(cfg.tables, train_pdp=True))
     report = Report(dataclasses.replace(cfg, work=str(tmp_path / "work")), tmp_path / "out")
     monkeypatch.setattr(report, "dataset", lambda *a, **k: None)
-    monkeypatch.setattr(report, "policy", lambda task, kind="diffusion", **kw: Path(f"runs/{task}-{kind}-{kw.get('beta')}.pt"))
+    trained = []
+    monkeypatch.setattr(report, "policy", lambda task, kind="diffusion", **kw: trained.append(kind) or Path(f"runs/{task}-{kind}-{kw.get('beta')}.pt"))
     fpc_of = {"push-cvae-0.001": 60.0, "push-mlp-None": 110.0, "push-diffusion-None": 50.0, "push": 40.0}
     monkeypatch.setattr(report, "evaluation", lambda ckpt, pushes=None, fpc=False, **kw: {
         "survival_rate": 1.0, "fpc_mm": fpc_of[ckpt.stem], "left_touchdowns": {"0/0.15": [[0.1, 0.2]]}})
@@ -411,3 +413,24 @@ def test_the_shipped_push_policy_is_a_row_and_a_panel_beside_the_reports_own(tmp
     monkeypatch.setattr(report_figure, "foot_contacts_figure", lambda truth, p, path: panels.extend(p) or "fig")
     report.figure(tmp_path / "f.png")
     assert [label for label, _ in panels] == ["PDP", "PDP, push.pt", "C-VAE beta 0.001"]
+    # train_pdp = false: the shipped policy is the PDP of the table and the figure; none is trained.
+    alone = Report(dataclasses.replace(cfg, work=str(tmp_path / "work"),
+                                       tables=dataclasses.replace(cfg.tables, train_pdp=False)), tmp_path / "out")
+    for name in ("dataset", "policy", "evaluation", "truth"):
+        monkeypatch.setattr(alone, name, getattr(report, name))
+    trained.clear()
+    rows = [r for r in alone.baselines().splitlines() if r.startswith("| ") and "Method" not in r]
+    assert [r.split(" | ")[0] for r in rows] == ["| C-VAE", "| MLP", "| PDP, checkpoints/push.pt"]
+    panels.clear()
+    alone.figure(tmp_path / "f.png")
+    assert [label for label, _ in panels] == ["PDP, push.pt", "C-VAE beta 0.001"] and "diffusion" not in trained
+
+
+def test_a_report_that_trains_no_pdp_needs_a_finished_one(tmp_path):
+    path = tmp_path / "r.toml"
+    path.write_text('title = "t"\n[experts]\npush = ["checkpoints/experts/push.pt"]\n'
+                    '[tables]\nstrategies = []\nbaseline_betas = [0.001]\ntrain_pdp = false\n')
+    from pdp.eval.report import ReportConfig
+
+    with pytest.raises(ReportError, match=r"\[tables\].*train_pdp = false needs push_policy"):
+        ReportConfig.load(path)

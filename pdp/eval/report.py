@@ -251,7 +251,8 @@ class Report:
         rows = [self._pushes("C-VAE", f"{b:g}", self.policy("push", "cvae", beta=b))
                 for b in self.cfg.tables.baseline_betas]
         rows.append(self._pushes("MLP", "–", self.policy("push", "mlp")))
-        rows.append(self._pushes("PDP", "–", self.policy("push")))
+        if self.cfg.tables.train_pdp:
+            rows.append(self._pushes("PDP", "–", self.policy("push")))
         shipped = self.push_checkpoint()
         if shipped is not None:
             rows.append(self._pushes(f"PDP, {shipped}", "–", shipped))
@@ -307,7 +308,7 @@ class Report:
         ground truth."""
         from pdp.eval.report_figure import foot_contacts_figure
 
-        policies = [("PDP", self.policy("push"))]
+        policies = [("PDP", self.policy("push"))] if self.cfg.tables.train_pdp else []
         shipped = self.push_checkpoint()
         if shipped is not None:
             policies.append((f"PDP, {shipped.name}", shipped))

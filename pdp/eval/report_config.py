@@ -311,7 +311,10 @@ class TablesSection(_Section):
     unless ``baselines`` is false. ``push_policy``: a finished push checkpoint (e.g.
     ``checkpoints/push.pt``), a row of the baselines and a panel of the figure as it is, beside
     the PDP the report trains; the report's push dataset must be the one it was trained on
-    (the same experts and collect settings), so the baselines learn from its data."""
+    (the same experts and collect settings), so the baselines learn from its data.
+    ``train_pdp``: false, with ``push_policy``: that policy is the baselines' and the figure's
+    PDP and the report trains none of its own (the shipped policy trained as many steps as the
+    baselines are: the table compares the shipped network without training it again)."""
 
     SECTION: ClassVar[str] = "tables"
     strategies: tuple[str, ...] = STRATEGIES
@@ -323,8 +326,12 @@ class TablesSection(_Section):
     network_sizes: tuple[tuple[int, int, int], ...] = ()
     figure: bool = True
     push_policy: str = ""
+    train_pdp: bool = True
 
     def check(self) -> None:
+        if not self.train_pdp and not self.push_policy:
+            raise self.error("train_pdp = false needs push_policy: the finished PDP policy the baselines are set "
+                             "against (e.g. \"checkpoints/push.pt\"); or leave train_pdp out to train one")
         for s in self.strategies:
             if s not in STRATEGIES:
                 raise self.error(f"strategies must be among {', '.join(STRATEGIES)}, got {s!r}")
