@@ -574,3 +574,21 @@ def test_a_warm_start_takes_the_policys_weights_and_refuses_another_network(tiny
         BCTrainer(dataclass_replace(_cfg(tiny_dataset, tmp_path / "wide.pt", init=str(trained)), emb=64))
     with pytest.raises(ValueError, match="a diffusion policy"):
         BCTrainer(_cfg(tiny_dataset, tmp_path / "mlp.pt", init=str(trained), policy="mlp"))
+
+
+def test_the_shipped_text_policy_takes_everyday_paraphrases_as_their_skills():
+    """configs/prompts_snap_dev.txt: 45 paraphrases no caption or evaluation prompt holds. The
+    shipped policy's nearest-caption snapping takes at least 40 to one of their skills (42 when
+    written; a rule that ignored the prompt would get about 5)."""
+    from pdp.eval.prompts import alternatives, read_prompts
+    from pdp.policy.controller import load_controller
+
+    actor = load_controller(Path(__file__).resolve().parents[1] / "checkpoints" / "text.pt")
+    dev = read_prompts(Path(__file__).resolve().parents[1] / "configs" / "prompts_snap_dev.txt")
+    evaluated = read_prompts(Path(__file__).resolve().parents[1] / "configs" / "prompts_text.txt")
+    assert len(dev) == 45 and not set(dev) & ({t for _, t in actor.caption_pairs} | set(evaluated))
+    hits = [actor.caption_for(text)[0] in alternatives(clip) for text, clip in dev.items()]
+    assert sum(hits) >= 40, [t for t, h in zip(dev, hits) if not h]
+    # Every skill is reached by at least four of its five.
+    for clip in set(dev.values()):
+        assert sum(h for (t, c), h in zip(dev.items(), hits) if c == clip) >= 4, clip
