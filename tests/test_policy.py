@@ -367,6 +367,15 @@ def test_bench_policy_cli(tiny_dataset, tmp_path, capsys):
     assert {(t["precision"], t["threads"]) for t in r["training"]} >= {("fp32", 1), ("bf16", 1)}
     assert r["train_samples_per_s"] == max(t["samples_per_s"] for t in r["training"]) > 0
     assert "ms/action" in capsys.readouterr().out
+    # Sampling steps beyond the 10 it was trained with: one message naming the range, not a
+    # scheduler's traceback from inside the first action.
+    from pdp.policy.controller import load_controller
+
+    with pytest.raises(CheckpointError, match="sampling steps 25 out of range.*1 to 10"):
+        load_controller(out, steps=25, sampler="ddim")
+    assert main(["eval", "--checkpoint", str(out), "--task", "track", "--episodes", "1", "--seconds", "0.1",
+                 "--sampling-steps", "0", "--quiet"]) != 0
+    assert "sampling steps 0 out of range" in capsys.readouterr().err
 
 
 def test_text_policy_rolls_out_per_prompt_and_embeds_each_prompt_once(tiny_dataset, tmp_path, monkeypatch):

@@ -41,6 +41,11 @@ class PolicyController:
         self.tracking = TrackingConfig()  # whoever drives it pushes; no random pushes
         self.action_scale = DEFAULT_ACTION_SCALE  # the unit of action noise: its experts'
         self.predict_kwargs = predict_kwargs
+        steps = predict_kwargs.get("steps")
+        trained = getattr(getattr(self.model, "diffusion", None), "train_steps", None)
+        if steps is not None and trained is not None and not 1 <= int(steps) <= trained:
+            raise CheckpointError(f"{path}: sampling steps {steps} out of range: this policy was trained with "
+                                  f"{trained} diffusion steps, so sample it in 1 to {trained}")
         self.guidance = float(predict_kwargs.get("guidance", (ck.get("diffusion") or {}).get("guidance", 1.0)))
         """The classifier-free guidance scale the policy samples with (1: none)."""
         dropped = ((ck.get("train") or {}).get("config") or {}).get("text_dropout", 0.0)
