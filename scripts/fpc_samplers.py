@@ -56,13 +56,14 @@ def main() -> None:
         r = evaluate(path, episodes=a.episodes, seconds=a.seconds, seed=a.seed, pushes="id", fpc_truth=truth,
                      execute=1, **kw)
         row = {"policy": label, "path": str(path), **kw, "fpc_mm": r["fpc_mm"], "survival_rate": r["survival_rate"],
-               "episodes": r["episodes"]}
+               "episodes": r["episodes"], "left_touchdowns": r["left_touchdowns"]}
         rows.append(row)
         fpc = "nan" if math.isnan(row["fpc_mm"]) else f"{row['fpc_mm']:.1f}"
         print(f"| {label} | {fpc} | {100 * row['survival_rate']:.1f} % | {row['episodes']} |", flush=True)
     if a.json:
         tmp = a.json.with_suffix(".tmp")
-        tmp.write_text(json.dumps({"seed": a.seed, "truth_seed": a.seed + 1000, "rows": rows}, indent=1))
+        tmp.write_text(json.dumps({"seed": a.seed, "truth_seed": a.seed + 1000, "rows": rows,
+                                   "truth": {f"{d:g}/{f:g}": v.tolist() for (d, f), v in truth.items()}}, indent=1))
         tmp.replace(a.json)
 
 

@@ -59,3 +59,21 @@ def test_push_success_and_fpc():
     assert M.foot_placement_correctness([[0.0, 0.0]], [[3.0, 4.0], [10.0, 0.0]]) == pytest.approx(5.0)
     with pytest.raises(ValueError, match="at least one contact"):
         M.foot_placement_correctness(np.zeros((0, 2)), contacts)
+
+
+def test_coverage_charges_a_policy_that_lands_on_one_mode_of_a_two_mode_truth():
+    """The truth steps short (0 m) half the time and long (1 m) half the time: a policy that
+    always lands short has a small FPC (each of its landings is near a truth landing) but a large
+    coverage error (the long landings have none near), and one that lands like the truth has
+    both small."""
+    from pdp.eval.runner import placement_coverage
+
+    truth = np.array([[0.0, 0.0], [0.02, 0.0], [1.0, 0.0], [1.04, 0.0]])
+    collapsed = np.array([[0.01, 0.0]] * 4)
+    varied = np.array([[0.01, 0.0], [0.0, 0.01], [1.02, 0.0], [1.0, 0.01]])
+    assert M.foot_placement_correctness(collapsed, truth) == pytest.approx(0.01)
+    assert M.foot_placement_coverage(collapsed, truth) == pytest.approx((0.01 + 0.01 + 0.99 + 1.03) / 4)
+    assert M.foot_placement_coverage(varied, truth) < 0.02
+    # Per push condition, in mm; a condition the policy never landed in is left out.
+    assert placement_coverage({(0.0, 0.15): collapsed}, {(0.0, 0.15): truth, (90.0, 0.15): truth}) == \
+        pytest.approx(1000 * (0.01 + 0.01 + 0.99 + 1.03) / 4)

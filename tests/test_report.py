@@ -180,13 +180,15 @@ def test_table_renderers_write_the_exact_rows_of_known_results():
         "| noisy | clean | 87.5 | 78.8 | 23.8 | 9.41 | 7.96 | 90.0 | 45.7 |"
     assert t.strategy_row("clean-clean", {**track, "mpjpe_mm": float("nan")}, {}) == \
         "| clean | clean | 87.5 | 78.8 | – | 9.41 | 7.96 | – | – |"  # no push experts, no finite error
-    assert t.baselines_table([("C-VAE", "0.001", {"survival_rate": 0.85, "fpc_mm": 57.24}, {"survival_rate": 1.0}),
+    assert t.baselines_table([("C-VAE", "0.001", {"survival_rate": 0.85, "fpc_mm": 57.24, "coverage_mm": 207.25},
+                               {"survival_rate": 1.0}),
                               ("MLP", "–", {"survival_rate": 0.875}, {"survival_rate": 0.925})]) == (
-        "| Method | Beta | Success ID (%) ↑ | Success OOD (%) ↑ | FPC (mm) ↓ |\n|---|---|---|---|---|\n"
-        "| C-VAE | 0.001 | 85.0 | 100.0 | 57.2 |\n| MLP | – | 87.5 | 92.5 | – |")
+        "| Method | Beta | Success ID (%) ↑ | Success OOD (%) ↑ | FPC (mm) ↓ | Coverage (mm) ↓ |\n"
+        "|---|---|---|---|---|---|\n"
+        "| C-VAE | 0.001 | 85.0 | 100.0 | 57.2 | 207.2 |\n| MLP | – | 87.5 | 92.5 | – | – |")
     assert t.ablation_table([("0.1", "4", {"survival_rate": 0.5, "fpc_mm": 117.6}, {"survival_rate": 0.25})]).split(
-        "\n")[0::2] == ["| Noise level | Horizon | Success ID (%) ↑ | Success OOD (%) ↑ | FPC (mm) ↓ |",
-                        "| 0.1 | 4 | 50.0 | 25.0 | 117.6 |"]
+        "\n")[0::2] == ["| Noise level | Horizon | Success ID (%) ↑ | Success OOD (%) ↑ | FPC (mm) ↓ | Coverage (mm) ↓ |",
+                        "| 0.1 | 4 | 50.0 | 25.0 | 117.6 | – |"]
     lost = {"success_rate": 0.0, "g_mpjpe_mm": None, "mpjpe_mm": None, "vel_mm": None, "acc_mm": None}
     assert t.tracking_table([("PDP", "mirrored (held out)", ["walk:mirrored"], lost)]).split("\n")[2] == \
         "| PDP | mirrored (held out): walk:mirrored | 0.0 | – | – | – | – |"

@@ -120,3 +120,10 @@ def foot_placement_correctness(first_contacts: np.ndarray, ground_truth: np.ndar
         raise ValueError("FPC needs at least one contact on each side")
     d = np.linalg.norm(a[:, None] - b[None], axis=-1)
     return float(d.min(axis=1).mean())
+
+
+def foot_placement_coverage(first_contacts: np.ndarray, ground_truth: np.ndarray) -> float:
+    """The other direction of FPC: the mean over ground-truth contacts (M, ...) of the distance (m)
+    to the nearest of the policy's (N, ...). FPC alone rewards a policy that always lands on one
+    mode of the truth; a policy that leaves a mode of the truth unvisited pays for it here."""
+    return foot_placement_correctness(ground_truth, first_contacts)

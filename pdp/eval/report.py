@@ -245,7 +245,16 @@ class Report:
         return path
 
     def _pushes(self, first: str, second: str, ckpt: Path) -> tuple[str, str, dict, dict]:
-        return first, second, self.evaluation(ckpt, pushes="id", fpc=True), self.evaluation(ckpt, pushes="ood")
+        return first, second, self.covered(self.evaluation(ckpt, pushes="id", fpc=True)), self.evaluation(ckpt,
+                                                                                                      pushes="ood")
+
+    def covered(self, r: dict) -> dict:
+        """``r`` (an id push evaluation) with its foot placement coverage against the ground truth,
+        from the landings it stores (so an evaluation cached before the metric has it too)."""
+        from pdp.eval.runner import placement_coverage
+
+        mine = {tuple(float(x) for x in k.split("/")): np.array(v) for k, v in r.get("left_touchdowns", {}).items()}
+        return {**r, "coverage_mm": placement_coverage(mine, self.truth())}
 
     def baselines(self) -> str:
         rows = [self._pushes("C-VAE", f"{b:g}", self.policy("push", "cvae", beta=b))
@@ -358,7 +367,10 @@ class Report:
                   "step (the paper's inference); push success = no fall within 6 s after the push; tracking "
                   "errors over successful episodes (PHC style); FPC = mean distance (mm) from each pushed "
                   "rollout's first left-foot landing to the nearest landing of the push expert under the "
-                  "collection noise for the same push (our ground truth: no human push data ships).", ""]
+                  "collection noise for the same push (our ground truth: no human push data ships); "
+                  "coverage = its other direction, the mean distance (mm) from each ground-truth landing to the "
+                  "nearest of the policy's for the same push (FPC alone rewards a policy that always lands on "
+                  "one mode of the truth; coverage charges it for the modes it never lands on).", ""]
         for title, body in sections:
             lines += [f"## {title}", "", body, ""]
         lines += ["## Experts", ""] + [f"- {task}: {', '.join(e)}" for task, e in self.cfg.experts.listed().items()]

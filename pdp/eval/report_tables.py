@@ -47,10 +47,11 @@ def strategies_table(rows: Iterable[tuple[str, Mapping, Mapping]]) -> str:
 def push_row(first: str, second: str, id_results: Mapping, ood_results: Mapping) -> str:
     """A policy under in-distribution and out-of-distribution pushes: success of each, FPC."""
     return (f"| {first} | {second} | {fmt(id_results['survival_rate'], pct=True)} | "
-            f"{fmt(ood_results['survival_rate'], pct=True)} | {fmt(id_results.get('fpc_mm'))} |")
+            f"{fmt(ood_results['survival_rate'], pct=True)} | {fmt(id_results.get('fpc_mm'))} | "
+            f"{fmt(id_results.get('coverage_mm'))} |")
 
 
-PUSH_COLUMNS = ("Success ID (%) ↑", "Success OOD (%) ↑", "FPC (mm) ↓")
+PUSH_COLUMNS = ("Success ID (%) ↑", "Success OOD (%) ↑", "FPC (mm) ↓", "Coverage (mm) ↓")
 
 
 def baselines_table(rows: Iterable[tuple[str, str, Mapping, Mapping]]) -> str:

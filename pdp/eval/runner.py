@@ -218,6 +218,19 @@ def fpc(trajectories: list[Trajectory], truth: dict[tuple[float, float], np.ndar
     return 1000.0 * float(np.mean(dist)) if dist else float("nan")
 
 
+def placement_coverage(touchdowns: dict[tuple[float, float], np.ndarray],
+                       truth: dict[tuple[float, float], np.ndarray]) -> float:
+    """Foot placement coverage (mm): the mean over the ground-truth landings of each push
+    condition of the distance to the nearest of the policy's first post-push landings of the
+    same condition (``touchdowns`` as ``first_touchdowns`` gives them); FPC's other direction."""
+    dist = []
+    for cond, points in truth.items():
+        mine = touchdowns.get(cond)
+        if mine is not None and len(mine) and len(points):
+            dist += [metrics.foot_placement_correctness(p, mine) for p in points]
+    return 1000.0 * float(np.mean(dist)) if dist else float("nan")
+
+
 def survived(t: Trajectory, dt: float = CONTROL_DT) -> bool:
     """No fall in the episode, or none within 6 s after its push (``metrics.push_success``)."""
     fall = fall_time(t.body_pos[:, 0, 2], t.ref_body_pos[:, 0, 2], dt)
@@ -280,6 +293,7 @@ def evaluate(path: str | Path, *, episodes: int = 100, seconds: float = 10.0, se
         out["entry_anchor_s"] = controller.tracking.entry_anchor_s
     if fpc_truth is not None and pushes == "id":
         out["fpc_mm"] = fpc(traj, fpc_truth)
+        out["coverage_mm"] = placement_coverage(first_touchdowns(traj), fpc_truth)
     if pushes == "id":
         out["left_touchdowns"] = {f"{d:g}/{f:g}": v.tolist() for (d, f), v in first_touchdowns(traj).items()}
         out["falls_per_condition"] = falls_per_condition(traj)
