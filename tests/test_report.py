@@ -406,10 +406,13 @@ def test_the_shipped_push_policy_is_a_row_and_a_panel_beside_the_reports_own(tmp
     fpc_of = {"push-cvae-0.001": 60.0, "push-mlp-None": 110.0, "push-diffusion-None": 50.0, "push": 40.0}
     monkeypatch.setattr(report, "evaluation", lambda ckpt, pushes=None, fpc=False, **kw: {
         "survival_rate": 1.0, "fpc_mm": fpc_of[ckpt.stem], "left_touchdowns": {"0/0.15": [[0.1, 0.2]]}})
+    # Two truth landings for the push: one where every policy lands, one a step (1 m) on that
+    # none reaches, so each row's coverage is 500 mm, from the landings its evaluation stores.
+    monkeypatch.setattr(report, "truth", lambda: {(0.0, 0.15): np.array([[0.1, 0.2], [1.1, 0.2]])})
     table = report.baselines()
     rows = [r for r in table.splitlines() if r.startswith("| ") and "Method" not in r]
     assert [r.split(" | ")[0] for r in rows] == ["| C-VAE", "| MLP", "| PDP", "| PDP, checkpoints/push.pt"]
-    assert rows[-1].rstrip(" |").endswith("40.0") and rows[2].rstrip(" |").endswith("50.0")
+    assert rows[-1].rstrip(" |").endswith("40.0 | 500.0") and rows[2].rstrip(" |").endswith("50.0 | 500.0")
     panels = []
     monkeypatch.setattr(report, "truth", lambda: {})
     monkeypatch.setattr(report_figure, "foot_contacts_figure", lambda truth, p, path: panels.extend(p) or "fig")
