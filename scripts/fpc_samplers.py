@@ -1,4 +1,4 @@
-"""Foot placement correctness of push policies under several samplers, on one seed.
+"""Foot placement correctness (FPC) and coverage of push policies under several samplers, on one seed.
 
     python scripts/fpc_samplers.py --expert checkpoints/experts/push.pt --seed 12 \
         --policy checkpoints/push.pt --samplers ddim:3 ddim:10 ddpm:50 \
@@ -51,15 +51,15 @@ def main() -> None:
     rows = []
     print(f"truth: {sum(len(v) for v in truth.values())} landings over {len(truth)} push conditions "
           f"(seed {a.seed + 1000}); pushes from seed {a.seed}, {a.episodes} episodes")
-    print(f"| policy | FPC (mm) | survival | episodes |\n|---|---|---|---|")
+    print("| policy | FPC (mm) | coverage (mm) | survival | episodes |\n|---|---|---|---|---|")
     for label, path, kw in runs:
         r = evaluate(path, episodes=a.episodes, seconds=a.seconds, seed=a.seed, pushes="id", fpc_truth=truth,
                      execute=1, **kw)
-        row = {"policy": label, "path": str(path), **kw, "fpc_mm": r["fpc_mm"], "survival_rate": r["survival_rate"],
+        row = {"policy": label, "path": str(path), **kw, "fpc_mm": r["fpc_mm"], "coverage_mm": r["coverage_mm"], "survival_rate": r["survival_rate"],
                "episodes": r["episodes"], "left_touchdowns": r["left_touchdowns"]}
         rows.append(row)
-        fpc = "nan" if math.isnan(row["fpc_mm"]) else f"{row['fpc_mm']:.1f}"
-        print(f"| {label} | {fpc} | {100 * row['survival_rate']:.1f} % | {row['episodes']} |", flush=True)
+        fpc, cov = ("nan" if math.isnan(row[k]) else f"{row[k]:.1f}" for k in ("fpc_mm", "coverage_mm"))
+        print(f"| {label} | {fpc} | {cov} | {100 * row['survival_rate']:.1f} % | {row['episodes']} |", flush=True)
     if a.json:
         tmp = a.json.with_suffix(".tmp")
         tmp.write_text(json.dumps({"seed": a.seed, "truth_seed": a.seed + 1000, "rows": rows,

@@ -45,7 +45,7 @@ def strategies_table(rows: Iterable[tuple[str, Mapping, Mapping]]) -> str:
 
 
 def push_row(first: str, second: str, id_results: Mapping, ood_results: Mapping) -> str:
-    """A policy under in-distribution and out-of-distribution pushes: success of each, FPC."""
+    """A policy under in-distribution and out-of-distribution pushes: success of each, FPC and coverage."""
     return (f"| {first} | {second} | {fmt(id_results['survival_rate'], pct=True)} | "
             f"{fmt(ood_results['survival_rate'], pct=True)} | {fmt(id_results.get('fpc_mm'))} | "
             f"{fmt(id_results.get('coverage_mm'))} |")
