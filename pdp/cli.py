@@ -430,10 +430,14 @@ def cmd_eval(args: argparse.Namespace) -> int:
             Path(args.json).write_text(json.dumps(r, indent=2))
         return 0
 
+    if args.action_noise < 0:
+        print(f"pdp eval: error: --action-noise {args.action_noise:g} must be >= 0 (0: none)", file=sys.stderr)
+        return 2
     pushes = args.pushes if args.task == "push" else None
     clips = [c for part in args.clips for c in part.split(",") if c] if args.clips else None
     r = evaluate(args.checkpoint, episodes=args.episodes, seed=args.seed, pushes=pushes, seconds=args.seconds,
-                 steps=args.sampling_steps, sampler=args.sampler, progress=not args.quiet, clips=clips)
+                 steps=args.sampling_steps, sampler=args.sampler, progress=not args.quiet, clips=clips,
+                 action_noise=args.action_noise)
     print(f"{args.checkpoint}: success {100 * r['success_rate']:.1f} %, survival {100 * r['survival_rate']:.1f} % "
           f"of {r['episodes']} episodes; E_g-mpjpe {r['g_mpjpe_mm']:.1f} mm, E_mpjpe {r['mpjpe_mm']:.1f} mm, "
           f"E_vel {r['vel_mm']:.2f} mm/frame, E_acc {r['acc_mm']:.2f} mm/frame^2")
@@ -783,6 +787,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(walk:mirrored, spin:x1.25) or clip files (.npz, .bvh), space- or comma-separated")
     s.add_argument("--sampler", default="ddim", choices=("ddim", "ddpm"))
     s.add_argument("--sampling-steps", type=int, default=3, help="denoising steps per action")
+    s.add_argument("--action-noise", type=float, default=0.0,
+                   help="track/push tasks: Gaussian noise on every action, in the experts' action units (0.1: the "
+                        "collection's; an expert under it is the ground truth's own process)")
     s.add_argument("--guidance", type=float,
                    help="text task: classifier-free guidance scale (default: the checkpoint's, 1: none; above 1 "
                         "needs a policy trained with --text-dropout)")

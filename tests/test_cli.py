@@ -68,6 +68,8 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
                  ["train-expert", "--clips", "walk", "--out", str(tmp_path / "run"), "--demos", str(bad),
                   "--demo-weight", "-1"],
                  ["eval", "--checkpoint", str(ROOT / "checkpoints" / "push.pt"), "--task", "push", "--guidance", "2"],
+                 ["eval", "--checkpoint", str(ROOT / "checkpoints" / "push.pt"), "--task", "push",
+                  "--action-noise", "-0.1"],
                  ["eval", "--checkpoint", str(ROOT / "checkpoints" / "text.pt"), "--task", "text", "--guidance", "2",
                   "--episodes", "1"]):  # text.pt was trained without --text-dropout
         try:  # in this process (an exception that escaped would fail the test as a traceback would)
@@ -177,3 +179,20 @@ def test_eval_tracks_library_names_variants_and_clip_files(tmp_path):
     assert r["clips"] == ["walk:mirrored", str(tmp_path / "w.npz"), "walk"] and r["episodes"] == 6
     assert main(["eval", "--checkpoint", "checkpoints/track_walk.pt", "--clips", "walk:sideways", "--episodes",
                  "2"]) == 2  # an unknown variant: one error line
+
+
+def test_eval_puts_the_action_noise_on_an_experts_actions(tmp_path):
+    """``pdp eval --action-noise``: the push expert under noise (the report's reference row) lands
+    elsewhere than without it, from the same pushes and seed."""
+    from pdp.cli import main
+
+    landings = {}
+    for noise in ("0", "0.1"):
+        out = tmp_path / f"n{noise}.json"
+        assert main(["eval", "--checkpoint", "checkpoints/experts/push.pt", "--task", "push", "--pushes", "id",
+                     "--episodes", "2", "--seconds", "2", "--seed", "3", "--action-noise", noise, "--quiet",
+                     "--json", str(out)]) == 0
+        r = json.loads(out.read_text())
+        assert r["action_noise"] == float(noise)
+        landings[noise] = r["left_touchdowns"]
+    assert landings["0"] and landings["0"] != landings["0.1"]

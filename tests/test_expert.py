@@ -62,6 +62,24 @@ def test_clipped_loss_value_loss_entropy_and_normalization():
     assert z.mean().item() == pytest.approx(0.0, abs=1e-6) and z.std().item() == pytest.approx(1.0, abs=1e-5)
 
 
+def test_the_actor_critics_elu_is_torchs_elu_in_value_and_gradient():
+    x = torch.cat([torch.linspace(-30.0, 30.0, 601), torch.tensor([0.0, 1e-7, -1e-7, 100.0, -100.0])])
+    a, b = x.clone().requires_grad_(), x.clone().requires_grad_()
+    ya, yb = ppo.ELU()(a), torch.nn.functional.elu(b)
+    torch.testing.assert_close(ya, yb, atol=1e-6, rtol=1e-6)
+    (ya * torch.cos(x)).sum().backward()
+    (yb * torch.cos(x)).sum().backward()
+    torch.testing.assert_close(a.grad, b.grad, atol=1e-6, rtol=1e-6)
+    assert torch.isfinite(a.grad).all()
+    torch.autograd.gradcheck(ppo.ELU(), (torch.randn(32, dtype=torch.float64, requires_grad=True),))
+    # the same parameters as nn.ELU networks (none): an expert saved with either loads in the other
+    theirs = torch.nn.Sequential(torch.nn.Linear(5, 8), torch.nn.ELU(), torch.nn.Linear(8, 3))
+    ours = ppo.mlp([5, 8, 3])
+    ours.load_state_dict(theirs.state_dict())
+    obs = torch.randn(16, 5)
+    torch.testing.assert_close(ours(obs), theirs(obs), atol=1e-6, rtol=1e-6)
+
+
 def test_running_norm_matches_the_data_and_lives_in_the_state_dict():
     norm = ppo.RunningNorm(3)
     data = torch.randn(1000, 3, generator=torch.Generator().manual_seed(0)) * 4 + 2

@@ -404,15 +404,29 @@ def test_the_shipped_push_policy_is_a_row_and_a_panel_beside_the_reports_own(tmp
     trained = []
     monkeypatch.setattr(report, "policy", lambda task, kind="diffusion", **kw: trained.append(kind) or Path(f"runs/{task}-{kind}-{kw.get('beta')}.pt"))
     fpc_of = {"push-cvae-0.001": 60.0, "push-mlp-None": 110.0, "push-diffusion-None": 50.0, "push": 40.0}
-    monkeypatch.setattr(report, "evaluation", lambda ckpt, pushes=None, fpc=False, **kw: {
-        "survival_rate": 1.0, "fpc_mm": fpc_of[ckpt.stem], "left_touchdowns": {"0/0.15": [[0.1, 0.2]]}})
+    noisy = []  # (checkpoint, pushes, action noise) of every evaluation
+
+    def evaluation(ckpt, pushes=None, fpc=False, action_noise=0.0, **kw):
+        noisy.append((str(ckpt), pushes, action_noise))
+        return {"survival_rate": 1.0, "fpc_mm": 70.0 if action_noise else fpc_of[ckpt.stem],
+                "left_touchdowns": {"0/0.15": [[0.1, 0.2]]}}
+
+    monkeypatch.setattr(report, "evaluation", evaluation)
     # Two truth landings for the push: one where every policy lands, one a step (1 m) on that
     # none reaches, so each row's coverage is 500 mm, from the landings its evaluation stores.
     monkeypatch.setattr(report, "truth", lambda: {(0.0, 0.15): np.array([[0.1, 0.2], [1.1, 0.2]])})
     table = report.baselines()
     rows = [r for r in table.splitlines() if r.startswith("| ") and "Method" not in r]
-    assert [r.split(" | ")[0] for r in rows] == ["| C-VAE", "| MLP", "| PDP", "| PDP, checkpoints/push.pt"]
-    assert rows[-1].rstrip(" |").endswith("40.0 | 500.0") and rows[2].rstrip(" |").endswith("50.0 | 500.0")
+    assert [r.split(" | ")[0] for r in rows] == ["| C-VAE", "| MLP", "| PDP", "| PDP, checkpoints/push.pt",
+                                                 "| Reference: push expert push.pt + noise 0.1 (the truth's process, "
+                                                 "the policies' seed)"]
+    assert rows[-2].rstrip(" |").endswith("40.0 | 500.0") and rows[2].rstrip(" |").endswith("50.0 | 500.0")
+    # the reference row: the report's push expert under the collection noise, id and ood; the
+    # policies without noise
+    assert rows[-1].rstrip(" |").endswith("70.0 | 500.0")
+    assert [n for n in noisy if n[2]] == [("checkpoints/experts/push.pt", "id", 0.1),
+                                          ("checkpoints/experts/push.pt", "ood", 0.1)]
+    assert len(noisy) == 2 * len(rows)
     panels = []
     monkeypatch.setattr(report, "truth", lambda: {})
     monkeypatch.setattr(report_figure, "foot_contacts_figure", lambda truth, p, path: panels.extend(p) or "fig")
@@ -425,7 +439,7 @@ def test_the_shipped_push_policy_is_a_row_and_a_panel_beside_the_reports_own(tmp
         monkeypatch.setattr(alone, name, getattr(report, name))
     trained.clear()
     rows = [r for r in alone.baselines().splitlines() if r.startswith("| ") and "Method" not in r]
-    assert [r.split(" | ")[0] for r in rows] == ["| C-VAE", "| MLP", "| PDP, checkpoints/push.pt"]
+    assert [r.split(" | ")[0] for r in rows][:3] == ["| C-VAE", "| MLP", "| PDP, checkpoints/push.pt"]
     panels.clear()
     alone.figure(tmp_path / "f.png")
     assert [label for label, _ in panels] == ["PDP, push.pt", "C-VAE beta 0.001"] and "diffusion" not in trained

@@ -126,9 +126,10 @@ class Report:
         return out
 
     def evaluation(self, ckpt: Path, *, pushes: str | None = None, clips: list[str] | None = None,
-                   fpc: bool = False) -> dict:
+                   fpc: bool = False, action_noise: float = 0.0) -> dict:
         """A policy tracking its clips (or ``clips``), or under ``pushes`` ("id" / "ood"; ``fpc``:
-        with the foot-placement error against the ground truth)."""
+        with the foot-placement error against the ground truth); ``action_noise`` on its actions
+        (the expert's reference row)."""
         from pdp.eval.runner import evaluate
 
         ev = self.cfg.eval
@@ -137,15 +138,20 @@ class Report:
         settings = {"policy": ckpt.name, "episodes": ev.episodes, "seconds": seconds, "seed": self.cfg.seed,
                     "pushes": pushes, "clips": clips, "fpc_truth": truth and truth.name,
                     "sampling_steps": ev.sampling_steps, "sampler": ev.sampler, "execute": 1}
+        if action_noise:  # only then: the noiseless evaluations keep the keys they were cached under
+            settings["action_noise"] = action_noise
         name = label_of(ckpt)
-        if not ckpt.is_relative_to(self.cache.root):  # a finished checkpoint ([tables] push_policy)
+        if not ckpt.is_relative_to(self.cache.root):  # a finished checkpoint ([tables] push_policy, an expert)
             settings["policy_file"], name = self._digest(str(ckpt)), f"file-{ckpt.stem}"
-        label = _label(name, *[pushes] if pushes else [], *[c.replace(":", "_") for c in clips or []])
+        label = _label(name, *[pushes] if pushes else [], *[c.replace(":", "_") for c in clips or []],
+                       n=action_noise or None)
         r = self.cache.fetch_json("evals", label, settings, lambda: evaluate(
             ckpt, episodes=ev.episodes, seconds=seconds, seed=self.cfg.seed, pushes=pushes, clips=clips,
-            fpc_truth=self.truth() if fpc else None, steps=ev.sampling_steps, sampler=ev.sampler, execute=1))
+            fpc_truth=self.truth() if fpc else None, steps=ev.sampling_steps, sampler=ev.sampler, execute=1,
+            action_noise=action_noise))
         self.commands.append(eval_command(ckpt, episodes=ev.episodes, seconds=seconds, seed=self.cfg.seed,
-                                          pushes=pushes, out=self.cache.path("evals", label, settings, ".json")))
+                                          pushes=pushes, out=self.cache.path("evals", label, settings, ".json"),
+                                          action_noise=action_noise))
         return r
 
     def prompts(self) -> dict[str, str]:
@@ -244,9 +250,9 @@ class Report:
         self._push_checked = True  # the baselines and the figure both ask: read and check it once
         return path
 
-    def _pushes(self, first: str, second: str, ckpt: Path) -> tuple[str, str, dict, dict]:
-        return first, second, self.covered(self.evaluation(ckpt, pushes="id", fpc=True)), self.evaluation(ckpt,
-                                                                                                      pushes="ood")
+    def _pushes(self, first: str, second: str, ckpt: Path, action_noise: float = 0.0) -> tuple[str, str, dict, dict]:
+        return (first, second, self.covered(self.evaluation(ckpt, pushes="id", fpc=True, action_noise=action_noise)),
+                self.evaluation(ckpt, pushes="ood", action_noise=action_noise))
 
     def covered(self, r: dict) -> dict:
         """``r`` (an id push evaluation) with its foot placement coverage against the ground truth,
@@ -265,6 +271,12 @@ class Report:
         shipped = self.push_checkpoint()
         if shipped is not None:
             rows.append(self._pushes(f"PDP, {shipped}", "–", shipped))
+        if self.cfg.tables.expert_row:
+            # the ground truth's own process on the policies' seed: what a policy reproducing the
+            # truth's distribution scores (FPC pays for every landing in the sparser of its modes)
+            expert = Path(self.experts("push")[0])
+            rows.append(self._pushes(f"Reference: push expert {expert.name} + noise {self.noise:g} (the truth's "
+                                     "process, the policies' seed)", "–", expert, action_noise=self.noise))
         return tables.baselines_table(rows)
 
     def ablation(self) -> str:

@@ -58,10 +58,12 @@ def train_command(cfg) -> str:
             f"--out {cfg.out}")
 
 
-def eval_command(ckpt: Path, *, episodes: int, seconds: float, seed: int, pushes: str | None, out: Path) -> str:
+def eval_command(ckpt: Path, *, episodes: int, seconds: float, seed: int, pushes: str | None, out: Path,
+                 action_noise: float = 0.0) -> str:
     """``pdp eval`` of a tracking (or, with ``pushes``, push) evaluation into ``out``."""
     return (f"pdp eval --checkpoint {ckpt} --task {'push' if pushes else 'track'} --episodes {episodes} "
-            f"--seconds {seconds:g} --seed {seed}{' --pushes ' + pushes if pushes else ''} --json {out}")
+            f"--seconds {seconds:g} --seed {seed}{' --pushes ' + pushes if pushes else ''}"
+            f"{f' --action-noise {action_noise:g}' if action_noise else ''} --json {out}")
 
 
 def text_eval_command(ckpt: Path, *, episodes: int, seconds: float, seed: int, prompts_file: str | None,

@@ -314,7 +314,10 @@ class TablesSection(_Section):
     (the same experts and collect settings), so the baselines learn from its data.
     ``train_pdp``: false, with ``push_policy``: that policy is the baselines' and the figure's
     PDP and the report trains none of its own (the shipped policy trained as many steps as the
-    baselines are: the table compares the shipped network without training it again)."""
+    baselines are: the table compares the shipped network without training it again).
+    ``expert_row``: a last row of the baselines, the push expert under the collection noise on the
+    policies' pushes and seed: the ground truth's own process sampled again, so the FPC and
+    coverage a policy that reproduced the truth's landing distribution exactly would get."""
 
     SECTION: ClassVar[str] = "tables"
     strategies: tuple[str, ...] = STRATEGIES
@@ -327,6 +330,7 @@ class TablesSection(_Section):
     figure: bool = True
     push_policy: str = ""
     train_pdp: bool = True
+    expert_row: bool = False
 
     def check(self) -> None:
         if not self.train_pdp and not self.push_policy:

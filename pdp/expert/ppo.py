@@ -40,12 +40,38 @@ class RunningNorm(nn.Module):
         return z.clamp(-self.clip, self.clip)
 
 
+class _ELUFunction(torch.autograd.Function):
+    """ELU (alpha 1) from ``exp``: x above 0, exp(x) - 1 below; its derivative, 1 or exp(x), is
+    the output clamped at 0 plus 1, so backward needs only the output."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        y = torch.where(x > 0, x, torch.exp(x.clamp(max=0.0)).sub_(1.0))
+        ctx.save_for_backward(y)
+        return y
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        (y,) = ctx.saved_tensors
+        return grad * (y.clamp(max=0.0) + 1.0)
+
+
+class ELU(nn.Module):
+    """``nn.ELU()`` computed through ``exp``: the same function (to float rounding) and no
+    parameters, so checkpoints load either way. torch's CPU ELU calls a scalar ``expm1``, about
+    15 times slower than the vectorised ``exp`` here (8.4 against 0.6 ms on 1024 x 512 on one
+    core of this machine), and it was a quarter of a PPO sitting's time (docs/design.md)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return _ELUFunction.apply(x)
+
+
 def mlp(sizes: list[int]) -> nn.Sequential:
     layers: list[nn.Module] = []
     for i in range(len(sizes) - 1):
         layers.append(nn.Linear(sizes[i], sizes[i + 1]))
         if i < len(sizes) - 2:
-            layers.append(nn.ELU())
+            layers.append(ELU())
     return nn.Sequential(*layers)
 
 
