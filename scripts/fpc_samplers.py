@@ -55,8 +55,8 @@ def main() -> None:
     for label, path, kw in runs:
         r = evaluate(path, episodes=a.episodes, seconds=a.seconds, seed=a.seed, pushes="id", fpc_truth=truth,
                      execute=1, **kw)
-        row = {"policy": label, "path": str(path), **kw, "fpc_mm": r["fpc_mm"], "coverage_mm": r["coverage_mm"], "survival_rate": r["survival_rate"],
-               "episodes": r["episodes"], "left_touchdowns": r["left_touchdowns"]}
+        row = {"policy": label, "path": str(path), **kw,
+               **{k: r[k] for k in ("fpc_mm", "coverage_mm", "survival_rate", "episodes", "left_touchdowns")}}
         rows.append(row)
         fpc, cov = ("nan" if math.isnan(row[k]) else f"{row[k]:.1f}" for k in ("fpc_mm", "coverage_mm"))
         print(f"| {label} | {fpc} | {cov} | {100 * row['survival_rate']:.1f} % | {row['episodes']} |", flush=True)

@@ -291,11 +291,12 @@ def evaluate(path: str | Path, *, episodes: int = 100, seconds: float = 10.0, se
            "pushes": pushes, "entry_from": list(entry_from or []), "seed": seed, "checkpoint": str(path)}
     if entry_from:
         out["entry_anchor_s"] = controller.tracking.entry_anchor_s
-    if fpc_truth is not None and pushes == "id":
-        out["fpc_mm"] = fpc(traj, fpc_truth)
-        out["coverage_mm"] = placement_coverage(first_touchdowns(traj), fpc_truth)
     if pushes == "id":
-        out["left_touchdowns"] = {f"{d:g}/{f:g}": v.tolist() for (d, f), v in first_touchdowns(traj).items()}
+        landings = first_touchdowns(traj)
+        if fpc_truth is not None:
+            out["fpc_mm"] = fpc(traj, fpc_truth)
+            out["coverage_mm"] = placement_coverage(landings, fpc_truth)
+        out["left_touchdowns"] = {f"{d:g}/{f:g}": v.tolist() for (d, f), v in landings.items()}
         out["falls_per_condition"] = falls_per_condition(traj)
     return out
 
