@@ -254,6 +254,27 @@ def test_a_few_iterations_train_finite_and_the_expert_reloads(tmp_path):
     assert len(failed) == round(4 * (1 - r["success_rate"]))
 
 
+def test_a_rollouts_next_values_are_the_critic_on_the_state_after_each_step(tmp_path):
+    # The rollout takes V(s') from the next step's forward pass where the episode goes on and
+    # runs the critic only on the final observations of the episodes that ended (and after the
+    # last step); the values must be those of the critic on every step's final observation.
+    trainer = Trainer(ExpertConfig(**SMALL), tmp_path / "run")
+    trainer.sim.step_count[:4] = trainer.sim.episode_limit[:4] - np.array([3, 6, 9, 16])
+    finals, step = [], trainer.sim.step
+
+    def recording(*args, **kwargs):
+        r = step(*args, **kwargs)
+        finals.append(r.final_obs.copy())
+        return r
+
+    trainer.sim.step = recording
+    roll = trainer.collect()
+    assert roll["done"][:, :4].any(axis=0).all() and not roll["done"][-1, :4].any()
+    with torch.no_grad():
+        want = np.stack([trainer.model(torch.from_numpy(f))[1].numpy() for f in finals])
+    np.testing.assert_allclose(roll["next_values"], want, rtol=1e-5, atol=1e-6)
+
+
 def test_resume_continues_exactly(tmp_path):
     cfg = ExpertConfig(**SMALL)
     straight = Trainer(cfg, tmp_path / "a")

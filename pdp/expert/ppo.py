@@ -101,6 +101,10 @@ class ActorCritic(nn.Module):
         """The deterministic action (the Gaussian's mean)."""
         return self.actor(self.obs_norm(obs))
 
+    def value(self, obs: torch.Tensor) -> torch.Tensor:
+        """The critic alone."""
+        return self.critic(self.obs_norm(obs)).squeeze(-1)
+
     def distribution(self, mean: torch.Tensor) -> torch.distributions.Normal:
         return torch.distributions.Normal(mean, self.std().expand_as(mean))
 

@@ -196,8 +196,16 @@ class Trainer:
             a = action.numpy().astype(np.float64)
             r = self.sim.step(self.sim.reference("qpos", 1)[:, 7:] + self.cfg.action_scale * a)
             done = r.terminated | r.truncated
-            with torch.no_grad():
-                next_value = self.model(torch.from_numpy(r.final_obs))[1].numpy()
+            # V of the state after the step: where the episode goes on, that state is the next
+            # step's observation, whose value the next forward pass gives (filled in below); only
+            # the episodes that ended need the critic on their final observation now.
+            next_value = np.full(len(done), np.nan, dtype=np.float32)
+            if done.any():
+                with torch.no_grad():
+                    next_value[done] = self.model.value(torch.from_numpy(r.final_obs[done])).numpy()
+            if buf["next_values"]:
+                previous = buf["next_values"][-1]
+                previous[np.isnan(previous)] = value.numpy()[np.isnan(previous)]
             for k, v in zip(buf, (self.obs, action.numpy(), logp.numpy(), value.numpy(), r.reward,
                                   next_value, r.terminated.astype(np.float64), done.astype(np.float64))):
                 buf[k].append(v)
@@ -210,6 +218,10 @@ class Trainer:
             self.episode_return[done] = 0.0
             self.episode_length[done] = 0
             self.obs = r.obs
+        last = buf["next_values"][-1]
+        if np.isnan(last).any():
+            with torch.no_grad():
+                last[np.isnan(last)] = self.model.value(torch.from_numpy(self.obs[np.isnan(last)])).numpy()
         out = {k: np.stack(v) for k, v in buf.items()}
         out["terms"] = {k: v / t_len for k, v in terms_sum.items()}
         return out
