@@ -218,6 +218,29 @@ def _turned(rows, yaw, shift):
     return out
 
 
+def test_a_datasets_observation_computed_in_blocks_from_its_fields_is_the_whole_at_once(tmp_path):
+    # pdp train builds the observation block by block from the fields each task reads (the whole
+    # dataset's float64 intermediates at once ran out of memory beside other jobs).
+    from pdp.data import observations as O
+
+    rng = np.random.default_rng(1)
+    w = DatasetWriter(tmp_path / "d.zarr", META)
+    for n in (5, 9, 3):
+        ep = _episode(n, 0.0)
+        ep.steps.update({k: v.astype(np.float32) for k, v in _rows(rng, n).items()})
+        w.add(ep)
+    ds = Dataset(tmp_path / "d.zarr")
+    rows = ds.load()
+    for task in O.TASKS:
+        whole = O.observation(task, rows)
+        assert whole.shape == (17, O.OBSERVATION_SIZE[task])
+        for block in (4, 17, 1000):
+            assert np.array_equal(O.dataset_observation(ds, task, block=block), whole), (task, block)
+    assert np.array_equal(ds.load(["action"], 15, 99)["action"], rows["action"][15:])
+    with pytest.raises(ValueError, match="unknown task"):
+        O.dataset_observation(ds, "dance")
+
+
 def test_character_frame_observations_ignore_where_the_character_stands_and_faces():
     from pdp.data import observations as O
 

@@ -181,13 +181,15 @@ class Dataset:
     def num_steps(self) -> int:
         return int(self.episode_ends[-1]) if len(self.episode_ends) else 0
 
-    def load(self, fields: list[str] | None = None) -> dict[str, np.ndarray]:
-        """Committed rows of the given fields (all step fields by default), in memory."""
+    def load(self, fields: list[str] | None = None, start: int = 0, stop: int | None = None) -> dict[str, np.ndarray]:
+        """Committed rows ``start:stop`` (all by default) of the given fields (all step fields by
+        default), in memory."""
         fields = fields or list(STEP_FIELDS)
         unknown = [f for f in fields if f not in STEP_FIELDS]
         if unknown:
             raise DatasetError(f"{self.path}: unknown fields {unknown}; it has {list(STEP_FIELDS)}")
-        return {f: self.group[f][: self.num_steps] for f in fields}
+        stop = self.num_steps if stop is None else min(stop, self.num_steps)
+        return {f: self.group[f][start:stop] for f in fields}
 
     def copy_to(self, writer: DatasetWriter, episodes: np.ndarray | None = None, *, block: int = 512,
                 transform=None) -> None:

@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from pdp.character import CONTROL_DT
+from pdp.data.dataset import Dataset
 from pdp.motion.rotations import angular_velocity, heading_mat, quat_to_mat
 
 TASKS = ("push", "track", "text")
@@ -85,6 +86,27 @@ def tracking_observation(rows: dict[str, np.ndarray], dt: float = CONTROL_DT) ->
         _rot6d(ref_rot),
     ]
     return np.concatenate([_flat(p) for p in parts], axis=1).astype(np.float32)
+
+
+FIELDS = {
+    "push": ("body_pos", "body_quat", "body_vel", "body_angvel", "push_flag"),
+    "track": ("qpos", "body_pos", "body_quat", "body_vel", "body_angvel", "ref_body_pos", "ref_body_quat"),
+    "text": ("qpos", "body_pos", "body_quat", "body_vel", "body_angvel"),
+}
+"""The step fields each task's observation reads."""
+
+
+def dataset_observation(ds: Dataset, task: str, block: int = 65_536) -> np.ndarray:
+    """(N, D) the observation of ``task`` for every committed row of ``ds``, computed ``block`` rows at a time from only the fields it
+    reads: the float64 intermediates of a whole dataset at once (several GB per million rows)
+    never exist together."""
+    if task not in FIELDS:
+        raise ValueError(f"unknown task {task!r}; use one of {', '.join(TASKS)}")
+    out = np.empty((ds.num_steps, OBSERVATION_SIZE[task]), dtype=np.float32)
+    for lo in range(0, ds.num_steps, block):
+        hi = min(lo + block, ds.num_steps)
+        out[lo:hi] = observation(task, ds.load(list(FIELDS[task]), lo, hi))
+    return out
 
 
 def observation(task: str, rows: dict[str, np.ndarray]) -> np.ndarray:

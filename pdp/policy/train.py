@@ -21,7 +21,7 @@ from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from pdp.runs import RunLog, StopFlag, describe_differences, setting_differences
 from pdp.data.dataset import Dataset
-from pdp.data.observations import observation
+from pdp.data.observations import dataset_observation
 from pdp.data.sampler import windows
 from pdp.checkpoint import load_checkpoint, parent_of, save_atomic, with_sitting
 from pdp.policy.checkpoint import FORMAT, build_model, policy_payload
@@ -152,15 +152,14 @@ class BCTrainer:
         ds = Dataset(cfg.dataset)
         if ds.num_steps == 0:
             raise ValueError(f"{cfg.dataset}: the dataset holds no episode")
-        rows = ds.load()
-        self.obs = torch.from_numpy(observation(cfg.task, rows))
-        self.actions = torch.from_numpy(rows["action"].astype(np.float32))
+        self.obs = torch.from_numpy(dataset_observation(ds, cfg.task))
+        self.actions = torch.from_numpy(ds.load(["action"])["action"].astype(np.float32))
         self.win = windows(ds.episode_starts, ds.episode_ends, cfg.obs_horizon, cfg.action_horizon)
         self.next_row = windows(ds.episode_starts, ds.episode_ends, 1, 2).action_index[:, 1]  # t+1, held at the end
         self.dataset_meta = ds.meta
         self.text_info, self.text_table, self.text_of_row = None, None, None
         if cfg.task == "text":
-            self._prepare_text(ds, rows)
+            self._prepare_text(ds)
         net = dict(obs_dim=self.obs.shape[1], action_dim=self.actions.shape[1], obs_horizon=cfg.obs_horizon,
                    action_horizon=cfg.action_horizon, emb=cfg.emb, encoder_layers=cfg.encoder_layers,
                    decoder_layers=cfg.decoder_layers, heads=cfg.heads, attn_dropout=cfg.dropout,
@@ -209,7 +208,7 @@ class BCTrainer:
                              f"same --emb, layers, horizons and observation ({str(e).splitlines()[0]})") from None
         return parent_of(path)
 
-    def _prepare_text(self, ds: Dataset, rows) -> None:
+    def _prepare_text(self, ds: Dataset) -> None:
         from pdp.policy.text import caption_pairs, text_encoder
 
         enc = text_encoder(self.cfg.text_encoder)
@@ -222,7 +221,7 @@ class BCTrainer:
         counts = [sum(c == clip for c, _ in captions) for clip in clips]
         self.caption_count = torch.tensor(counts)
         self.caption_first = torch.tensor(np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64))
-        self.text_of_row = torch.from_numpy(rows["clip"].astype(np.int64))
+        self.text_of_row = torch.from_numpy(ds.load(["clip"])["clip"].astype(np.int64))
 
     # ----------------------------------------------------------------------------- batches
     def batch(self) -> tuple[torch.Tensor, ...]:
