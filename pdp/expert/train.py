@@ -205,7 +205,8 @@ class Trainer:
                     next_value[done] = self.model.value(torch.from_numpy(r.final_obs[done])).numpy()
             if buf["next_values"]:
                 previous = buf["next_values"][-1]
-                previous[np.isnan(previous)] = value.numpy()[np.isnan(previous)]
+                went_on = np.isnan(previous)
+                previous[went_on] = value.numpy()[went_on]
             for k, v in zip(buf, (self.obs, action.numpy(), logp.numpy(), value.numpy(), r.reward,
                                   next_value, r.terminated.astype(np.float64), done.astype(np.float64))):
                 buf[k].append(v)
@@ -219,9 +220,10 @@ class Trainer:
             self.episode_length[done] = 0
             self.obs = r.obs
         last = buf["next_values"][-1]
-        if np.isnan(last).any():
+        went_on = np.isnan(last)
+        if went_on.any():
             with torch.no_grad():
-                last[np.isnan(last)] = self.model.value(torch.from_numpy(self.obs[np.isnan(last)])).numpy()
+                last[went_on] = self.model.value(torch.from_numpy(self.obs[went_on])).numpy()
         out = {k: np.stack(v) for k, v in buf.items()}
         out["terms"] = {k: v / t_len for k, v in terms_sum.items()}
         return out
