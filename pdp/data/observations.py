@@ -97,9 +97,9 @@ FIELDS = {
 
 
 def dataset_observation(ds: Dataset, task: str, block: int = 65_536) -> np.ndarray:
-    """(N, D) the observation of ``task`` for every committed row of ``ds``, computed ``block`` rows at a time from only the fields it
-    reads: the float64 intermediates of a whole dataset at once (several GB per million rows)
-    never exist together."""
+    """(N, D) the observation of ``task`` for every committed row of ``ds``, computed ``block``
+    rows at a time from only the fields it reads: the float64 intermediates of a whole dataset
+    at once (several GB per million rows) never exist together."""
     if task not in FIELDS:
         raise ValueError(f"unknown task {task!r}; use one of {', '.join(TASKS)}")
     out = np.empty((ds.num_steps, OBSERVATION_SIZE[task]), dtype=np.float32)
