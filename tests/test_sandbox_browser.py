@@ -195,8 +195,9 @@ def test_typing_a_person_dances_makes_the_character_dance(tmp_path, chromium_pat
     judge of the text evaluation names a dance over 6 s, with the character standing. The
     path from the panel to the motion is what this tests, in up to five recordings one after
     another (a fall resets the character); how often a dance succeeds is the card's figure, over
-    20 episodes a prompt. (With the card's 30-35 % of dances falling, three tries all fell in one
-    of two runs here; five fall together about once in 200 runs, if the tries are alike.)"""
+    20 episodes a prompt (90 %, 10 % falling: five tries all failing is rare if the tries are
+    alike; with an older text.pt's 30-35 % of dances falling, three tries all fell in one of two
+    runs here)."""
     from pdp.character import CONTROL_HZ
     from pdp.eval.judge import Judge, motion_features
     from pdp.motion.kinematics import ForwardKinematics
