@@ -397,6 +397,11 @@ def cmd_eval(args: argparse.Namespace) -> int:
         from pdp.eval.prompts import evaluate_text, read_prompts
 
         guide = {"guidance": args.guidance} if args.guidance is not None else {}
+        walk = {"walk_after_s": args.walk_after} if args.walk_after is not None else {}
+        if walk and args.chain:
+            print("pdp eval: error: --walk-after is for prompts one at a time; a chain walks on until its next "
+                  "prompt", file=sys.stderr)
+            return 2
         try:
             prompts = read_prompts(args.prompts) if args.prompts else None
             if args.chain:
@@ -414,7 +419,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
                 return 0
             r = evaluate_text(args.checkpoint, prompts, episodes=args.episodes, seconds=args.seconds, seed=args.seed,
                               steps=args.sampling_steps, sampler=args.sampler, progress=not args.quiet,
-                              snap_prompts=not args.free_text, **guide)
+                              snap_prompts=not args.free_text, **walk, **guide)
         except ValueError as e:
             print(f"pdp eval: error: {e}", file=sys.stderr)
             return 2
@@ -781,6 +786,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(no_fall_rate, success per prompt inside chains, falls per transition)")
     s.add_argument("--prompt-seconds", type=float, nargs=2, default=(4.0, 8.0), metavar=("MIN", "MAX"),
                    help="with --chain: how long each prompt is held, drawn uniformly")
+    s.add_argument("--walk-after", type=float, metavar="S",
+                   help="text task: seconds the character walks on after a one-shot prompt (a kick), and must not "
+                        "fall, within --seconds (default: 1 s, the protocol's)")
     s.add_argument("--pushes", default="ood", choices=("id", "ood"), help="push set of the push task")
     s.add_argument("--clips", nargs="+", metavar="NAME_OR_FILE",
                    help="track/push tasks: the references (default: the policy's clips): library names, variants "

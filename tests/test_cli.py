@@ -71,7 +71,11 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
                  ["eval", "--checkpoint", str(ROOT / "checkpoints" / "push.pt"), "--task", "push",
                   "--action-noise", "-0.1"],
                  ["eval", "--checkpoint", str(ROOT / "checkpoints" / "text.pt"), "--task", "text", "--guidance", "2",
-                  "--episodes", "1"]):  # text.pt was trained without --text-dropout
+                  "--episodes", "1"],  # text.pt was trained without --text-dropout
+                 ["eval", "--checkpoint", str(ROOT / "checkpoints" / "text.pt"), "--task", "text", "--chain", "2",
+                  "--walk-after", "3"],
+                 ["eval", "--checkpoint", str(ROOT / "checkpoints" / "text.pt"), "--task", "text", "--walk-after", "-1",
+                  "--episodes", "1"]):
         try:  # in this process (an exception that escaped would fail the test as a traceback would)
             code = main(args)
         except SystemExit as stop:  # argparse's own refusals

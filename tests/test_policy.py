@@ -413,6 +413,15 @@ def test_text_policy_rolls_out_per_prompt_and_embeds_each_prompt_once(tiny_datas
     kick = r["prompts"]["a person kicks"]
     assert (kick["prompt_seconds"], kick["seconds"]) == (46 / 30, 76 / 30) and r["prompts"]["someone runs"]["seconds"] == 3
     assert asked == ["a person walks", "someone runs", "a person kicks", ""]
+    # Walking on longer after it (--walk-after): the episode grows by that much, and its card's command says so.
+    from pdp.eval.cards import policy_command, text_section
+
+    longer = evaluate_text(out, {"a person kicks": "kick"}, episodes=1, seconds=3.0, steps=2, walk_after_s=1.2)
+    assert longer["prompts"]["a person kicks"]["seconds"] == pytest.approx(82 / 30) and longer["walk_after_s"] == 1.2
+    assert "--walk-after 1.2 " in policy_command("t.pt", longer) and "--walk-after" not in policy_command("t.pt", r)
+    assert "1.2 s of walking" in text_section("cmd", longer) and "1 s of walking" in text_section("cmd", r)
+    with pytest.raises(ValueError, match="walk after a one-shot prompt"):
+        evaluate_text(out, {"a person kicks": "kick"}, episodes=1, seconds=3.0, steps=2, walk_after_s=-1.0)
     (tmp_path / "p.json").write_text('{"a person dances": "dance_a"}')
     (tmp_path / "p.txt").write_text("# clip<TAB>prompt\nkick\ta person kicks\n")
     assert read_prompts(tmp_path / "p.json") == {"a person dances": "dance_a"}

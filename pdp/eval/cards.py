@@ -15,6 +15,7 @@ from pathlib import Path
 
 from pdp.checkpoint import lineage_of, read_checkpoint
 from pdp.eval.experts import failure_summary
+from pdp.eval.prompts import ONE_SHOT_MARGIN_S
 from pdp.eval.stitched import times_reached
 from pdp.expert.checkpoint import EXPERT_FORMAT
 from pdp.expert.config import migrate
@@ -175,8 +176,10 @@ def policy_command(shown: str, result: dict) -> str:
         return (f"pdp eval --checkpoint {shown} --task text --chain {result['chain']} --episodes {result['episodes']} "
                 f"--seed {result.get('seed', 0)} --prompt-seconds {lo:g} {hi:g} --prompts {prompts}{guide}")
     if "prompts" in result:
+        walk = result.get("walk_after_s", ONE_SHOT_MARGIN_S)  # results from before it was an option: the protocol's
+        after = f" --walk-after {walk:g}" if walk != ONE_SHOT_MARGIN_S else ""
         return (f"pdp eval --checkpoint {shown} --task text --episodes {result['episodes_per_prompt']} "
-                f"--seed {result.get('seed', 0)} --seconds {result['seconds']:g} --prompts {prompts}{guide}")
+                f"--seed {result.get('seed', 0)} --seconds {result['seconds']:g}{after} --prompts {prompts}{guide}")
     if result.get("pushes"):
         return (f"pdp eval --checkpoint {shown} --task push --pushes {result['pushes']} --episodes "
                 f"{result['episodes']} --seconds {result.get('seconds', 10):g} --seed {result.get('seed', 0)}")
@@ -231,7 +234,8 @@ def text_section(command: str, r: dict) -> str:
     own = sorted({v["start"] for v in r["prompts"].values() if v.get("start") not in (None, "walk")})
     starts = f" (of its own clip for {', '.join(own)}, which no standing motion leads into)" if own else ""
     return (f"- Evaluated with `{command}` ({r['episodes_per_prompt']} episodes per prompt from random times of the "
-            f"walk clip{starts}, {r['seconds']:g} s, or a one-shot clip's length under the prompt and 1 s of walking "
+            f"walk clip{starts}, {r['seconds']:g} s, or a one-shot clip's length under the prompt and "
+            f"{r.get('walk_after_s', ONE_SHOT_MARGIN_S):g} s of walking "
             "after it; success: no fall (pelvis below 0.5 m for 0.5 s) and the judge names the prompted clip; each prompt "
             f"conditions the policy through its nearest training caption): {100 * r['success_rate']:.1f} % over all "
             "prompts\n\n| prompt | taken as | clip | seconds | success | falls | judged as |\n"

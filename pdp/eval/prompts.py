@@ -126,18 +126,19 @@ def entry_clip(spec: str, start: str) -> str:
 
 def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, episodes: int = 10,
                   seconds: float = 6.0, seed: int = 0, progress: bool = False, snap_prompts: bool = True,
-                  **predict_kwargs) -> dict:
+                  walk_after_s: float = ONE_SHOT_MARGIN_S, **predict_kwargs) -> dict:
     """Per prompt: success rate (no fall and recognised), what the judge saw, the training
     caption the prompt was taken as (``snap_prompts``; else the prompt's own embedding
     conditions the policy); overall rate and the confusion matrix (asked clip -> judged clip ->
     episodes). A prompt for a one-shot clip (a kick) lasts the clip's length and is judged over
     it (entered from a walk); then the policy walks on (its walking caption) for
-    ONE_SHOT_MARGIN_S, during which it must not fall either (all within ``seconds``)."""
+    ``walk_after_s`` (the protocol's ONE_SHOT_MARGIN_S), during which it must not fall either
+    (all within ``seconds``)."""
+    if not walk_after_s >= 0:
+        raise ValueError(f"the walk after a one-shot prompt (--walk-after) must last >= 0 s, got {walk_after_s:g}")
     actor, prompts, library = text_setup(path, prompts, snap_prompts=snap_prompts, **predict_kwargs)
     judge = Judge.from_library(library)
     first = start_clip(actor.clips, library)
-    tables = {c: ReferenceTable.build(library.get(c), CONTROL_DT, horizon_s=seconds + 1)
-              for c in sorted({entry_clip(spec, first) for spec in prompts.values()})}
 
     def steps_for(clip: str) -> tuple[int, int]:
         """(steps under the prompt, steps in all) of an episode for ``clip``."""
@@ -145,7 +146,10 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
         action = prompt_steps(library.get(alternatives(clip)[0]), CONTROL_DT)
         if action is None:
             return total, total
-        return min(action, total), min(action + int(round(ONE_SHOT_MARGIN_S / CONTROL_DT)), total)
+        return min(action, total), min(action + int(round(walk_after_s / CONTROL_DT)), total)
+
+    tables = {c: ReferenceTable.build(library.get(c), CONTROL_DT, horizon_s=seconds + 1)
+              for c in sorted({entry_clip(spec, first) for spec in prompts.values()})}
 
     from tqdm import tqdm
 
@@ -192,6 +196,7 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
     bar.close()
     rates = [v["success_rate"] for v in per_prompt.values()]
     return {"success_rate": float(np.mean(rates)), "prompts": per_prompt, "confusion": confusion,
-            "episodes_per_prompt": episodes, "seconds": seconds, "snap_prompts": snap_prompts, "seed": seed,
+            "episodes_per_prompt": episodes, "seconds": seconds, "walk_after_s": walk_after_s,
+            "snap_prompts": snap_prompts, "seed": seed,
             "protocol": PROTOCOL, "guidance": actor.guidance,
             "checkpoint": str(path)}
