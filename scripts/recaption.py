@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from pdp.data.dataset import Dataset, DatasetWriter
+from pdp.data.dataset import Dataset, DatasetError, DatasetWriter
 from pdp.motion.library import MotionLibrary
 
 
@@ -21,7 +21,10 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("dataset", type=Path)
     args = p.parse_args()
-    ds = Dataset(args.dataset)  # one clear error for a folder that is not a dataset
+    try:
+        ds = Dataset(args.dataset)
+    except DatasetError as e:
+        raise SystemExit(f"recaption: error: {e}") from None
     lib = MotionLibrary.default()
     old = dict(ds.meta.get("captions", {}))
     new = {c: (lib.captions(c) if c in lib else old.get(c, [])) for c in ds.meta["clips"]}

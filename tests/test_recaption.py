@@ -3,6 +3,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from pdp.data.dataset import STEP_FIELDS, Dataset, DatasetWriter, Episode
 from pdp.motion.library import MotionLibrary
@@ -27,3 +28,9 @@ def test_a_dataset_takes_the_librarys_captions_and_keeps_its_rows(tmp_path, monk
     assert ds.num_steps == 4 and np.all(ds.episode(0)["action"] == 2.0) and ds.meta["strategy"] == "noisy-clean"
     assert "old words" in capsys.readouterr().out
     assert recaption.main() == 0 and "already" in capsys.readouterr().out  # a second run changes nothing
+
+
+def test_a_folder_that_is_no_dataset_gets_one_clear_error(tmp_path, monkeypatch):
+    monkeypatch.setattr(sys, "argv", ["recaption.py", str(tmp_path)])
+    with pytest.raises(SystemExit, match=f"recaption: error: {tmp_path}: not a pdp dataset"):
+        recaption.main()

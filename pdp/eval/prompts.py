@@ -139,6 +139,8 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
     actor, prompts, library = text_setup(path, prompts, snap_prompts=snap_prompts, **predict_kwargs)
     judge = Judge.from_library(library)
     first = start_clip(actor.clips, library)
+    tables = {c: ReferenceTable.build(library.get(c), CONTROL_DT, horizon_s=seconds + 1)
+              for c in sorted({entry_clip(spec, first) for spec in prompts.values()})}
 
     def steps_for(clip: str) -> tuple[int, int]:
         """(steps under the prompt, steps in all) of an episode for ``clip``."""
@@ -147,9 +149,6 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
         if action is None:
             return total, total
         return min(action, total), min(action + int(round(walk_after_s / CONTROL_DT)), total)
-
-    tables = {c: ReferenceTable.build(library.get(c), CONTROL_DT, horizon_s=seconds + 1)
-              for c in sorted({entry_clip(spec, first) for spec in prompts.values()})}
 
     from tqdm import tqdm
 
