@@ -331,7 +331,8 @@ def collect_config(args: argparse.Namespace):
                          sequence_seconds=args.sequence_seconds, sequence_seed=args.sequence_seed,
                          caption_lead_s=args.caption_lead, clips=tuple(args.clips or ()),
                          drop_failed=args.drop_failed, balance_clips=args.balance_clips, num_envs=args.envs,
-                         seed=args.seed, actor=args.actor or "", retime_s=args.retime)
+                         seed=args.seed, actor=args.actor or "", retime_s=args.retime,
+                         anchor_actor=args.anchor_actor)
 
 
 def _collect(args: argparse.Namespace) -> int:
@@ -730,6 +731,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --actor: at every step, move each reference's clock to the frame nearest the "
                         "character's state, up to this far ahead (default 0: the reference's own clock); a text "
                         "policy keeps a clock of its own")
+    s.add_argument("--anchor-actor", action="store_true",
+                   help="with --actor: the reference's pelvis follows the character's at every step, so a stitched "
+                        "sequence (--sequences) is labelled along the path of a text policy that walks its own way")
     add_field(s, "--envs", CollectConfig, "num_envs")
     add_field(s, "--seed", CollectConfig, "seed")
     s.add_argument("--out", required=True, help="dataset folder (zarr); appends if it exists")

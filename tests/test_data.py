@@ -566,3 +566,15 @@ def test_an_actor_acts_while_the_expert_labels_each_state_it_visits(tmp_path):
     assert gaps[0.2] < 0.7 * gaps[0.0]  # retimed, the reference waits where the character is
     with pytest.raises(ValueError, match="retime_s"):
         CollectConfig(retime_s=0.2)
+    drift = {}
+    for anchored in (False, True):  # the walking reference leaves the still character behind, unless anchored
+        still = Still()
+        still.pose = None
+        still_cfg = dataclasses.replace(cfg, transition_fraction=0.0, entry_from=(), clips=("walk",), episodes=3,
+                                        episode_seconds=1.0, anchor_actor=anchored)
+        collect([expert], tmp_path / f"a{anchored}.zarr", still_cfg, progress=False, actor=still)
+        r = Dataset(tmp_path / f"a{anchored}.zarr").load()
+        drift[anchored] = np.linalg.norm(r["ref_qpos"][:, 0, :2] - r["qpos"][:, :2], axis=1).max()
+    assert drift[False] > 0.2 and drift[True] < 0.1  # one step of the reference's walk ahead at most
+    with pytest.raises(ValueError, match="anchor_actor"):
+        CollectConfig(anchor_actor=True)

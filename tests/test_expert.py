@@ -778,6 +778,46 @@ def test_a_retimed_reference_moves_its_clock_to_the_character_within_its_window(
     assert np.allclose(sim.reference("qpos", 4)[0], kick.qpos[end])  # the kick's last frame, not the walk's first
 
 
+def test_an_always_anchored_reference_stands_under_the_character_and_faces_its_way():
+    """``TrackingConfig.anchor_always``: after every step the reference is moved and turned so that
+    its pelvis is under the character's, facing its heading; the reference keeps its own shape
+    (its bodies' distances to the pelvis), a snapshot carries the turn, and a reset forgets it."""
+    from pdp.motion.rotations import quat_mul
+
+    walk = build_tables(("walk",), 1.0 / 30.0, 2.0)
+    twist = lambda q: 2.0 * np.arctan2(q[..., 3], q[..., 0])  # noqa: E731
+    gaps = {}
+    for always in (False, True):
+        sim = TrackingSim(walk, 2, config=TrackingConfig(anchor_always=always, terminate_distance=9.0), threads=1)
+        sim.reset(np.ones(2, dtype=bool), clip=np.zeros(2, dtype=int), start=np.array([5, 20]))
+        for i, (dx, turn) in enumerate(((0.6, 0.7), (-0.4, -1.2))):  # the characters moved and turned off it
+            q, v = walk[0].qpos[sim.start[i]].copy(), walk[0].qvel[sim.start[i]].copy()
+            q[0] += dx
+            q[3:7] = quat_mul(np.array([np.cos(turn / 2), 0.0, 0.0, np.sin(turn / 2)]), q[3:7])
+            sim.reset_to_state(i, q, v)
+        for _ in range(6):
+            sim.step(_playback(sim))
+        here = np.stack([e.data.qpos[:7] for e in sim.envs])
+        ref = sim.reference("qpos")
+        body = sim.reference("body_pos", 2)
+        raw = walk[0].body_pos[sim.frame + 2]
+        raw_rel = np.linalg.norm(raw - raw[:, :1], axis=-1)
+        assert np.allclose(np.linalg.norm(body - body[:, :1], axis=-1), raw_rel)  # its shape is its own
+        gaps[always] = (np.linalg.norm(here[:, :2] - ref[:, :2], axis=1).max(),
+                        np.abs(np.angle(np.exp(1j * (twist(here[:, 3:7]) - twist(ref[:, 3:7]))))).max())
+    assert gaps[False][0] > 0.3 and gaps[False][1] > 0.5  # a plain reference stays where it was...
+    assert gaps[True][0] < 1e-6 and gaps[True][1] < 1e-6  # ...an anchored one comes under the character
+    quat = sim.reference("body_quat")
+    assert np.allclose(np.linalg.norm(quat, axis=-1), 1.0)
+    assert np.abs(twist(quat[:, 0]) - twist(sim.reference("qpos")[:, 3:7])).max() < 1e-6  # bodies turn with it
+    state = sim.get_state()
+    turn = sim.turn.copy()
+    sim.reset(np.ones(2, dtype=bool), clip=np.zeros(2, dtype=int), start=np.zeros(2, dtype=int))
+    assert not sim.turn.any() and not sim.anchor.any()
+    sim.set_state(state)
+    assert np.array_equal(sim.turn, turn)
+
+
 def test_random_pushes_take_the_configured_magnitudes_and_the_flag_sets_them():
     from pdp.cli import _expert_config, build_parser
     from pdp.sim.env import GRAVITY, TOTAL_MASS

@@ -317,9 +317,9 @@ def test_the_config_sections_are_typed_frozen_and_cover_the_configs_they_feed():
         cfg.eval.episodes = 3
     assert ReportConfig(collect={"noise": 0}).collect.noise == 0.0  # a TOML integer for a float setting
     # Every CollectConfig / TrainConfig field a report does not set per artifact is a [collect] / [train] key.
-    # (a report collects from the experts alone: no actor, nor its retime.)
+    # (a report collects from the experts alone: no actor, nor its retime or anchor.)
     assert {f.name for f in dataclasses.fields(CollectSection)} == \
-        {f.name for f in dataclasses.fields(CollectConfig)} - {"strategy", "seed", "actor", "retime_s"}
+        {f.name for f in dataclasses.fields(CollectConfig)} - {"strategy", "seed", "actor", "retime_s", "anchor_actor"}
     # (init warm-starts one run from another policy: a report trains each of its policies afresh;
     # text_dropout is for a guided text policy, and a report samples without guidance)
     assert {f.name for f in dataclasses.fields(TrainSection)} == \

@@ -100,6 +100,10 @@ class CollectConfig:
     (``TrackingSim.retime``; 0: the reference keeps its own clock). A policy that sees no
     reference (text) keeps a clock of its own; the expert then labels the motion where the
     character is in it, instead of asking it to catch up with the reference's time."""
+    anchor_actor: bool = False
+    """With an actor: the reference's pelvis follows the character's at every step of every
+    episode (``TrackingConfig.anchor_always``), so a stitched sequence can be labelled along the
+    path of a text policy that walks its own way (else it ends once the character is 0.5 m off)."""
     num_envs: int = 32
     seed: int = 0
 
@@ -132,6 +136,8 @@ class CollectConfig:
         if self.retime_s < 0 or (self.retime_s > 0 and not self.actor):
             raise ValueError(f"retime_s ({self.retime_s}) moves the reference's clock to where an actor's "
                              "character is: give it (>= 0) with an actor")
+        if self.anchor_actor and not self.actor:
+            raise ValueError("anchor_actor moves the reference under an actor's character: give an actor with it")
         if self.balance_clips and self.sequences:
             raise ValueError("balance_clips shares episodes out over clips; with sequences the episodes run "
                              "along stitched sequences instead: give one or the other")
@@ -219,6 +225,8 @@ def collect_from_expert(expert_path: str | Path, writer: DatasetWriter, cfg: Col
     tracking = dataclasses.replace(expert.tracking, terminate_distance=np.inf, horizon_s=cfg.episode_seconds)
     if cfg.entry_anchor_s is not None:
         tracking = dataclasses.replace(tracking, entry_anchor_s=cfg.entry_anchor_s)
+    if cfg.anchor_actor:
+        tracking = dataclasses.replace(tracking, anchor_always=True)
     own = expert_clips(expert, cfg, expert_path)
     tables = build_tables(own, CONTROL_DT, cfg.episode_seconds)
     frame_clip = None  # per table: the clip id each reference frame stands for (stitched sequences)

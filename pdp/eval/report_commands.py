@@ -12,7 +12,7 @@ COLLECT_FLAGS = {"episode_seconds": "episode-seconds", "recovery_fraction": "rec
                  "entry_from": "entry-from", "entry_anchor_s": "entry-anchor", "sequences": "sequences",
                  "sequence_seconds": "sequence-seconds", "sequence_seed": "sequence-seed",
                  "caption_lead_s": "caption-lead", "clips": "clips", "drop_failed": "drop-failed",
-                 "balance_clips": "balance-clips", "actor": "actor", "retime_s": "retime",
+                 "balance_clips": "balance-clips", "actor": "actor", "retime_s": "retime", "anchor_actor": "anchor-actor",
                  "num_envs": "envs"}
 """CollectConfig fields `pdp collect` sets beyond strategy, noise, episodes and seed; the others
 (the recovery offsets, the failure margin) have no flag, and a command that changes them says so."""

@@ -105,6 +105,12 @@ class TrackingConfig:
     the reference's pelvis is moved (in x and y) under the character's at every step; then it
     stays where it got to. The character is asked for the motion's poses and speed, not to catch
     up with a reference that runs off (a 3.2 m/s run entered from a 1.2 m/s walk)."""
+    anchor_always: bool = False
+    """At every step of every episode, the reference is moved (in x and y) and turned (about the
+    vertical) so that its pelvis stands under the character's and faces its way. For labelling a
+    policy that sees no reference (``pdp collect --actor`` of a text policy): it walks and turns
+    its own way, and the expert is asked for the motion where the character stands, not to walk
+    back to where the reference went."""
 
     def __post_init__(self) -> None:
         if self.terminate_on not in ("max", "mean"):
@@ -245,13 +251,15 @@ class TrackingSim:
         self.entering = np.zeros(num_envs, dtype=bool)  # started in another clip's pose
         self.anchor = np.zeros((num_envs, 2))  # x, y added to the reference (entry_anchor_s)
         self.shift = np.zeros(num_envs, dtype=int)  # frames the reference clock was moved by (``retime``)
+        self.turn = np.zeros(num_envs)  # rad the reference is turned by about ``pivot`` (``anchor_always``)
+        self.pivot = np.zeros((num_envs, 2))
         # All tables end to end, so a batch of reference frames is one fancy index.
         self._offset = np.cumsum([0] + [len(t.qpos) for t in tables[:-1]])
         self._last = self._offset + np.array([len(t.qpos) for t in tables]) - 1  # each table's last frame
         self._cat = {f: np.concatenate([getattr(t, f) for t in tables])
                      for f in ("qpos", "qvel", "body_pos", "body_quat", "com_vel", "phase")}
         self._anchored = np.concatenate([anchored_frames(t, config.bridge_anchor_s) for t in tables])
-        self._anchors = config.entry_anchor_s > 0 or config.bridge_anchor_s is not None
+        self._anchors = config.entry_anchor_s > 0 or config.bridge_anchor_s is not None or config.anchor_always
         weights = np.array([t.num_starts for t in tables], dtype=float)
         self.clip_weights = weights / weights.sum()
         """Each clip's share of the random starts: in proportion to its start frames."""
@@ -284,6 +292,7 @@ class TrackingSim:
             q, v = s.state if s.state is not None else (table.qpos[s.frame], table.qvel[s.frame])
             self.envs[i].reset_to(q, v)
             self.entering[i], self.anchor[i], self.shift[i] = False, 0.0, 0
+            self.turn[i], self.pivot[i] = 0.0, 0.0
             if s.enter:
                 self.enter(i, self.starts.entry_tables, self.rng)
             self.prev_com[i] = self.envs[i].com()
@@ -374,6 +383,37 @@ class TrackingSim:
             if hi >= lo:
                 gap = ((self.frame_features(c)[lo:hi + 1] - here[k]) ** 2).sum(1)
                 self.shift[i] += lo + int(np.argmin(gap)) - f
+        if self.config.anchor_always and len(idx):
+            self._follow(np.isin(np.arange(self.n), idx))
+
+    def _follow(self, mask: np.ndarray) -> None:
+        """``anchor_always``: the reference of the envs in ``mask`` moved and turned so that its
+        pelvis now stands under the character's, facing its way (the twist heading)."""
+        raw = self._cat["qpos"][self._index()][mask]
+        here = np.stack([e.data.qpos[:7] for e in self.envs])[mask]
+        twist = lambda q: 2.0 * np.arctan2(q[:, 6], q[:, 3])  # noqa: E731
+        self.pivot[mask] = raw[:, :2]
+        self.turn[mask] = twist(here) - twist(raw)
+        self.anchor[mask] = here[:, :2] - raw[:, :2]
+
+    def _turned(self, field: str, value: np.ndarray) -> np.ndarray:
+        """``value`` (a reference ``field``, (N, ...)) turned by each env's ``turn`` about its
+        ``pivot``: positions about the pivot, orientations and world velocities with them."""
+        c, s = np.cos(self.turn), np.sin(self.turn)
+        rot = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)  # (N, 2, 2)
+        qz = np.stack([np.cos(self.turn / 2), np.zeros(self.n), np.zeros(self.n), np.sin(self.turn / 2)], -1)
+        if field == "qpos":
+            value[:, :2] = np.einsum("nij,nj->ni", rot, value[:, :2] - self.pivot) + self.pivot
+            value[:, 3:7] = quat_mul(qz, value[:, 3:7])
+        elif field == "body_pos":
+            value[..., :2] = np.einsum("nij,nbj->nbi", rot, value[..., :2] - self.pivot[:, None]) + self.pivot[:, None]
+        elif field == "body_quat":
+            value[:] = quat_mul(qz[:, None], value)
+        elif field == "qvel":  # the free joint's linear velocity is in the world frame, its angular in the body's
+            value[:, :2] = np.einsum("nij,nj->ni", rot, value[:, :2])
+        elif field == "com_vel":
+            value[:, :2] = np.einsum("nij,nj->ni", rot, value[:, :2])
+        return value
 
     def frame_features(self, clip: int) -> np.ndarray:
         """(F, D) ``state_features`` of every frame of table ``clip``, computed once."""
@@ -385,8 +425,10 @@ class TrackingSim:
     def reference(self, field: str, offset: int = 0) -> np.ndarray:
         """(N, ...) a fresh array: the reference ``field`` (a ``ReferenceTable`` array: qpos,
         qvel, body_pos, body_quat, com_vel, phase) of every env ``offset`` steps from now,
-        moved by the entry or bridge anchor."""
+        moved by the entry or bridge anchor (and turned, ``anchor_always``)."""
         value = self._cat[field][self._index(offset)]
+        if self.config.anchor_always:
+            value = self._turned(field, value)
         if field in ("qpos", "body_pos") and self._anchors:
             if field == "qpos":
                 value[:, :2] += self.anchor
@@ -449,7 +491,9 @@ class TrackingSim:
         anchoring = self.entering & (self.step_count <= round(self.config.entry_anchor_s / self.dt))
         if self.config.bridge_anchor_s is not None:
             anchoring |= self._anchored[self._index()]
-        if anchoring.any():
+        if self.config.anchor_always:
+            self._follow(np.ones(self.n, dtype=bool))
+        elif anchoring.any():
             self.anchor[anchoring] += (qpos[:, :2] - self.reference("qpos")[:, :2])[anchoring]
         com = np.stack([e.data.subtree_com[e.ids.root] for e in self.envs])
         com_vel = (com - self.prev_com) / self.dt
@@ -484,7 +528,7 @@ class TrackingSim:
             "clip": self.clip.copy(), "start": self.start.copy(), "step_count": self.step_count.copy(),
             "push_flag": self.push_flag.copy(), "next_push": self.next_push.copy(), "prev_com": self.prev_com.copy(),
             "entering": self.entering.copy(), "anchor": self.anchor.copy(), "shift": self.shift.copy(),
-            "rng": json.dumps(self.rng.bit_generator.state),
+            "turn": self.turn.copy(), "pivot": self.pivot.copy(), "rng": json.dumps(self.rng.bit_generator.state),
         }
 
     def set_state(self, state: dict) -> None:
@@ -503,4 +547,6 @@ class TrackingSim:
         self.entering = np.array(state.get("entering", np.zeros(self.n, dtype=bool)))
         self.anchor = np.array(state.get("anchor", np.zeros((self.n, 2))))
         self.shift = np.array(state.get("shift", np.zeros(self.n, dtype=int)))
+        self.turn = np.array(state.get("turn", np.zeros(self.n)))
+        self.pivot = np.array(state.get("pivot", np.zeros((self.n, 2))))
         self.rng.bit_generator.state = json.loads(state["rng"])
