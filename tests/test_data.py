@@ -3,7 +3,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pdp.data.dataset import STEP_FIELDS, Dataset, DatasetError, DatasetWriter, Episode
+from pdp.data.dataset import STEP_FIELDS, Dataset, DatasetError, DatasetWriter, Episode, dataset_experts
 from pdp.data.sampler import windows
 
 
@@ -496,6 +496,9 @@ def test_a_collection_of_some_of_a_datasets_clips_appends_under_the_datasets_ids
     assert [a["clips"] for a in ds.meta["appended"]] == [["kick"]]
     with pytest.raises(DatasetError, match="clips"):
         collect([expert], out, dataclasses.replace(cfg, clips=("walk", "run")), progress=False)
+    branch = ROOT / "checkpoints" / "wip" / "universal_wkp.pt"  # another tracker's rows appended
+    collect([branch], out, dataclasses.replace(cfg, clips=("kick",), episodes=2), progress=False)
+    assert dataset_experts(Dataset(out).meta) == [str(expert), str(branch)]  # each labeller once, in order
 
 
 def test_an_actor_acts_while_the_expert_labels_each_state_it_visits(tmp_path):

@@ -46,6 +46,16 @@ EPISODE_FIELDS = {"episode_ends": "int64", "episode_clip": "int16", "episode_kin
 CHUNK_ROWS = 4096
 
 
+def dataset_experts(meta: dict) -> list[str]:
+    """Every expert whose actions label a dataset's rows: its first collection's, then those of
+    each collection appended to it (``meta["appended"]``), each once, in that order."""
+    out: list[str] = []
+    for e in [*meta.get("experts", []), *(e for a in meta.get("appended", []) for e in a.get("experts", []))]:
+        if e not in out:
+            out.append(e)
+    return out
+
+
 class DatasetError(ValueError):
     """A dataset that cannot be used; the message names the path and what to do."""
 

@@ -14,6 +14,7 @@ import json
 from pathlib import Path
 
 from pdp.checkpoint import lineage_of, read_checkpoint
+from pdp.data.dataset import dataset_experts
 from pdp.eval.experts import failure_summary
 from pdp.eval.prompts import ONE_SHOT_MARGIN_S
 from pdp.eval.stitched import times_reached
@@ -248,7 +249,7 @@ def policy_card(ck: dict, name: str, shown: str) -> str:
     train, net, meta = ck["train"], ck["net"], ck["dataset_meta"]
     cfg = train["config"]
     encoder = f", text encoder {ck['text_encoder']['name']}" if ck.get("text_encoder") else ""
-    experts = ", ".join(Path(e).as_posix() for e in meta.get("experts", []))
+    experts = ", ".join(Path(e).as_posix() for e in dataset_experts(meta))
     head = (f"# Policy: {name}\n\n- {ck['policy']} policy, task {ck['task']}; emb {net['emb']}, "
             f"{net['encoder_layers']}+{net['decoder_layers']} layers, To={net['obs_horizon']}, "
             f"Ta={net['action_horizon']}{encoder}\n"

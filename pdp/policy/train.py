@@ -20,7 +20,7 @@ import torch
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from pdp.runs import RunLog, StopFlag, describe_differences, setting_differences
-from pdp.data.dataset import Dataset
+from pdp.data.dataset import Dataset, dataset_experts
 from pdp.data.observations import dataset_observation
 from pdp.data.sampler import windows
 from pdp.checkpoint import load_checkpoint, parent_of, save_atomic, with_sitting
@@ -183,8 +183,8 @@ class BCTrainer:
         self.gen = torch.Generator().manual_seed(cfg.seed * 1000 + self.rank)
         self.step = 0
         self.out = Path(cfg.out)
-        # What it was made from: the dataset (by name) and the experts that collected it (name, SHA-256).
-        experts = [parent_of(e) for e in ds.meta.get("experts", []) if Path(e).is_file()]
+        # What it was made from: the dataset (by name) and the experts that labelled it (name, SHA-256).
+        experts = [parent_of(e) for e in dataset_experts(ds.meta) if Path(e).is_file()]
         self.lineage = {"parent": {"file": Path(cfg.dataset).name, "experts": experts}, "sittings": []}
         if init is not None:
             self.lineage["parent"]["init"] = init
