@@ -144,10 +144,20 @@ def test_a_restarted_episode_of_a_batch_refills_its_history_from_its_next_observ
 # ----------------------------------------------------------------------------- training on a dataset
 @pytest.fixture(scope="module")
 def tiny_dataset(tmp_path_factory):
-    path = tmp_path_factory.mktemp("ds") / "d.zarr"
+    return _tiny(tmp_path_factory.mktemp("ds") / "d.zarr", ("walk", "run"))
+
+
+@pytest.fixture(scope="module")
+def tiny_text_dataset(tmp_path_factory):
+    """Three clips, one of them one-shot (kick), each with its caption."""
+    return _tiny(tmp_path_factory.mktemp("ds3") / "d.zarr", ("walk", "run", "kick"))
+
+
+def _tiny(path, clips):
     rng = np.random.default_rng(0)
-    w = DatasetWriter(path, {"strategy": "noisy-clean", "noise": 0.1, "control_dt": 1 / 30, "clips": ["walk", "run"],
-                             "captions": {"walk": ["a person walks"], "run": ["a person runs"]}})
+    captions = {c: [f"a person {c}s"] for c in clips}
+    w = DatasetWriter(path, {"strategy": "noisy-clean", "noise": 0.1, "control_dt": 1 / 30, "clips": list(clips),
+                             "captions": captions})
     for e in range(6):
         n = 20
         steps = {k: rng.normal(size=(n, *shape)).astype(dtype) for k, (shape, dtype) in STEP_FIELDS.items()}
@@ -156,8 +166,8 @@ def tiny_dataset(tmp_path_factory):
         rq = rng.normal(size=(n, 4, 15, 4))
         steps["ref_body_quat"] = (rq / np.linalg.norm(rq, axis=-1, keepdims=True)).astype("float32")
         steps["qpos"][:, 3:7] = steps["body_quat"][:, 0]
-        steps["clip"] = np.full(n, e % 2, dtype="int16")
-        w.add(Episode(steps, clip=e % 2))
+        steps["clip"] = np.full(n, e % len(clips), dtype="int16")
+        w.add(Episode(steps, clip=e % len(clips)))
     return path
 
 
@@ -378,12 +388,12 @@ def test_bench_policy_cli(tiny_dataset, tmp_path, capsys):
     assert "sampling steps 0 out of range" in capsys.readouterr().err
 
 
-def test_text_policy_rolls_out_per_prompt_and_embeds_each_prompt_once(tiny_dataset, tmp_path, monkeypatch):
+def test_text_policy_rolls_out_per_prompt_and_embeds_each_prompt_once(tiny_text_dataset, tmp_path, monkeypatch):
     from pdp.eval.prompts import evaluate_text, read_prompts
     from pdp.policy.controller import PolicyController, load_controller
 
     out = tmp_path / "t.pt"
-    BCTrainer(dataclass_replace(_cfg(tiny_dataset, out), task="text", action_horizon=4)).run(progress=False)
+    BCTrainer(dataclass_replace(_cfg(tiny_text_dataset, out), task="text", action_horizon=4)).run(progress=False)
     actor = load_controller(out, steps=2, sampler="ddim")
     assert actor.uses_prompt and actor.prompt == "a person walks"  # the first clip's caption by default
     actor.reset(1, 0)
@@ -392,8 +402,8 @@ def test_text_policy_rolls_out_per_prompt_and_embeds_each_prompt_once(tiny_datas
     # A paraphrase conditions the policy through its nearest training caption...
     assert actor.taken_as == "a person runs" and actor.caption_for("a person strolls") == ("walk", "a person walks")
     assert np.array_equal(actor.policy.text.numpy()[0], actor._encode("a person runs"))
-    # ...and every text is encoded once: the two captions and the two prompts.
-    assert len(actor._embeddings) == 4
+    # ...and every text is encoded once: the three captions and the two prompts.
+    assert len(actor._embeddings) == 5
     free = load_controller(out, snap_prompts=False, steps=2, sampler="ddim")
     free.reset(1, 0)
     free.set_prompt("somebody is running fast")
@@ -413,6 +423,10 @@ def test_text_policy_rolls_out_per_prompt_and_embeds_each_prompt_once(tiny_datas
     kick = r["prompts"]["a person kicks"]
     assert (kick["prompt_seconds"], kick["seconds"]) == (46 / 30, 76 / 30) and r["prompts"]["someone runs"]["seconds"] == 3
     assert asked == ["a person walks", "someone runs", "a person kicks", ""]
+    # A prompt lasts as the clip it is taken as asks, as in the sandbox: the kick's caption asked of a
+    # cyclic clip (a misread paraphrase) kicks once and walks on, and is judged over the kick.
+    misread = evaluate_text(out, {"a person kicks": "run"}, episodes=1, seconds=3.0, steps=2)["prompts"]
+    assert (misread["a person kicks"]["prompt_seconds"], misread["a person kicks"]["seconds"]) == (46 / 30, 76 / 30)
     # Walking on longer after it (--walk-after): the episode grows by that much, and its card's command says so.
     from pdp.eval.cards import policy_command, text_section
 
@@ -540,6 +554,11 @@ def test_the_chained_text_evaluation_runs_a_tiny_policy_through_reachable_prompt
             here = "walk" if s.walk_from is not None else prompts[s.prompt]
         kicks = [s for s in c if s.prompt == "a person kicks"]
         assert all(s.walk_from - s.start == 46 and s.judged_to == s.walk_from for s in kicks)
+    # A run prompt taken as the kick's caption is timed as a kick, and walking follows it.
+    misread = draw_chain(list(prompts), prompts, lib, np.random.default_rng(1), chain=5, prompt_s=(1.0, 2.0),
+                         taken={"a person runs": "kick"})
+    runs = [s for s in misread if s.prompt == "a person runs"]
+    assert runs and all(s.walk_from is not None and s.walk_from - s.start == 46 for s in runs)
     # A walk prompt comes after walking too (the start, or the walk after a kick): not only after a run.
     assert ("walk", "walk") in seen and ("run", "walk") in seen and ("walk", "kick") in seen
     out = tmp_path / "t.pt"

@@ -2,8 +2,9 @@
 
 An episode starts at a random time of the policy's start clip (walk, when it has it) and gets
 ``chain`` prompts drawn at random from the prompt set (each differs from the one before), each
-held for a time drawn in ``prompt_s``. A one-shot prompt (a kick) lasts its clip's length, then
-the walking caption takes over for the rest of its time, as in the sandbox. Each prompt's stretch
+held for a time drawn in ``prompt_s``. A prompt taken as a one-shot clip's caption (a kick) lasts
+that clip's length, then the walking caption takes over for the rest of its time, as in the
+sandbox. Each prompt's stretch
 is judged (``pdp.eval.judge``) after ``SETTLE_S`` (the transition into it) for a cyclic clip and
 over its action for a one-shot one; it succeeds when the character has not fallen by its end and
 the judge names one of the clips it asks for. A fall ends the episode: it counts at the
@@ -28,7 +29,7 @@ import numpy as np
 from pdp.character import CONTROL_DT, CONTROL_HZ
 from pdp.eval.judge import Judge, motion_features
 from pdp.eval.metrics import fall_time
-from pdp.eval.prompts import PROTOCOL, alternatives, follows, prompt_steps, start_clip, text_setup
+from pdp.eval.prompts import PROTOCOL, alternatives, follows, prompt_steps, start_clip, taken_clip, text_setup
 from pdp.motion.library import MotionLibrary
 from pdp.sim.reference import ReferenceTable
 from pdp.sim.tracking import TrackingSim
@@ -51,11 +52,15 @@ class Stretch:
 
 
 def draw_chain(prompts: list[str], clips: dict[str, str], library: MotionLibrary, rng: np.random.Generator,
-               *, chain: int, prompt_s: tuple[float, float], start: str = "walk") -> list[Stretch]:
+               *, chain: int, prompt_s: tuple[float, float], start: str = "walk",
+               taken: dict[str, str] | None = None) -> list[Stretch]:
     """``chain`` prompts at random, each held for a time in ``prompt_s`` (a one-shot prompt at
     least for its clip). Each is unlike the one before and reachable from the motion before it
     (``follows``; after a one-shot prompt the character walks, ``start``): a crawl or a getup,
-    which the library enters from no standing motion, is not chained."""
+    which the library enters from no standing motion, is not chained. ``taken``: the clip each
+    prompt is taken as (``pdp.eval.prompts.taken_clip``), which says whether it is one-shot
+    (default: the first clip it asks for)."""
+    taken = taken or {}
     out, t, last, here = [], 0, None, start
     for _ in range(chain):
         options = [p for p in prompts if p != last and any(follows(here, c) for c in alternatives(clips[p]))]
@@ -65,7 +70,7 @@ def draw_chain(prompts: list[str], clips: dict[str, str], library: MotionLibrary
         p = options[int(rng.integers(len(options)))]
         here = next(c for c in alternatives(clips[p]) if follows(here, c))
         steps = int(round(rng.uniform(*prompt_s) / CONTROL_DT))
-        action = prompt_steps(library.get(alternatives(clips[p])[0]), CONTROL_DT)
+        action = prompt_steps(library.get(taken.get(p, alternatives(clips[p])[0])), CONTROL_DT)
         if action is None:
             settle = min(int(round(SETTLE_S / CONTROL_DT)), steps // 2)
             out.append(Stretch(p, t, t + steps, t + settle, t + steps, None))
@@ -90,8 +95,9 @@ def evaluate_chain(path: str | Path, prompts: dict[str, str] | None = None, *, e
     actor, prompts, library = text_setup(path, prompts, snap_prompts=snap_prompts, **predict_kwargs)
     rng = np.random.default_rng(seed)
     first = start_clip(actor.clips, library)
-    chains = [draw_chain(list(prompts), prompts, library, rng, chain=chain, prompt_s=prompt_s, start=first)
-              for _ in range(episodes)]
+    taken = {p: taken_clip(actor, p) for p in prompts}
+    chains = [draw_chain(list(prompts), prompts, library, rng, chain=chain, prompt_s=prompt_s, start=first,
+                         taken=taken) for _ in range(episodes)]
     total = max(c[-1].end for c in chains)
     start = library.get(first)
     table = ReferenceTable.build(start, CONTROL_DT, horizon_s=total * CONTROL_DT + 1)

@@ -7,9 +7,10 @@ episode starts at a random time of one cyclic clip of the policy's (walk, when i
 where the character starts does not give the answer away; a prompt for a motion that no
 standing motion leads into (crawl, which the motion graph stitches only with itself,
 ``pdp.motion.stitch.allowed``) starts at a random time of its own clip and must keep it up.
-A one-shot clip's prompt (a kick) lasts the clip's length and is judged over it; then the
-walking caption takes over, as in the sandbox, and the character must stay up for one more
-second. A prompt conditions the policy
+A prompt taken as a one-shot clip's caption (a kick) lasts that clip's length and is judged
+over it; then the walking caption takes over, as in the sandbox, and the character must stay up
+for one more second. What the policy is asked for decides this, as in the sandbox: a paraphrase
+of a spin kick taken as "a person kicks" kicks once and walks on (and is judged a kick). A prompt conditions the policy
 through the nearest of its training captions unless ``snap_prompts`` is off.
 """
 
@@ -35,8 +36,11 @@ from pdp.sim.reference import ReferenceTable
 from pdp.sim.tracking import TrackingSim
 
 
-PROTOCOL = 4
-"""Version of this evaluation, in its results; 4: a prompt the start clip cannot lead into (crawl)
+PROTOCOL = 5
+"""Version of this evaluation, in its results; 5: a prompt lasts as the clip it is taken as
+(its nearest caption's, as the sandbox times it) asks, not the clip the prompt file names (4:
+a paraphrase of a cyclic clip taken as a kick's caption held the kick for the whole episode);
+4: a prompt the start clip cannot lead into (crawl)
 starts from its own clip (3 started it from walking, where no data shows the way down); 3: a
 fall is the tracking evaluation's (the pelvis below 0.5 m for 0.5 s,
 ``pdp.eval.metrics.fall_time``; 2 counted any frame below 0.5 m); 2: a one-shot prompt lasts its
@@ -106,6 +110,12 @@ def text_setup(path: str | Path, prompts: dict[str, str] | None, *, snap_prompts
     return actor, prompts, library
 
 
+def taken_clip(actor, prompt: str) -> str:
+    """The clip a text policy takes ``prompt`` for (its nearest training caption's), which times
+    the prompt as the sandbox does (``prompt_steps``: a kick's caption lasts the kick)."""
+    return actor.caption_for(prompt)[0]
+
+
 def start_clip(clips: list[str], library: MotionLibrary) -> str:
     return "walk" if "walk" in clips else next((c for c in clips if library.get(c).loop), clips[0])
 
@@ -130,8 +140,8 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
     """Per prompt: success rate (no fall and recognised), what the judge saw, the training
     caption the prompt was taken as (``snap_prompts``; else the prompt's own embedding
     conditions the policy); overall rate and the confusion matrix (asked clip -> judged clip ->
-    episodes). A prompt for a one-shot clip (a kick) lasts the clip's length and is judged over
-    it (entered from a walk); then the policy walks on (its walking caption) for
+    episodes). A prompt taken as a one-shot clip's caption (a kick; ``taken_clip``) lasts that
+    clip's length and is judged over it (entered from a walk); then the policy walks on (its walking caption) for
     ``walk_after_s`` (the protocol's ONE_SHOT_MARGIN_S), during which it must not fall either
     (all within ``seconds``)."""
     if not walk_after_s >= 0:
@@ -142,17 +152,18 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
     tables = {c: ReferenceTable.build(library.get(c), CONTROL_DT, horizon_s=seconds + 1)
               for c in sorted({entry_clip(spec, first) for spec in prompts.values()})}
 
-    def steps_for(clip: str) -> tuple[int, int]:
-        """(steps under the prompt, steps in all) of an episode for ``clip``."""
+    def steps_for(prompt: str) -> tuple[int, int]:
+        """(steps under the prompt, steps in all) of an episode for ``prompt``: as long as the clip
+        it is taken as asks (``taken_clip``)."""
         total = int(round(seconds / CONTROL_DT))
-        action = prompt_steps(library.get(alternatives(clip)[0]), CONTROL_DT)
+        action = prompt_steps(library.get(taken_clip(actor, prompt)), CONTROL_DT)
         if action is None:
             return total, total
         return min(action, total), min(action + int(round(walk_after_s / CONTROL_DT)), total)
 
     from tqdm import tqdm
 
-    bar = tqdm(total=sum(steps_for(c)[1] for c in prompts.values()), unit="step",
+    bar = tqdm(total=sum(steps_for(p)[1] for p in prompts), unit="step",
                desc=f"{len(prompts)} prompts x {episodes} episodes", disable=not progress, leave=False)
     per_prompt, confusion = {}, {}
     rng = np.random.default_rng(seed)
@@ -168,7 +179,7 @@ def evaluate_text(path: str | Path, prompts: dict[str, str] | None = None, *, ep
         actor.set_prompt(prompt)
         taken_as = actor.taken_as
         body, quat, ref_pelvis = [], [], []
-        action_steps, total_steps = steps_for(clip)
+        action_steps, total_steps = steps_for(prompt)
         for t in range(total_steps):
             if t == action_steps:  # a one-shot action is done: walk on
                 actor.set_prompt("")
