@@ -235,7 +235,8 @@ def text_section(command: str, r: dict) -> str:
     own = sorted({v["start"] for v in r["prompts"].values() if v.get("start") not in (None, "walk")})
     starts = f" (of its own clip for {', '.join(own)}, which no standing motion leads into)" if own else ""
     return (f"- Evaluated with `{command}` ({r['episodes_per_prompt']} episodes per prompt from random times of the "
-            f"walk clip{starts}, {r['seconds']:g} s, or a one-shot clip's length under the prompt and "
+            f"walk clip{starts}, {r['seconds']:g} s, or, for a prompt taken as a one-shot clip's caption, that clip's "
+            "length under the prompt and "
             f"{r.get('walk_after_s', ONE_SHOT_MARGIN_S):g} s of walking "
             "after it; success: no fall (pelvis below 0.5 m for 0.5 s) and the judge names the prompted clip; each prompt "
             f"conditions the policy through its nearest training caption): {100 * r['success_rate']:.1f} % over all "
