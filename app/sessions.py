@@ -64,6 +64,7 @@ class SessionManager:
         self._api_ids = itertools.count(1)
         self._last_request: dict[str, float] = {}  # API session -> time.monotonic() of its last request
         self._endings: OrderedDict[str, str] = OrderedDict()
+        self._stopping: set[str] = set()  # ended, saving its recording: listed until saved, refused requests
         self.refused = self.expired = 0
         self.jobs = JobRunner()
         self.turns = Turns()
@@ -135,7 +136,7 @@ class SessionManager:
         """The session a request addresses (the only one, when ``session_id`` is None); the request
         counts as activity of that session, postponing its idle end."""
         with self._lock:
-            live = {k: v for k, v in self.sessions.items() if v is not None}
+            live = {k: v for k, v in self.sessions.items() if v is not None and k not in self._stopping}
             ending = self._endings.get(session_id) if session_id is not None else None
         if session_id is not None:
             if session_id not in live:
@@ -194,17 +195,24 @@ class SessionManager:
                 "batched_inference": self.predictors.stats() if self.predictors is not None else None}
 
     def close(self, session_id: str, reason: str = "closed") -> bool:
-        """End a session (its recording in progress is saved first) and free its slot."""
+        """End a session (its recording in progress is saved first) and free its slot. It refuses
+        requests from now on, and leaves the listing (and its slot) once its recording is saved,
+        so a client that sees it gone finds the recording."""
         with self._lock:
             session = self.sessions.get(session_id)
-            if session is None:  # unknown, or still being built
+            if session is None or session_id in self._stopping:  # unknown, still being built, or ending
                 return False
-            self.sessions.pop(session_id)
+            self._stopping.add(session_id)
             self._last_request.pop(session_id, None)
             self._endings[session_id] = reason
             while len(self._endings) > KEPT_ENDINGS:
                 self._endings.popitem(last=False)
-        session.stop()
+        try:
+            session.stop()
+        finally:
+            with self._lock:
+                self.sessions.pop(session_id, None)
+                self._stopping.discard(session_id)
         self._set_scene_rates()
         return True
 
