@@ -732,8 +732,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "character's state, up to this far ahead (default 0: the reference's own clock); a text "
                         "policy keeps a clock of its own")
     s.add_argument("--anchor-actor", action="store_true",
-                   help="with --actor: the reference's pelvis follows the character's at every step, so a stitched "
-                        "sequence (--sequences) is labelled along the path of a text policy that walks its own way")
+                   help="with --actor: the reference is moved and turned under the character at every step, so a "
+                        "stitched sequence (--sequences) is labelled along the path of a text policy that walks "
+                        "its own way")
     add_field(s, "--envs", CollectConfig, "num_envs")
     add_field(s, "--seed", CollectConfig, "seed")
     s.add_argument("--out", required=True, help="dataset folder (zarr); appends if it exists")

@@ -783,9 +783,9 @@ def test_an_always_anchored_reference_stands_under_the_character_and_faces_its_w
     its pelvis is under the character's, facing its heading; the reference keeps its own shape
     (its bodies' distances to the pelvis), a snapshot carries the turn, and a reset forgets it."""
     from pdp.motion.rotations import quat_mul
+    from pdp.motion.rotations import twist_heading as twist
 
     walk = build_tables(("walk",), 1.0 / 30.0, 2.0)
-    twist = lambda q: 2.0 * np.arctan2(q[..., 3], q[..., 0])  # noqa: E731
     gaps = {}
     for always in (False, True):
         sim = TrackingSim(walk, 2, config=TrackingConfig(anchor_always=always, terminate_distance=9.0), threads=1)

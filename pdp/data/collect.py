@@ -101,8 +101,8 @@ class CollectConfig:
     reference (text) keeps a clock of its own; the expert then labels the motion where the
     character is in it, instead of asking it to catch up with the reference's time."""
     anchor_actor: bool = False
-    """With an actor: the reference's pelvis follows the character's at every step of every
-    episode (``TrackingConfig.anchor_always``), so a stitched sequence can be labelled along the
+    """With an actor: the reference is moved and turned under the character at every step of
+    every episode (``TrackingConfig.anchor_always``), so a stitched sequence can be labelled along the
     path of a text policy that walks its own way (else it ends once the character is 0.5 m off)."""
     num_envs: int = 32
     seed: int = 0

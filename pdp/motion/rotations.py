@@ -100,12 +100,17 @@ def heading_mat(q: np.ndarray) -> np.ndarray:
     return _z_rotations(np.arctan2(r[..., 1, 0], r[..., 0, 0]))
 
 
+def twist_heading(q: np.ndarray) -> np.ndarray:
+    """(...) the angle (rad) of the twist of (..., 4) wxyz about the world z axis (``twist_heading_mat``)."""
+    return 2.0 * np.arctan2(q[..., 3], q[..., 0])
+
+
 def twist_heading_mat(q: np.ndarray) -> np.ndarray:
     """(..., 3, 3) rotation about z by the twist of (..., 4) wxyz about the world z axis: q is
     that twist followed (in the world frame: q = twist * swing) by a swing about a horizontal axis,
     and the twist angle is 2 atan2(q_z, q_w). It equals ``heading_mat`` for a pelvis that only
     pitches or only rolls, and stays defined at every tilt short of upside down."""
-    return _z_rotations(2.0 * np.arctan2(q[..., 3], q[..., 0]))
+    return _z_rotations(twist_heading(q))
 
 
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:

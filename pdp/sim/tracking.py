@@ -26,7 +26,7 @@ from typing import Protocol
 import mujoco
 import numpy as np
 
-from pdp.motion.rotations import quat_mul, quat_to_mat, yaw
+from pdp.motion.rotations import quat_mul, quat_to_mat, twist_heading, yaw
 from pdp.motion.stitch import state_features
 from pdp.sim import terms
 from pdp.sim.env import EnvConfig, HumanoidEnv
@@ -391,9 +391,8 @@ class TrackingSim:
         pelvis now stands under the character's, facing its way (the twist heading)."""
         raw = self._cat["qpos"][self._index()][mask]
         here = np.stack([e.data.qpos[:7] for e in self.envs])[mask]
-        twist = lambda q: 2.0 * np.arctan2(q[:, 6], q[:, 3])  # noqa: E731
         self.pivot[mask] = raw[:, :2]
-        self.turn[mask] = twist(here) - twist(raw)
+        self.turn[mask] = twist_heading(here[:, 3:7]) - twist_heading(raw[:, 3:7])
         self.anchor[mask] = here[:, :2] - raw[:, :2]
 
     def _turned(self, field: str, value: np.ndarray) -> np.ndarray:
