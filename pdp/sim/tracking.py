@@ -384,7 +384,7 @@ class TrackingSim:
                 gap = ((self.frame_features(c)[lo:hi + 1] - here[k]) ** 2).sum(1)
                 self.shift[i] += lo + int(np.argmin(gap)) - f
         if self.config.anchor_always and len(idx):
-            self._follow(np.isin(np.arange(self.n), idx))
+            self._follow(np.asarray(mask, dtype=bool))
 
     def _follow(self, mask: np.ndarray) -> None:
         """``anchor_always``: the reference of the envs in ``mask`` moved and turned so that its
