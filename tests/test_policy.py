@@ -502,6 +502,7 @@ def test_each_episode_of_a_batch_can_hold_its_own_prompt(tiny_dataset, tmp_path,
 
 
 def test_a_chain_scores_each_prompt_and_counts_a_fall_at_the_transition_into_its_prompt():
+    from pdp.character import CONTROL_DT
     from pdp.eval.chain import Stretch, score_chains
 
     class Judge:
@@ -525,6 +526,7 @@ def test_a_chain_scores_each_prompt_and_counts_a_fall_at_the_transition_into_its
     assert r["transitions"] == {"dance_a|dance_b -> run": 1, "kick -> dance_a|dance_b": 1, "run -> kick": 1,
                                 "start -> dance_a|dance_b": 1, "start -> run": 1}
     assert r["falls_per_transition"] == {"dance_a|dance_b -> run": 1}
+    assert r["fall_after_s"] == {"dance_a|dance_b -> run": [round(10 * CONTROL_DT, 2)]}  # 10 steps into the run
     p = r["prompts"]
     assert (p["a person runs"]["stretches"], p["a person runs"]["successes"], p["a person runs"]["falls"]) == (2, 1, 1)
     assert p["a person dances"]["successes"] == 1 and p["a person dances"]["judged"] == {"dance_b": 1, "walk": 1}

@@ -139,10 +139,13 @@ def evaluate_chain(path: str | Path, prompts: dict[str, str] | None = None, *, e
 def score_chains(chains: list[list[Stretch]], prompts: dict[str, str], body: np.ndarray, quat: np.ndarray,
                  ref_pelvis: np.ndarray, judge: Judge) -> dict:
     """The chain results of recorded episodes: body (N, T, B, 3) world positions, quat (N, T, 4)
-    pelvis orientations, ref_pelvis (N, T) the start clip's pelvis height (the fall test's)."""
+    pelvis orientations, ref_pelvis (N, T) the start clip's pelvis height (the fall test's).
+    ``fall_after_s``: per transition, how long after its prompt began each fall came (a fall in
+    the first second or two is the transition's; a later one, the motion's own)."""
     per_prompt = {p: {"clip": prompts[p], "stretches": 0, "successes": 0, "falls": 0, "judged": {}} for p in prompts}
     transitions: dict[str, int] = {}
     falls_at: dict[str, int] = {}
+    fall_after: dict[str, list[float]] = {}
     no_fall = 0
     for i, c in enumerate(chains):
         fall = fall_time(body[i, :, 0, 2], ref_pelvis[i], CONTROL_DT)
@@ -161,6 +164,7 @@ def score_chains(chains: list[list[Stretch]], prompts: dict[str, str], body: np.
             if fall_step is not None and fall_step < s.end:
                 v["falls"] += 1
                 falls_at[move] = falls_at.get(move, 0) + 1
+                fall_after.setdefault(move, []).append(round((fall_step - s.start) * CONTROL_DT, 2))
                 continue
             seen = judge.classify(motion_features(body[i, s.judged_from:s.judged_to], quat[i, s.judged_from:s.judged_to],
                                                   CONTROL_HZ))
@@ -172,7 +176,8 @@ def score_chains(chains: list[list[Stretch]], prompts: dict[str, str], body: np.
     return {"no_fall_rate": no_fall / len(chains),
             "success_rate": sum(v["successes"] for v in per_prompt.values()) / asked,
             "prompts": per_prompt, "transitions": dict(sorted(transitions.items())),
-            "falls_per_transition": dict(sorted(falls_at.items()))}
+            "falls_per_transition": dict(sorted(falls_at.items())),
+            "fall_after_s": {k: sorted(v) for k, v in sorted(fall_after.items())}}
 
 
 def format_chain(r: dict) -> str:
@@ -184,7 +189,10 @@ def format_chain(r: dict) -> str:
                      f"{v['falls']} falls, judged {v['judged']}")
     worst = sorted(r["falls_per_transition"].items(), key=lambda kv: -kv[1])[:6]
     if worst:
-        lines.append("falls at: " + "; ".join(f"{t}: {n} of {r['transitions'][t]}" for t, n in worst))
+        after = r.get("fall_after_s", {})
+        lines.append("falls at: " + "; ".join(
+            f"{t}: {n} of {r['transitions'][t]}" + (f" ({', '.join(f'{s:g}' for s in after[t])} s in)" if t in after else "")
+            for t, n in worst))
     lines.append(f"{r['checkpoint']}: {r['episodes']} chains of {r['chain']} prompts: no fall in "
                  f"{100 * r['no_fall_rate']:.1f} %, prompts followed {100 * r['success_rate']:.1f} %")
     return "\n".join(lines)
