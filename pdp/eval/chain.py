@@ -144,8 +144,7 @@ def score_chains(chains: list[list[Stretch]], prompts: dict[str, str], body: np.
     the first second or two is the transition's; a later one, the motion's own)."""
     per_prompt = {p: {"clip": prompts[p], "stretches": 0, "successes": 0, "falls": 0, "judged": {}} for p in prompts}
     transitions: dict[str, int] = {}
-    falls_at: dict[str, int] = {}
-    fall_after: dict[str, list[float]] = {}
+    fall_after: dict[str, list[float]] = {}  # per transition, each fall's seconds into its prompt
     no_fall = 0
     for i, c in enumerate(chains):
         fall = fall_time(body[i, :, 0, 2], ref_pelvis[i], CONTROL_DT)
@@ -163,7 +162,6 @@ def score_chains(chains: list[list[Stretch]], prompts: dict[str, str], body: np.
             v["stretches"] += 1
             if fall_step is not None and fall_step < s.end:
                 v["falls"] += 1
-                falls_at[move] = falls_at.get(move, 0) + 1
                 fall_after.setdefault(move, []).append(round((fall_step - s.start) * CONTROL_DT, 2))
                 continue
             seen = judge.classify(motion_features(body[i, s.judged_from:s.judged_to], quat[i, s.judged_from:s.judged_to],
@@ -176,7 +174,7 @@ def score_chains(chains: list[list[Stretch]], prompts: dict[str, str], body: np.
     return {"no_fall_rate": no_fall / len(chains),
             "success_rate": sum(v["successes"] for v in per_prompt.values()) / asked,
             "prompts": per_prompt, "transitions": dict(sorted(transitions.items())),
-            "falls_per_transition": dict(sorted(falls_at.items())),
+            "falls_per_transition": {k: len(v) for k, v in sorted(fall_after.items())},
             "fall_after_s": {k: sorted(v) for k, v in sorted(fall_after.items())}}
 
 
