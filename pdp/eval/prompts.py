@@ -10,8 +10,9 @@ standing motion leads into (crawl, which the motion graph stitches only with its
 A prompt taken as a one-shot clip's caption (a kick) lasts that clip's length and is judged
 over it; then the walking caption takes over, as in the sandbox, and the character must stay up
 for one more second. What the policy is asked for decides this, as in the sandbox: a paraphrase
-of a spin kick taken as "a person kicks" kicks once and walks on (and is judged a kick). A prompt conditions the policy
-through the nearest of its training captions unless ``snap_prompts`` is off.
+of a spin kick taken as "a person kicks" kicks once and walks on (and is judged a kick). A
+prompt conditions the policy through the nearest of its training captions unless
+``snap_prompts`` is off.
 """
 
 from __future__ import annotations
